@@ -20,11 +20,14 @@ def float_dtype(*xs) -> np.dtype:
     """The floating dtype fresnelfit computes in for these inputs.
 
     float64 if any input is a float64 array and 64-bit mode is enabled (``jax_enable_x64``),
-    float32 otherwise.  Python scalars and integer arrays never promote: float32 is the default.
+    float32 otherwise.  Python scalars (also once JAX has wrapped or traced them as weakly typed
+    values) and integer arrays never promote: float32 is the default, under ``jit`` too.
     """
     wide = False
     for x in xs:
         dt = getattr(x, "dtype", None)
+        if getattr(x, "weak_type", False):  # a Python scalar that JAX has wrapped or traced
+            continue
         if dt is not None and np.issubdtype(dt, np.floating) and np.dtype(dt).itemsize > 4:
             wide = True
     return jax.dtypes.canonicalize_dtype(np.float64 if wide else np.float32)

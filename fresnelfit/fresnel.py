@@ -86,23 +86,29 @@ def _nan_unless(valid: Array, x: Array) -> Array:
 def _dielectric_terms(cos_theta, ior, ior_outside):
     """Validated inputs and the shared intermediate quantities of the exact dielectric formulas.
 
-    Returns ``(cos, eta, c, g, tir, same, valid)`` with ``eta = n_i / n_t``, ``c = eta cos``,
-    ``g`` = the transmitted cosine (0 under total internal reflection), ``tir`` the totally
-    reflecting entries, ``same`` the entries with relative IOR exactly 1 and ``valid`` the
-    entries with positive IORs.
+    Returns ``(cos_in, cos, eta, c, g, tir, same, valid)``: ``cos_in`` the clamped input,
+    ``eta = n_i / n_t``, ``tir`` the totally reflecting entries, ``same`` those with relative
+    IOR exactly 1 and ``valid`` those with positive IORs; on ``tir | same`` entries ``cos`` is
+    replaced by 1, elsewhere it is ``cos_in``; ``c = eta cos`` and ``g`` is the transmitted
+    cosine.
     """
     dtype = float_dtype(cos_theta, ior, ior_outside)
-    cos = _cos_input(cos_theta, dtype)
+    cos_in = _cos_input(cos_theta, dtype)
     nt = _ior_input(ior, "ior", dtype)
     ni = _ior_input(ior_outside, "ior_outside", dtype)
     valid = (nt > 0) & (ni > 0)
     eta = ni / jnp.where(valid, nt, 1)
-    c = eta * cos
     # g^2 = 1 - eta^2 sin^2(theta), written so that it has no cancellation at eta = 1.
-    g2 = (1 - eta) * (1 + eta) + c * c
+    g2 = (1 - eta) * (1 + eta) + (eta * cos_in) ** 2
     tir = g2 <= 0
-    g = safe_sqrt(g2)
-    return cos, eta, c, g, tir, eta == 1, valid
+    same = eta == 1
+    # Double where: the formulas are singular (0/0 at grazing for eta = 1) or irrelevant (total
+    # internal reflection) on these entries, so they are evaluated at normal incidence instead
+    # and the result is replaced by the known value.  Their gradients are then exactly zero.
+    cos = jnp.where(tir | same, jnp.ones_like(cos_in), cos_in)
+    c = eta * cos
+    g = safe_sqrt(jnp.where(tir | same, (1 - eta) * (1 + eta) + c * c, g2))
+    return cos_in, cos, eta, c, g, tir, same, valid
 
 
 def exact(
@@ -127,7 +133,7 @@ def exact(
 
     **Returns:** the reflectance, in [0, 1], with the broadcast shape.
     """
-    _, eta, c, g, tir, same, valid = _dielectric_terms(cos_theta, ior, ior_outside)
+    _, _, eta, c, g, tir, same, valid = _dielectric_terms(cos_theta, ior, ior_outside)
     eta2 = eta * eta
     gpc, gmc = g + c, g - c
     a = safe_div(gmc, gpc, 1.0)
@@ -153,7 +159,7 @@ def exact_sp(
     :func:`exact`; ``rp`` vanishes at Brewster's angle; both are 1 under total internal
     reflection and 0 for a relative IOR of exactly 1.  Arguments as for :func:`exact`.
     """
-    cos, eta, c, g, tir, same, valid = _dielectric_terms(cos_theta, ior, ior_outside)
+    _, cos, eta, c, g, tir, same, valid = _dielectric_terms(cos_theta, ior, ior_outside)
     rs = safe_div(c - g, c + g, 1.0) ** 2
     rp = safe_div(cos - eta * g, cos + eta * g, 1.0) ** 2
     one, zero = jnp.ones_like(rs), jnp.zeros_like(rs)
@@ -222,7 +228,7 @@ def schlick_ior(
     :func:`schlick` with ``r0 = r0_from_ior(ior, ior_outside)``.  Arguments as for
     :func:`exact`.
     """
-    cos, eta, _, g, tir, _, valid = _dielectric_terms(cos_theta, ior, ior_outside)
+    cos, _, eta, _, g, tir, _, valid = _dielectric_terms(cos_theta, ior, ior_outside)
     f0 = ((1 - eta) / (1 + eta)) ** 2  # = ((n_t - n_i) / (n_t + n_i))^2
     cos_eff = jnp.where(eta > 1, g, cos)
     r = f0 + (1 - f0) * (1 - cos_eff) ** 5
@@ -293,17 +299,26 @@ def conductor(
     valid = (n > 0) & (kk >= 0) & (ni > 0)
     inv = 1 / jnp.where(valid, ni, 1)
     n, kk = n * inv, kk * inv
+    # The vacuum-like medium n = 1 + 0i reflects nothing and makes the formulas 0/0 at grazing:
+    # evaluate those entries at normal incidence (double where) and return 0 for them below.
+    vacuum = (n == 1) & (kk == 0)
+    cos = jnp.where(vacuum, jnp.ones_like(cos), cos)
     c2 = cos * cos
     s2 = 1 - c2
     t0 = n * n - kk * kk - s2
-    a2b2 = safe_sqrt(t0 * t0 + 4 * n * n * kk * kk)
-    a = safe_sqrt(0.5 * (a2b2 + t0))
+    nk = n * kk
+    a2b2 = safe_sqrt(t0 * t0 + 4 * nk * nk)
+    # a^2 = (a2b2 + t0) / 2 cancels catastrophically when t0 < 0; there use a^2 b^2 = (n k)^2
+    # with the stable b^2 = (a2b2 - t0) / 2 instead.
+    p = 0.5 * (a2b2 + jnp.abs(t0))
+    a = safe_sqrt(jnp.where(t0 >= 0, p, safe_div(nk * nk, p)))
     t1, t2 = a2b2 + c2, 2 * a * cos
     rs = safe_div(t1 - t2, t1 + t2)
     t3, t4 = c2 * a2b2 + s2 * s2, t2 * s2
     rp = rs * safe_div(t3 - t4, t3 + t4)
     r = 0.5 * (rs + rp)
-    return _nan_unless(valid, jnp.where(r > 1, jnp.ones_like(r), r))
+    r = jnp.where(vacuum, jnp.zeros_like(r), jnp.where(r > 1, jnp.ones_like(r), r))
+    return _nan_unless(valid, r)
 
 
 def f82_tint(

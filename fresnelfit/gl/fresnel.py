@@ -1,0 +1,373 @@
+"""Fresnel reflectance evaluated in GLSL on the GPU: the OpenGL reference for fresnelfit.fresnel.
+
+The GLSL functions of ``shaders/fresnel.glsl`` mirror :mod:`fresnelfit.fresnel` operation for
+operation.  Here they are evaluated through transform feedback: each input element becomes one
+point whose vertex shader calls the GLSL function and writes the result to an ``out`` varying,
+which GL captures into a buffer; nothing is rasterized.  The results are what a shader using the
+same functions would compute on this driver, so comparing them with the JAX versions checks both
+the GLSL port and the JAX code.
+
+    ctx = fresnelfit.gl.create_context()
+    r = fresnelfit.gl.fresnel.exact(ctx, cos_theta, 1.5)  # numpy float32, broadcast shape
+
+All inputs broadcast together (NumPy rules), are validated as in :mod:`fresnelfit.fresnel`
+(``ValueError`` for values out of range, ``TypeError`` for non-real input) and are converted to
+float32, the precision of GLSL ``float``.  Results are NumPy float32 arrays.
+
+Each evaluation binds a 1x1 framebuffer first (a standalone context has none, and transform
+feedback fails without one), checks ``ctx.error`` before and after (raising
+:class:`~fresnelfit.gl.context.GLError`), and releases every GL object it created.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import functools
+import importlib.resources
+import re
+import types
+from collections.abc import Iterator, Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .._validate import check_range
+from .context import MIN_GL_VERSION, GLError, check_gl_error
+
+if TYPE_CHECKING:
+    import moderngl
+
+__all__ = [
+    "FUNCTIONS",
+    "GLSLFunction",
+    "Param",
+    "assemble_shader",
+    "conductor",
+    "evaluate",
+    "exact",
+    "exact_sp",
+    "load_shader_source",
+    "schlick",
+]
+
+_SHADER_PACKAGE = "fresnelfit.gl"
+_SHADER_DIR = "shaders"
+_VERSION_RE = re.compile(r"^\s*#\s*version\b", re.MULTILINE)
+
+# A cosine computed in float32 can come out a few ulps outside [0, 1]; as fresnelfit.fresnel,
+# accept 8 float32 ulps and let the shader clamp.
+_COS_TOL = 8.0 * float(np.finfo(np.float32).eps)
+
+
+# --------------------------------------------------------------------------------------------
+# Shader sources
+
+
+@functools.cache
+def load_shader_source(name: str) -> str:
+    """The text of the packaged shader file ``fresnelfit/gl/shaders/<name>``.
+
+    **Arguments:** ``name``: a file name such as ``"fresnel.glsl"`` (no directories).
+
+    **Raises:** ``TypeError`` if ``name`` is not a string; ``ValueError`` if it has a path
+    separator or no such file is packaged (the message lists those that are).
+    """
+    if not isinstance(name, str):
+        raise TypeError(f"name must be a shader file name (str); got {type(name).__name__}")
+    if not name or "/" in name or "\\" in name or name in (".", ".."):
+        raise ValueError(f"name must be a bare file name such as 'fresnel.glsl'; got {name!r}")
+    folder = importlib.resources.files(_SHADER_PACKAGE).joinpath(_SHADER_DIR)
+    resource = folder.joinpath(name)
+    if not resource.is_file():
+        available = sorted(p.name for p in folder.iterdir() if p.name.endswith(".glsl"))
+        raise ValueError(f"no shader named {name!r} in fresnelfit.gl; available: {available}")
+    return resource.read_text(encoding="utf-8")
+
+
+def assemble_shader(body: str, includes: Sequence[str] = (), version: int = MIN_GL_VERSION) -> str:
+    """A complete shader: ``#version <version> core``, the packaged ``includes``, then ``body``.
+
+    Included files and ``body`` must not have a ``#version`` line of their own (``ValueError``
+    otherwise): the directive must come first and only once.  Each part is preceded by a
+    ``#line 1 <k>`` directive, so a compiler message ``0(12)`` means line 12 of part ``k``
+    (0 = the first include, ``len(includes)`` = ``body``).
+    """
+    if isinstance(version, bool) or not isinstance(version, int) or version < MIN_GL_VERSION:
+        raise ValueError(f"version must be an int GLSL version >= {MIN_GL_VERSION}; got {version}")
+    if isinstance(includes, str):
+        raise TypeError("includes must be a sequence of shader file names, not a single str")
+    parts = [(name, load_shader_source(name)) for name in includes]
+    parts.append(("body", body))
+    out = [f"#version {version} core\n"]
+    for k, (name, text) in enumerate(parts):
+        if _VERSION_RE.search(text):
+            raise ValueError(f"shader part {name!r} must not contain a #version line")
+        out.append(f"#line 1 {k}\n{text}\n")
+    return "".join(out)
+
+
+# --------------------------------------------------------------------------------------------
+# The functions that can be evaluated
+
+
+@dataclasses.dataclass(frozen=True)
+class Param:
+    """One float argument of a GLSL function: its name and the range accepted (as the JAX API)."""
+
+    name: str
+    meaning: str
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    tol: float = 0.0
+
+    def check(self, value) -> None:
+        check_range(
+            value,
+            self.name,
+            lo=self.lo,
+            hi=self.hi,
+            lo_open=self.lo_open,
+            tol=self.tol,
+            meaning=self.meaning,
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class GLSLFunction:
+    """A GLSL function of ``fresnel.glsl`` with float arguments and a float or vecN result."""
+
+    glsl_name: str
+    params: tuple[Param, ...]
+    components: int = 1  # 1: float result, 2..4: vecN
+
+    @property
+    def out_type(self) -> str:
+        return "float" if self.components == 1 else f"vec{self.components}"
+
+
+_COS = Param("cos_theta", "cosine of the angle of incidence", lo=0.0, hi=1.0, tol=_COS_TOL)
+_IOR = Param("ior", "a refractive index", lo=0.0, lo_open=True)
+_IOR_OUT = Param("ior_outside", "a refractive index", lo=0.0, lo_open=True)
+
+#: The functions :func:`evaluate` knows, by name (the names of :mod:`fresnelfit.fresnel`).
+FUNCTIONS: types.MappingProxyType[str, GLSLFunction] = types.MappingProxyType(
+    {
+        "exact": GLSLFunction("fresnel_exact", (_COS, _IOR, _IOR_OUT)),
+        "exact_sp": GLSLFunction("fresnel_exact_sp", (_COS, _IOR, _IOR_OUT), components=2),
+        "schlick": GLSLFunction(
+            "fresnel_schlick",
+            (_COS, Param("r0", "reflectance at normal incidence", lo=0.0, hi=1.0)),
+        ),
+        "conductor": GLSLFunction(
+            "fresnel_conductor",
+            (
+                _COS,
+                Param("eta", "a refractive index", lo=0.0, lo_open=True),
+                Param("k", "extinction coefficient", lo=0.0),
+                _IOR_OUT,
+            ),
+        ),
+    }
+)
+
+
+def _lookup(function_name) -> GLSLFunction:
+    if not isinstance(function_name, str):
+        raise TypeError(f"function_name must be a str; got {type(function_name).__name__}")
+    try:
+        return FUNCTIONS[function_name]
+    except KeyError:
+        raise ValueError(
+            f"function_name must be one of {sorted(FUNCTIONS)}; got {function_name!r}"
+        ) from None
+
+
+def _evaluation_shader(fn: GLSLFunction) -> str:
+    """Vertex shader: one ``in float in_<param>`` per argument, result in ``out_value``."""
+    decls = "".join(f"in float in_{p.name};\n" for p in fn.params)
+    args = ", ".join(f"in_{p.name}" for p in fn.params)
+    body = (
+        f"{decls}out {fn.out_type} out_value;\n"
+        f"void main() {{\n    out_value = {fn.glsl_name}({args});\n}}\n"
+    )
+    return assemble_shader(body, includes=("fresnel.glsl",))
+
+
+# --------------------------------------------------------------------------------------------
+# Inputs
+
+
+def _float32_input(param: Param, value) -> np.ndarray:
+    param.check(value)  # TypeError for non-real, ValueError for non-finite / out of range
+    arr = np.asarray(value, dtype=np.float32)
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{param.name} must be representable in float32; it overflows")
+    return arr
+
+
+def _broadcast(fn: GLSLFunction, arrays: Sequence[np.ndarray]) -> tuple[int, ...]:
+    try:
+        return np.broadcast_shapes(*(a.shape for a in arrays))
+    except ValueError:
+        shapes = ", ".join(f"{p.name} {a.shape}" for p, a in zip(fn.params, arrays, strict=True))
+        raise ValueError(f"the arguments must broadcast together; got shapes {shapes}") from None
+
+
+def _check_context(ctx) -> None:
+    import moderngl
+
+    if not isinstance(ctx, moderngl.Context):
+        raise TypeError(
+            "ctx must be a moderngl.Context (from fresnelfit.gl.create_context()); "
+            f"got {type(ctx).__name__}"
+        )
+    if isinstance(ctx.mglo, moderngl.InvalidObject):
+        raise ValueError("ctx has been released")
+
+
+# --------------------------------------------------------------------------------------------
+# GL work
+
+
+def _is_live(obj) -> bool:
+    import moderngl
+
+    return obj is not None and not isinstance(obj.mglo, moderngl.InvalidObject)
+
+
+@contextlib.contextmanager
+def _bound_framebuffer(ctx: moderngl.Context) -> Iterator[None]:
+    """Bind a fresh 1x1 framebuffer for the duration of the block, then unbind and release it.
+
+    A standalone context has no default framebuffer, and draws (transform feedback included)
+    fail with GL_INVALID_FRAMEBUFFER_OPERATION without one.  On exit the previously bound
+    framebuffer is bound again if it is still alive, framebuffer 0 otherwise, *before* ours is
+    released: moderngl remembers the bound framebuffer and rebinds it after creating another
+    one, so a deleted one left bound makes the next ``ctx.framebuffer()`` raise
+    GL_INVALID_OPERATION (for the same reason a released framebuffer found bound on entry is
+    replaced by framebuffer 0 first).
+    """
+    restore = ctx.fbo
+    if not _is_live(restore):  # none bound yet, or a released one: bind 0 before creating ours
+        restore = ctx.detect_framebuffer(0)
+        restore.use()
+    with contextlib.ExitStack() as stack:
+        rbo = ctx.renderbuffer((1, 1))
+        stack.callback(rbo.release)  # Framebuffer.release does not release its attachments
+        fbo = ctx.framebuffer(color_attachments=[rbo])
+        stack.callback(fbo.release)
+        stack.callback(restore.use)  # runs first
+        fbo.use()
+        yield
+
+
+def _transform_feedback(
+    ctx: moderngl.Context,
+    vertex_shader: str,
+    names: Sequence[str],
+    data: np.ndarray,
+    components: int,
+    what: str,
+) -> np.ndarray:
+    """Run ``vertex_shader`` once per row of ``data`` and capture its ``out_value`` varying.
+
+    **Arguments:** ``data``: float32 of shape ``(n, len(names))``, column ``j`` feeding the
+    attribute ``in_<names[j]>``; ``components``: floats per ``out_value`` (1 to 4).
+
+    **Returns:** float32 of shape ``(n, components)``.
+    """
+    n = data.shape[0]
+    check_gl_error(ctx, f"was pending before {what} (left by earlier GL work on this context)")
+    with contextlib.ExitStack() as stack:
+        try:
+            program = ctx.program(vertex_shader=vertex_shader, varyings=["out_value"])
+        except Exception as err:  # moderngl.Error carries the compiler log
+            raise GLError(f"cannot build the shader for {what}: {err}") from err
+        stack.callback(program.release)
+        vbo = ctx.buffer(np.ascontiguousarray(data, dtype=np.float32).tobytes())
+        stack.callback(vbo.release)
+        fmt = " ".join(["1f"] * len(names))
+        vao = ctx.vertex_array(program, [(vbo, fmt, *(f"in_{name}" for name in names))])
+        stack.callback(vao.release)
+        out = ctx.buffer(reserve=n * components * 4)
+        stack.callback(out.release)
+        with _bound_framebuffer(ctx):
+            import moderngl
+
+            vao.transform(out, mode=moderngl.POINTS, vertices=n)
+            check_gl_error(ctx, f"while {what}")
+        values = np.frombuffer(out.read(), dtype=np.float32).reshape(n, components).copy()
+    check_gl_error(ctx, f"while releasing the GL objects of {what}")
+    return values
+
+
+# --------------------------------------------------------------------------------------------
+# Public API
+
+
+def evaluate(ctx: moderngl.Context, function_name: str, cos_theta, *params) -> np.ndarray:
+    """Evaluate the GLSL version of ``fresnelfit.fresnel.<function_name>`` on the GPU.
+
+    **Arguments:** ``ctx``: a context from :func:`fresnelfit.gl.create_context`;
+    ``function_name``: a key of :data:`FUNCTIONS` (``"exact"``, ``"exact_sp"``, ``"schlick"``,
+    ``"conductor"``); ``cos_theta`` and ``params``: every argument of the GLSL function, in
+    order, no defaults (``exact``: ``ior, ior_outside``; ``schlick``: ``r0``; ``conductor``:
+    ``eta, k, ior_outside``), array-like and broadcasting together to ``batch``.
+
+    **Returns:** float32 of shape ``batch`` for a float result, ``(*batch, N)`` for a vecN
+    result (``exact_sp``: ``[..., 0]`` = rs, ``[..., 1]`` = rp).
+
+    **Raises:** ``ValueError`` for an unknown name, values out of range or shapes that do not
+    broadcast; ``TypeError`` for a wrong number of arguments or non-real input;
+    :class:`~fresnelfit.gl.context.GLError` if GL reports an error.
+    """
+    fn = _lookup(function_name)
+    args = (cos_theta, *params)
+    if len(args) != len(fn.params):
+        expected = ", ".join(p.name for p in fn.params)
+        raise TypeError(
+            f"{function_name} takes {len(fn.params)} arguments after ctx and the name "
+            f"({expected}); got {len(args)}"
+        )
+    _check_context(ctx)
+    arrays = [_float32_input(p, a) for p, a in zip(fn.params, args, strict=True)]
+    shape = _broadcast(fn, arrays)
+    out_shape = shape if fn.components == 1 else (*shape, fn.components)
+    count = int(np.prod(shape, dtype=np.int64))
+    if count == 0:
+        return np.zeros(out_shape, dtype=np.float32)
+    data = np.stack([np.broadcast_to(a, shape).ravel() for a in arrays], axis=-1)
+    values = _transform_feedback(
+        ctx,
+        _evaluation_shader(fn),
+        [p.name for p in fn.params],
+        data,
+        fn.components,
+        what=f"evaluating {fn.glsl_name} at {count} points",
+    )
+    return values.reshape(out_shape)
+
+
+def exact(ctx: moderngl.Context, cos_theta, ior, ior_outside=1.0) -> np.ndarray:
+    """GLSL :func:`fresnelfit.fresnel.exact`: unpolarized dielectric reflectance, float32."""
+    return evaluate(ctx, "exact", cos_theta, ior, ior_outside)
+
+
+def exact_sp(
+    ctx: moderngl.Context, cos_theta, ior, ior_outside=1.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """GLSL :func:`fresnelfit.fresnel.exact_sp`: ``(rs, rp)``, each float32 of shape batch."""
+    sp = evaluate(ctx, "exact_sp", cos_theta, ior, ior_outside)
+    return sp[..., 0].copy(), sp[..., 1].copy()
+
+
+def schlick(ctx: moderngl.Context, cos_theta, r0) -> np.ndarray:
+    """GLSL :func:`fresnelfit.fresnel.schlick`: ``r0 + (1 - r0)(1 - cos)^5``, float32."""
+    return evaluate(ctx, "schlick", cos_theta, r0)
+
+
+def conductor(ctx: moderngl.Context, cos_theta, eta, k, ior_outside=1.0) -> np.ndarray:
+    """GLSL :func:`fresnelfit.fresnel.conductor`: reflectance for IOR ``eta + i k``, float32."""
+    return evaluate(ctx, "conductor", cos_theta, eta, k, ior_outside)

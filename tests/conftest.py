@@ -1,0 +1,33 @@
+"""Shared test configuration.
+
+* 64-bit mode is on for the whole session so float64 references can be computed with JAX; every
+  fresnelfit function still computes in float32 unless given float64 arrays, and the tests check
+  that dtypes are preserved.
+* Hypothesis: no deadline (the first call of a shape compiles), a moderate example count; the
+  ``ci`` profile (selected with HYPOTHESIS_PROFILE=ci) draws more examples.
+"""
+
+from __future__ import annotations
+
+import os
+
+import jax
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, settings
+
+jax.config.update("jax_enable_x64", True)
+
+settings.register_profile(
+    "default", deadline=None, max_examples=60, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.register_profile(
+    "ci", deadline=None, max_examples=200, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    """A NumPy generator with a fixed seed, fresh for each test."""
+    return np.random.default_rng(20261213)
