@@ -7,7 +7,6 @@ import math
 import fresnel_reference as ref
 import jax
 import jax.numpy as jnp
-import mpmath
 import numpy as np
 import pytest
 from hypothesis import assume, given
@@ -135,7 +134,7 @@ def test_conductor_matches_complex_amplitudes(eta, k):
 # Closed-form facts
 
 
-@pytest.mark.parametrize(("ior", "ior_outside"), SIDES + [(1.2, 1.7), (3.0, 1.5)])
+@pytest.mark.parametrize(("ior", "ior_outside"), [*SIDES, (1.2, 1.7), (3.0, 1.5)])
 def test_normal_incidence_is_r0(ior, ior_outside):
     r0 = ((ior - ior_outside) / (ior + ior_outside)) ** 2
     assert float(
@@ -147,7 +146,7 @@ def test_normal_incidence_is_r0(ior, ior_outside):
     assert float(F.exact(1.0, 1.5)) == pytest.approx(0.04, abs=1e-7)
 
 
-@pytest.mark.parametrize(("ior", "ior_outside"), SIDES + [(1.0001, 1.0), (0.9999, 1.0)])
+@pytest.mark.parametrize(("ior", "ior_outside"), [*SIDES, (1.0001, 1.0), (0.9999, 1.0)])
 def test_grazing_is_one(ior, ior_outside):
     for fn in (F.exact, F.schlick_ior):
         assert float(fn(0.0, ior, ior_outside)) == 1.0
@@ -169,7 +168,7 @@ def test_brewster_angle(ior):
     assert float(cb) == pytest.approx(math.cos(math.atan(ior)), abs=1e-15)
     rs, rp = F.exact_sp(cb, np.float64(ior))
     assert abs(float(rp)) < 1e-28
-    rs32, rp32 = F.exact_sp(F.brewster_cos(ior), ior)
+    _, rp32 = F.exact_sp(F.brewster_cos(ior), ior)
     assert abs(float(rp32)) < 1e-12
     if ior == 1.5:
         assert float(rs) == pytest.approx(0.14793, abs=5e-6)  # CONVENTIONS reference value
