@@ -90,8 +90,15 @@ def assemble_shader(body: str, includes: Sequence[str] = (), version: int = MIN_
 
     Included files and ``body`` must not have a ``#version`` line of their own (``ValueError``
     otherwise): the directive must come first and only once.  Each part is preceded by a
-    ``#line 1 <k>`` directive, so a compiler message ``0(12)`` means line 12 of part ``k``
-    (0 = the first include, ``len(includes)`` = ``body``).
+    ``#line 1 <k>`` directive (``k`` = 0 for the first include, ``len(includes)`` for ``body``),
+    so compiler messages give line numbers within the part; drivers that honour the source
+    number report ``k`` too (Mesa prints 0 for every part).
+
+    **Arguments:** ``body``: GLSL source (declarations and ``main``); ``includes``: packaged
+    shader file names (:func:`load_shader_source`), pasted in order; ``version``: the GLSL
+    version, an int >= 330.
+
+    **Returns:** the shader source, a str.
     """
     if isinstance(version, bool) or not isinstance(version, int) or version < MIN_GL_VERSION:
         raise ValueError(f"version must be an int GLSL version >= {MIN_GL_VERSION}; got {version}")
@@ -201,7 +208,8 @@ def _evaluation_shader(fn: GLSLFunction) -> str:
 
 def _float32_input(param: Param, value) -> np.ndarray:
     param.check(value)  # TypeError for non-real, ValueError for non-finite / out of range
-    arr = np.asarray(value, dtype=np.float32)
+    with np.errstate(over="ignore"):  # reported below, by name
+        arr = np.asarray(value, dtype=np.float32)
     if not np.isfinite(arr).all():
         raise ValueError(f"{param.name} must be representable in float32; it overflows")
     return arr
@@ -278,6 +286,8 @@ def _transform_feedback(
 
     **Returns:** float32 of shape ``(n, components)``.
     """
+    import moderngl
+
     n = data.shape[0]
     check_gl_error(ctx, f"was pending before {what} (left by earlier GL work on this context)")
     with contextlib.ExitStack() as stack:
@@ -294,8 +304,6 @@ def _transform_feedback(
         out = ctx.buffer(reserve=n * components * 4)
         stack.callback(out.release)
         with _bound_framebuffer(ctx):
-            import moderngl
-
             vao.transform(out, mode=moderngl.POINTS, vertices=n)
             check_gl_error(ctx, f"while {what}")
         values = np.frombuffer(out.read(), dtype=np.float32).reshape(n, components).copy()
