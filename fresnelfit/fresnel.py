@@ -33,7 +33,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
-from ._numerics import as_float, float_dtype, safe_div, safe_sqrt
+from ._numerics import as_float, elementwise_partials, float_dtype, safe_div, safe_sqrt
 from ._validate import check_range
 
 __all__ = [
@@ -70,8 +70,9 @@ def _clamp01(x: Array) -> Array:
 
 
 def _cos_input(cos_theta, dtype) -> Array:
+    # Checked here, clamped inside the differentiated cores (one fused loop with the rest).
     check_range(cos_theta, "cos_theta", lo=0.0, hi=1.0, tol=_cos_tol(dtype), meaning=_COS_MEANING)
-    return _clamp01(as_float(cos_theta, dtype))
+    return as_float(cos_theta, dtype)
 
 
 def _ior_input(ior, name: str, dtype) -> Array:
@@ -83,8 +84,18 @@ def _nan_unless(valid: Array, x: Array) -> Array:
     return jnp.where(valid, x, jnp.nan)
 
 
-def _dielectric_terms(cos_theta, ior, ior_outside):
-    """Validated inputs and the shared intermediate quantities of the exact dielectric formulas.
+def _dielectric_inputs(cos_theta, ior, ior_outside) -> tuple[Array, Array, Array]:
+    """``(cos_theta, ior, ior_outside)`` checked (when concrete) and converted to one dtype."""
+    dtype = float_dtype(cos_theta, ior, ior_outside)
+    return (
+        _cos_input(cos_theta, dtype),
+        _ior_input(ior, "ior", dtype),
+        _ior_input(ior_outside, "ior_outside", dtype),
+    )
+
+
+def _dielectric_terms(cos_theta: Array, nt: Array, ni: Array):
+    """The shared intermediate quantities of the exact dielectric formulas.
 
     Returns ``(cos_in, cos, eta, c, g, tir, same, valid)``: ``cos_in`` the clamped input,
     ``eta = n_i / n_t``, ``tir`` the totally reflecting entries, ``same`` those with relative
@@ -92,10 +103,7 @@ def _dielectric_terms(cos_theta, ior, ior_outside):
     replaced by 1, elsewhere it is ``cos_in``; ``c = eta cos`` and ``g`` is the transmitted
     cosine.
     """
-    dtype = float_dtype(cos_theta, ior, ior_outside)
-    cos_in = _cos_input(cos_theta, dtype)
-    nt = _ior_input(ior, "ior", dtype)
-    ni = _ior_input(ior_outside, "ior_outside", dtype)
+    cos_in = _clamp01(cos_theta)
     valid = (nt > 0) & (ni > 0)
     eta = ni / jnp.where(valid, nt, 1)
     # g^2 = 1 - eta^2 sin^2(theta), written so that it has no cancellation at eta = 1.
@@ -109,6 +117,21 @@ def _dielectric_terms(cos_theta, ior, ior_outside):
     c = eta * cos
     g = safe_sqrt(jnp.where(tir | same, (1 - eta) * (1 + eta) + c * c, g2))
     return cos_in, cos, eta, c, g, tir, same, valid
+
+
+@elementwise_partials
+def _exact(cos_theta: Array, nt: Array, ni: Array) -> Array:
+    _, _, eta, c, g, tir, same, valid = _dielectric_terms(cos_theta, nt, ni)
+    eta2 = eta * eta
+    gpc, gmc = g + c, g - c
+    a = safe_div(gmc, gpc, 1.0)
+    # c (g - c) + eta^2 = eta (cos_i cos_t + eta sin_i^2) > 0 for eta > 0.
+    b = safe_div(c * gpc - eta2, c * gmc + eta2)
+    r = 0.5 * a * a * (1 + b * b)
+    r = jnp.where(r > 1, jnp.ones_like(r), r)  # |a|, |b| <= 1; absorb the last-ulp overshoot
+    r = jnp.where(tir, jnp.ones_like(r), r)
+    r = jnp.where(same, jnp.zeros_like(r), r)
+    return _nan_unless(valid, r)
 
 
 def exact(
@@ -133,17 +156,18 @@ def exact(
 
     **Returns:** the reflectance, in [0, 1], with the broadcast shape.
     """
-    _, _, eta, c, g, tir, same, valid = _dielectric_terms(cos_theta, ior, ior_outside)
-    eta2 = eta * eta
-    gpc, gmc = g + c, g - c
-    a = safe_div(gmc, gpc, 1.0)
-    # c (g - c) + eta^2 = eta (cos_i cos_t + eta sin_i^2) > 0 for eta > 0.
-    b = safe_div(c * gpc - eta2, c * gmc + eta2)
-    r = 0.5 * a * a * (1 + b * b)
-    r = jnp.where(r > 1, jnp.ones_like(r), r)  # |a|, |b| <= 1; absorb the last-ulp overshoot
-    r = jnp.where(tir, jnp.ones_like(r), r)
-    r = jnp.where(same, jnp.zeros_like(r), r)
-    return _nan_unless(valid, r)
+    return _exact(*_dielectric_inputs(cos_theta, ior, ior_outside))
+
+
+@elementwise_partials
+def _exact_sp(cos_theta: Array, nt: Array, ni: Array) -> tuple[Array, Array]:
+    _, cos, eta, c, g, tir, same, valid = _dielectric_terms(cos_theta, nt, ni)
+    rs = safe_div(c - g, c + g, 1.0) ** 2
+    rp = safe_div(cos - eta * g, cos + eta * g, 1.0) ** 2
+    one, zero = jnp.ones_like(rs), jnp.zeros_like(rs)
+    rs = jnp.where(same, zero, jnp.where(tir, one, rs))
+    rp = jnp.where(same, zero, jnp.where(tir, one, rp))
+    return _nan_unless(valid, rs), _nan_unless(valid, rp)
 
 
 def exact_sp(
@@ -159,13 +183,7 @@ def exact_sp(
     :func:`exact`; ``rp`` vanishes at Brewster's angle; both are 1 under total internal
     reflection and 0 for a relative IOR of exactly 1.  Arguments as for :func:`exact`.
     """
-    _, cos, eta, c, g, tir, same, valid = _dielectric_terms(cos_theta, ior, ior_outside)
-    rs = safe_div(c - g, c + g, 1.0) ** 2
-    rp = safe_div(cos - eta * g, cos + eta * g, 1.0) ** 2
-    one, zero = jnp.ones_like(rs), jnp.zeros_like(rs)
-    rs = jnp.where(same, zero, jnp.where(tir, one, rs))
-    rp = jnp.where(same, zero, jnp.where(tir, one, rp))
-    return _nan_unless(valid, rs), _nan_unless(valid, rp)
+    return _exact_sp(*_dielectric_inputs(cos_theta, ior, ior_outside))
 
 
 def critical_cos(
@@ -206,11 +224,21 @@ def schlick(
     total internal reflection entirely (see :func:`schlick_ior` for the fix).
     """
     dtype = float_dtype(cos_theta, r0)
-    cos = _cos_input(cos_theta, dtype)
+    cos = _clamp01(_cos_input(cos_theta, dtype))
     check_range(r0, "r0", lo=0.0, hi=1.0, meaning="reflectance at normal incidence")
     f0 = as_float(r0, dtype)
     m = 1 - cos
     return _nan_unless((f0 >= 0) & (f0 <= 1), f0 + (1 - f0) * m**5)
+
+
+@elementwise_partials
+def _schlick_ior(cos_theta: Array, nt: Array, ni: Array) -> Array:
+    cos, _, eta, _, g, tir, _, valid = _dielectric_terms(cos_theta, nt, ni)
+    f0 = ((1 - eta) / (1 + eta)) ** 2  # = ((n_t - n_i) / (n_t + n_i))^2
+    cos_eff = jnp.where(eta > 1, g, cos)
+    r = f0 + (1 - f0) * (1 - cos_eff) ** 5
+    r = jnp.where(tir, jnp.ones_like(r), r)
+    return _nan_unless(valid, r)
 
 
 def schlick_ior(
@@ -228,12 +256,7 @@ def schlick_ior(
     :func:`schlick` with ``r0 = r0_from_ior(ior, ior_outside)``.  Arguments as for
     :func:`exact`.
     """
-    cos, _, eta, _, g, tir, _, valid = _dielectric_terms(cos_theta, ior, ior_outside)
-    f0 = ((1 - eta) / (1 + eta)) ** 2  # = ((n_t - n_i) / (n_t + n_i))^2
-    cos_eff = jnp.where(eta > 1, g, cos)
-    r = f0 + (1 - f0) * (1 - cos_eff) ** 5
-    r = jnp.where(tir, jnp.ones_like(r), r)
-    return _nan_unless(valid, r)
+    return _schlick_ior(*_dielectric_inputs(cos_theta, ior, ior_outside))
 
 
 def r0_from_ior(
@@ -296,6 +319,12 @@ def conductor(
     check_range(k, "k", lo=0.0, meaning="extinction coefficient")
     kk = as_float(k, dtype)
     ni = _ior_input(ior_outside, "ior_outside", dtype)
+    return _conductor(cos, n, kk, ni)
+
+
+@elementwise_partials
+def _conductor(cos: Array, n: Array, kk: Array, ni: Array) -> Array:
+    cos = _clamp01(cos)
     valid = (n > 0) & (kk >= 0) & (ni > 0)
     inv = 1 / jnp.where(valid, ni, 1)
     n, kk = n * inv, kk * inv
@@ -344,7 +373,7 @@ def f82_tint(
     raise the curve; physical metals have tint <= 1 in most of the visible range).
     """
     dtype = float_dtype(cos_theta, r0, tint)
-    cos = _cos_input(cos_theta, dtype)
+    cos = _clamp01(_cos_input(cos_theta, dtype))
     check_range(r0, "r0", lo=0.0, hi=1.0, meaning="reflectance at normal incidence")
     check_range(tint, "tint", lo=0.0, meaning="F82 tint")
     f0, t = as_float(r0, dtype), as_float(tint, dtype)
@@ -390,7 +419,7 @@ def lazanyi(
     vacuum.
     """
     dtype = float_dtype(cos_theta, eta, k, a, alpha)
-    cos = _cos_input(cos_theta, dtype)
+    cos = _clamp01(_cos_input(cos_theta, dtype))
     n = _ior_input(eta, "eta", dtype)
     check_range(k, "k", lo=0.0, meaning="extinction coefficient")
     check_range(a, "a", lo=0.0, meaning="grazing correction weight")

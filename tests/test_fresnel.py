@@ -360,6 +360,11 @@ def test_dtype_is_preserved(name, dtype):
     assert out.dtype == dtype
     # Python scalars and integers never promote: float32 is the default.
     assert fn(0.5, *params).dtype == np.float32
+    # ... and neither do the derivative rules.
+    grads = jax.grad(lambda *a: jnp.sum(fn(*a)), argnums=tuple(range(1 + len(params))))(
+        np.linspace(0, 1, 7, dtype=dtype), *(dtype(p) for p in params)
+    )
+    assert all(g.dtype == dtype for g in grads)
 
 
 def test_broadcasting():
