@@ -67,24 +67,12 @@ def _safe_sqrt_jvp(primals, tangents):
     return root, dx * (0.5 / jnp.maximum(root, math.sqrt(tiny(x.dtype))))
 
 
-@jax.custom_jvp
-def _div(num: jax.Array, den: jax.Array) -> jax.Array:
-    return num / den
-
-
-@_div.defjvp
-def _div_jvp(primals, tangents):
-    # d(n/d) = (dn - q dd) / d with q = n/d: one division for the tangent instead of JAX's
-    # default rule's two (dn/d and n dd/d^2).
-    (num, den), (dnum, dden) = primals, tangents
-    q = num / den
-    return q, (dnum - q * dden) / den
-
-
 def safe_div(num: jax.Array, den: jax.Array, fill=0.0) -> jax.Array:
     """``num / den`` where ``den != 0`` and ``fill`` elsewhere, with finite gradients."""
+    # A plain division: under elementwise_partials XLA then fuses value and derivative into one
+    # loop (a custom rule that shares the quotient between them makes XLA materialize it).
     ok = den != 0
-    return jnp.where(ok, _div(num, jnp.where(ok, den, jnp.ones_like(den))), fill)
+    return jnp.where(ok, num / jnp.where(ok, den, jnp.ones_like(den)), fill)
 
 
 def elementwise_partials(impl: Callable) -> Callable:
