@@ -140,7 +140,8 @@ class AbstractEnvMap(eqx.Module):
 
     # ---- frames --------------------------------------------------------------------------
 
-    def _to_map(self, directions) -> jax.Array:
+    @staticmethod
+    def _check_directions(directions) -> jax.Array:
         d = jnp.asarray(directions, dtype=jnp.float32)
         if d.ndim < 1 or d.shape[-1] != 3:
             raise ValueError(f"directions must have shape [..., 3]; got {tuple(d.shape)}")
@@ -148,7 +149,10 @@ class AbstractEnvMap(eqx.Module):
             norms = np.linalg.norm(np.asarray(directions, dtype=np.float64), axis=-1)
             if not np.all(np.isfinite(norms)) or np.any(norms == 0):
                 raise ValueError("directions must be finite and non-zero")
-        return safe_normalize(d @ self.rotation)
+        return d
+
+    def _to_map(self, directions) -> jax.Array:
+        return safe_normalize(self._check_directions(directions) @ self.rotation)
 
     def rotate(self, rotation: Float[ArrayLike, "3 3"]):
         """The same map turned by ``rotation`` (applied after the map's current rotation)."""
@@ -234,19 +238,15 @@ class AbstractEnvMap(eqx.Module):
         """
         if filter not in _FILTERS:
             raise ValueError(f"filter must be one of {_FILTERS}; got {filter!r}")
-        tc = self._to_texcoords(self._to_map(directions))
-        if lod is None:
-            return self._sample_level(0, tc, filter)
-        lod = jnp.asarray(lod, dtype=jnp.float32)
-        if self.num_levels == 1 and not is_traced(lod):
-            if np.any(np.asarray(lod) > 0):
-                raise ValueError("lod > 0 needs a mip chain: call with_mipmaps() first")
-        lod = jnp.clip(lod, 0, self.num_levels - 1)[..., None]
-        out = 0.0
-        for level in range(self.num_levels):
-            weight = jnp.maximum(0.0, 1.0 - jnp.abs(lod - level))
-            out = out + weight * self._sample_level(level, tc, filter)
-        return out
+        d = self._check_directions(directions)
+        if lod is not None:
+            if self.num_levels == 1 and not is_traced(lod):
+                if np.any(np.asarray(lod) > 0):
+                    raise ValueError("lod > 0 needs a mip chain: call with_mipmaps() first")
+            lod = jnp.asarray(lod, dtype=jnp.float32)
+        # Checked above on concrete values; compiled once per shape below (also when called
+        # eagerly, e.g. from a notebook).
+        return _sample(self, d, lod, filter)
 
     # ---- mip chains ----------------------------------------------------------------------
 
@@ -280,3 +280,16 @@ class AbstractEnvMap(eqx.Module):
         """The solid-angle-weighted mean over the map's domain: ``int L dw / int dw``."""
         omega = self.solid_angles(level)
         return jnp.einsum("lhw,lhwc->c", omega, self.levels[level]) / jnp.sum(omega)
+
+
+@eqx.filter_jit
+def _sample(m: AbstractEnvMap, d: jax.Array, lod, filt: str) -> jax.Array:
+    tc = m._to_texcoords(safe_normalize(d @ m.rotation))
+    if lod is None:
+        return m._sample_level(0, tc, filt)
+    lod = jnp.clip(lod, 0, m.num_levels - 1)[..., None]
+    out = 0.0
+    for level in range(m.num_levels):
+        weight = jnp.maximum(0.0, 1.0 - jnp.abs(lod - level))
+        out = out + weight * m._sample_level(level, tc, filt)
+    return out
