@@ -104,9 +104,9 @@ def _axis(coord, size: int, padded: int, mode: str):
     frac = x - x0
     i0 = x0.astype(jnp.int32) + pad
     i1 = i0 + 1
-    if mode == "repeat":
+    if mode == "repeat" and not pad:
         i0, i1 = jnp.mod(i0, size), jnp.mod(i1, size)
-    else:
+    else:  # clamp; with a border this only absorbs coordinates a rounding error outside [0, 1]
         i0, i1 = jnp.clip(i0, 0, padded - 1), jnp.clip(i1, 0, padded - 1)
     return i0, i1, frac
 
@@ -123,11 +123,14 @@ def bilinear(texels, layer, s, t, *, size, wrap_s: str = "clamp"):
     flat = texels.reshape(n_layers * hp * wp, c)
     j0, j1, fx = _axis(s, w, wp, wrap_s)
     i0, i1, fy = _axis(t, h, hp, "clamp")
-    base = layer * hp
-    r0, r1 = (base + i0) * wp, (base + i1) * wp
+    r0, r1 = (layer * hp + i0) * wp, (layer * hp + i1) * wp
+
+    def fetch(index):  # every index is in range by construction
+        return flat.at[index].get(mode="promise_in_bounds")
+
     fx, fy = fx[..., None], fy[..., None]
-    top = flat[r0 + j0] * (1 - fx) + flat[r0 + j1] * fx
-    bottom = flat[r1 + j0] * (1 - fx) + flat[r1 + j1] * fx
+    top = fetch(r0 + j0) * (1 - fx) + fetch(r0 + j1) * fx
+    bottom = fetch(r1 + j0) * (1 - fx) + fetch(r1 + j1) * fx
     return top * (1 - fy) + bottom * fy
 
 
@@ -140,7 +143,7 @@ def nearest(texels, layer, s, t, *, size, wrap_s: str = "clamp"):
     i = jnp.clip(jnp.floor(t * h).astype(jnp.int32), 0, h - 1)
     j = jnp.mod(j, w) if wrap_s == "repeat" else jnp.clip(j, 0, w - 1)
     flat = texels.reshape(n_layers * hp * wp, c)
-    return flat[(layer * hp + i + pad_h) * wp + j + pad_w]
+    return flat.at[(layer * hp + i + pad_h) * wp + j + pad_w].get(mode="promise_in_bounds")
 
 
 @functools.cache

@@ -10,7 +10,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from . import _solid_angle
 from ._base import AbstractEnvMap, TexCoords, _as_image, _as_rotation
-from ._sampling import CUBE_MA, CUBE_SC, CUBE_TC, cube_face_select
+from ._sampling import CUBE_MA, CUBE_SC, CUBE_TC
 
 __all__ = ["FACE_NAMES", "CubeMap"]
 
@@ -52,12 +52,19 @@ class CubeMap(AbstractEnvMap):
 
     @staticmethod
     def _to_texcoords(d):
-        face = cube_face_select(d)
-        ma = jnp.abs(jnp.take_along_axis(d, (face // 2)[..., None], axis=-1)[..., 0])
-        inv = 1 / jnp.where(ma > 0, ma, 1)
-        sc = jnp.sum(d * jnp.asarray(CUBE_SC, d.dtype)[face], axis=-1) * inv
-        tc = jnp.sum(d * jnp.asarray(CUBE_TC, d.dtype)[face], axis=-1) * inv
-        return TexCoords((sc + 1) / 2, (tc + 1) / 2, face)
+        # The GL table as arithmetic selects (no gathers: this is the hot path of every
+        # lookup).  Face by largest |component|, ties x then y (cube_face_select's order).
+        x, y, z = d[..., 0], d[..., 1], d[..., 2]
+        ax, ay, az = jnp.abs(x), jnp.abs(y), jnp.abs(z)
+        is_x = (ax >= ay) & (ax >= az)
+        is_y = ~is_x & (ay >= az)
+        ma = jnp.where(is_x, ax, jnp.where(is_y, ay, az))
+        neg = jnp.where(is_x, x < 0, jnp.where(is_y, y < 0, z < 0))
+        face = jnp.where(is_x, 0, jnp.where(is_y, 2, 4)).astype(jnp.int32) + neg
+        sc = jnp.where(is_x, jnp.where(neg, z, -z), jnp.where(is_y | ~neg, x, -x))
+        tc = jnp.where(is_y, jnp.where(neg, -z, z), -y)
+        half_inv = 0.5 / jnp.where(ma > 0, ma, 1)
+        return TexCoords(sc * half_inv + 0.5, tc * half_inv + 0.5, face)
 
     @staticmethod
     def _from_texcoords(s, t, layer):

@@ -81,11 +81,17 @@ class DualParaboloid(AbstractEnvMap):
 
     @staticmethod
     def _to_texcoords(d):
-        layer = (d[..., 2] < 0).astype(jnp.int32)
+        back = d[..., 2] < 0
         h = jnp.concatenate([d, jnp.ones_like(d[..., :1])], axis=-1)
-        q = jnp.einsum("...ij,...j->...i", jnp.asarray(_APS, d.dtype)[layer], h)
+        # Both halves' A P S (r, 1)^T with constant matrices, then the right one per direction.
+        q = jnp.where(
+            back[..., None],
+            h @ jnp.asarray(_APS[1].T, d.dtype),
+            h @ jnp.asarray(_APS[0].T, d.dtype),
+        )
         # q[3] = z + 1 >= 1 (front) or z - 1 <= -1 (back): never near zero.
-        return TexCoords(q[..., 0] / q[..., 3], q[..., 1] / q[..., 3], layer)
+        inv_w = 1 / q[..., 3]
+        return TexCoords(q[..., 0] * inv_w, q[..., 1] * inv_w, back.astype(jnp.int32))
 
     @staticmethod
     def _from_texcoords(s, t, layer):
