@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
@@ -62,11 +63,24 @@ def _check_supersample(k) -> int:
     return k
 
 
-def _tabulate(cls, fn, resolution, supersample, rotation, chunk: int = 1 << 18):
+def _tabulate(cls, fn, resolution, supersample, rotation):
     """Average ``fn`` over ``k x k`` stratified points of every texel of a new map."""
     k = _check_supersample(supersample)
-    h, w = _shape(cls, resolution)
-    n_layers = {CubeMap: 6, DualParaboloid: 2}.get(cls, 1)
+    shape = _shape(cls, resolution)
+    # Validate the frame here (concretely); the tabulation itself is compiled once per
+    # (kind, shape, k, fn) and cached: fn is a pytree (e.g. a map's bound ``sample``) or a
+    # function, which is then static.
+    rot = _build(cls, jnp.zeros((_LAYERS.get(cls, 1), 1, 1, 1), jnp.float32), rotation).rotation
+    return _tabulate_jit(cls, fn, shape, k, rot)
+
+
+_LAYERS = {CubeMap: 6, DualParaboloid: 2}
+
+
+@eqx.filter_jit
+def _tabulate_jit(cls, fn, shape, k, rotation, chunk: int = 1 << 18):
+    h, w = shape
+    n_layers = _LAYERS.get(cls, 1)
     # A placeholder map supplies the texel grid and the frame.
     template = _build(cls, jnp.zeros((n_layers, h, w, 1), jnp.float32), rotation)
     s, t, layer = template._grid(0, k)
@@ -119,6 +133,5 @@ def resample(
     """
     if not isinstance(src, AbstractEnvMap):
         raise TypeError(f"src must be an environment map; got {type(src).__name__}")
-    return _tabulate(
-        map_class(kind), lambda d: src.sample(d, lod=lod), resolution, supersample, rotation
-    )
+    fn = src.sample if lod is None else jax.tree_util.Partial(src.sample, lod=lod)
+    return _tabulate(map_class(kind), fn, resolution, supersample, rotation)
