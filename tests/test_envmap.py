@@ -75,7 +75,8 @@ GL_TABLE = {  # face: (sc, tc, ma) as functions of r
 def gl_cube_reference(r):
     r = np.asarray(r, np.float64)
     a = np.abs(r)
-    axis = 0 if a[0] >= a[1] and a[0] >= a[2] else (1 if a[1] >= a[2] else 2)
+    # Exact ties: z, then y (llvmpipe's choice; GL leaves it to the implementation).
+    axis = 2 if a[2] >= a[0] and a[2] >= a[1] else (1 if a[1] >= a[0] else 0)
     face = 2 * axis + (r[axis] < 0)
     sc, tc, ma = (f(r) for f in GL_TABLE[face])
     return face, (sc / abs(ma) + 1) / 2, (tc / abs(ma) + 1) / 2

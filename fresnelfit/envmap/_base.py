@@ -256,8 +256,9 @@ class AbstractEnvMap(eqx.Module):
         Each level averages the texels of the level above that its footprint covers.
         ``weighting="solid_angle"`` (default) weights them by their exact solid angles, so each
         level has the same radiance integral as level 0 (for sizes that halve evenly; to
-        rounding); ``"box"`` averages uniformly, as ``glGenerateMipmap`` does, preserving the
-        plain mean of the texels instead.
+        rounding); ``"box"`` averages uniformly, preserving the plain mean of the texels instead
+        (this is ``glGenerateMipmap``'s 2x2 box for sizes that halve evenly; for odd sizes
+        fresnelfit averages the exact footprint, where GL implementations differ).
         """
         if weighting not in ("solid_angle", "box"):
             raise ValueError(f"weighting must be 'solid_angle' or 'box'; got {weighting!r}")

@@ -36,14 +36,15 @@ CUBE_TC = np.array(
 
 
 def cube_face_select(d):
-    """GL face index of each direction ``d[..., 3]`` (NumPy or JAX), ties broken x, then y.
+    """GL face index of each direction ``d[..., 3]`` (NumPy or JAX), ties broken z, then y.
 
     The largest-magnitude component picks the axis; its sign the face.  GL leaves exact ties
-    implementation-defined; this order is Mesa's.
+    implementation-defined; this order is Mesa llvmpipe's (checked against it in
+    tests/test_gl_cubemap.py).
     """
     xp = jnp if isinstance(d, jax.Array) else np
     ax, ay, az = (xp.abs(d[..., k]) for k in range(3))
-    axis = xp.where((ax >= ay) & (ax >= az), 0, xp.where(ay >= az, 1, 2))
+    axis = xp.where((az >= ax) & (az >= ay), 2, xp.where(ay >= ax, 1, 0))
     comp = xp.take_along_axis(d, axis[..., None], axis=-1)[..., 0]
     return (2 * axis + (comp < 0)).astype(xp.int32)
 

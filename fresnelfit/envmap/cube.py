@@ -21,7 +21,8 @@ FACE_NAMES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
 class CubeMap(AbstractEnvMap):
     r"""Six ``N x N`` faces in GL order +X, -X, +Y, -Y, +Z, -Z.
 
-    A direction's face is the axis of its largest-magnitude component (ties: x, then y), and
+    A direction's face is the axis of its largest-magnitude component (exact ties: z, then y,
+    as Mesa's llvmpipe), and
     within the face ``(sc, tc, ma)`` follow the OpenGL specification's table (+X: -z, -y, x;
     -X: +z, -y, x; +Y: +x, +z, y; -Y: +x, -z, y; +Z: +x, -y, z; -Z: -x, -y, z), with
     ``s = (sc / |ma| + 1) / 2`` and ``t = (tc / |ma| + 1) / 2``.  Texel ``(row i, column j)`` of
@@ -53,11 +54,12 @@ class CubeMap(AbstractEnvMap):
     @staticmethod
     def _to_texcoords(d):
         # The GL table as arithmetic selects (no gathers: this is the hot path of every
-        # lookup).  Face by largest |component|, ties x then y (cube_face_select's order).
+        # lookup).  Face by largest |component|, ties z then y (cube_face_select's order).
         x, y, z = d[..., 0], d[..., 1], d[..., 2]
         ax, ay, az = jnp.abs(x), jnp.abs(y), jnp.abs(z)
-        is_x = (ax >= ay) & (ax >= az)
-        is_y = ~is_x & (ay >= az)
+        is_z = (az >= ax) & (az >= ay)
+        is_y = ~is_z & (ay >= ax)
+        is_x = ~is_z & ~is_y
         ma = jnp.where(is_x, ax, jnp.where(is_y, ay, az))
         neg = jnp.where(is_x, x < 0, jnp.where(is_y, y < 0, z < 0))
         face = jnp.where(is_x, 0, jnp.where(is_y, 2, 4)).astype(jnp.int32) + neg

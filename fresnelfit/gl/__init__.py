@@ -6,12 +6,16 @@ to cross-check the JAX implementations against what a real shader computes.
 * :mod:`fresnelfit.gl.context`: :func:`create_context`, the only place a GL context is made,
   and GL error checking.
 * :mod:`fresnelfit.gl.fresnel`: Fresnel reflectance in GLSL through transform feedback.
-* ``shaders/*.glsl``: GLSL function libraries without ``#version`` lines, put together by
-  :func:`assemble_shader`.
+* :mod:`fresnelfit.gl.envmap`: cube-map lookups by GLSL's ``samplerCube``
+  (:func:`~fresnelfit.gl.envmap.sample_cube`), the reference for :mod:`fresnelfit.envmap`.
+* :mod:`fresnelfit.gl.shaders`: :func:`load_shader_source` and :func:`assemble_shader`, which
+  put together the GLSL function libraries of the folder ``shaders/*.glsl`` (no ``#version``
+  lines of their own).
 
 Importing this package needs no GL: moderngl is imported only when a context is made or used.
 """
 
+from . import envmap as envmap
 from . import fresnel as fresnel
 from .context import (
     MIN_GL_VERSION,
@@ -21,7 +25,8 @@ from .context import (
     create_context,
     gl_info,
 )
-from .fresnel import assemble_shader, evaluate, load_shader_source
+from .fresnel import evaluate
+from .shaders import assemble_shader, load_shader_source
 
 __all__ = [
     "MIN_GL_VERSION",
@@ -30,6 +35,7 @@ __all__ = [
     "assemble_shader",
     "check_gl_error",
     "create_context",
+    "envmap",
     "evaluate",
     "fresnel",
     "gl_info",
