@@ -22,10 +22,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import os
-import platform
-import statistics
-import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -37,15 +33,17 @@ import numpy as np
 
 from fresnelfit.fresnel import conductor, exact, r0_from_ior, schlick
 
-SECTION = "## Fresnel evaluation (issue 2)"
-RESULTS_HEADER = """# Benchmark results
+if __package__:  # imported as benchmarks.bench_fresnel
+    from ._common import Contention, format_ms, git_info, git_lines, machine_info, machine_line
+    from ._common import Timing as Stats
+    from ._common import write_section as _write_section
+else:  # run as ``python benchmarks/bench_fresnel.py``: benchmarks/ is sys.path[0]
+    from _common import Contention, format_ms, git_info, git_lines, machine_info, machine_line
+    from _common import Timing as Stats
+    from _common import write_section as _write_section
 
-One section per benchmark.  Each section records the machine (CPU model, core count, library
-versions, JAX backend), the date, the git commit measured (``+dirty`` when the working tree had
-changes), the median (with min and max) of several runs after warm-up, and the peer it is
-compared against, measured in the same run.  Sections are replaced, not appended, when a
-benchmark is rerun with ``--results``; see ``benchmarks/README.md`` for how to run each one.
-"""
+SECTION = "## Fresnel evaluation (issue 2)"
+CODE = "fresnelfit/fresnel.py"  # the code under test, identified in the section
 
 IOR = 1.5  # dielectric: light from air (n_i = 1) onto glass (n_t = 1.5)
 COND_ETA, COND_K = 0.2, 3.0  # conductor: roughly silver / gold in the red
@@ -114,8 +112,13 @@ class Timing:
     first_call_s: float | None = None  # first call of a fresh jit: compile + one run
 
     @property
+    def stats(self) -> Stats:
+        """Median, min and max of the runs."""
+        return Stats.of(self.times)
+
+    @property
     def median(self) -> float:
-        return statistics.median(self.times)
+        return self.stats.median
 
 
 @dataclass
@@ -216,101 +219,11 @@ def run_benchmark(n: int, runs: int, warmup: int, seed: int) -> dict:
 # --------------------------------------------------------------------------------------------
 
 
-def _git(*args: str) -> str:
-    try:
-        out = subprocess.run(
-            ["git", *args], capture_output=True, text=True, check=True, cwd=Path(__file__).parent
-        )
-        return out.stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return ""
-
-
-def git_info() -> dict:
-    commit = _git("rev-parse", "--short", "HEAD") or "unknown"
-    status = _git("status", "--porcelain")
-    dirty = [line[3:] for line in status.splitlines() if line.strip()]
-    # Which version of the code under test was measured, even when the tree is dirty.
-    root = _git("rev-parse", "--show-toplevel")
-    blob = _git("-C", root, "hash-object", "fresnelfit/fresnel.py") if root else ""
-    head_blob = _git("-C", root, "rev-parse", "HEAD:fresnelfit/fresnel.py") if root else ""
-    return {
-        "commit": commit + ("+dirty" if dirty else ""),
-        "dirty": dirty,
-        "fresnel_blob": blob[:10],
-        "fresnel_changed": bool(blob and head_blob and blob != head_blob),
-    }
-
-
-def machine_info() -> dict:
-    model = platform.processor() or "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        usable = len(os.sched_getaffinity(0))
-    except AttributeError:
-        usable = os.cpu_count()
-    return {
-        "cpu": model,
-        "cores": os.cpu_count(),
-        "usable_cores": usable,
-        "python": platform.python_version(),
-        "jax": jax.__version__,
-        "jaxlib": getattr(jax.lib, "__version__", None) or _jaxlib_version(),
-        "numpy": np.__version__,
-        "backend": jax.default_backend(),
-        "device": str(jax.devices()[0]),
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
-    }
-
-
-def _cpu_counters() -> tuple[int, int, int] | None:
-    """(busy jiffies of the machine, all jiffies, jiffies of this process) from /proc."""
-    try:
-        fields = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
-        mine = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
-    except (OSError, ValueError, IndexError):
-        return None
-    idle = fields[3] + (fields[4] if len(fields) > 4 else 0)  # idle + iowait
-    total = sum(fields[:8])  # guest time is already counted in user
-    return total - idle, total, int(mine[11]) + int(mine[12])  # utime + stime
-
-
-def other_cpu_share(before, after) -> float | None:
-    """Fraction of the machine's CPU time used by *other* processes between two counters."""
-    if before is None or after is None or after[1] <= before[1]:
-        return None
-    busy, total, mine = (a - b for a, b in zip(after, before, strict=True))
-    return max(0.0, (busy - mine) / total)
-
-
-def _jaxlib_version() -> str:
-    try:
-        import jaxlib
-
-        return jaxlib.__version__
-    except (ImportError, AttributeError):
-        return "unknown"
-
-
 def _contention(res: dict) -> str:
-    other = res.get("other_cpu")
-    share = "unknown" if other is None else f"{100 * other:.0f}%"
-    (before, *_), (after, *_) = res["load"]
-    return (
-        f"other processes used {share} of the machine's CPU time during the run; "
-        f"1-minute load average {before:.2f} before, {after:.2f} after"
-    )
+    return str(res["contention"])
 
 
-def _ms(s: float) -> str:
-    ms = s * 1e3
-    return f"{ms:.1f}" if ms >= 10 else f"{ms:.3g}"
+_ms = format_ms
 
 
 def _rate(n: int, s: float) -> str:
@@ -334,8 +247,8 @@ def table(res: dict) -> list[str]:
             comp = f"{t.compile_s:.3f}" if t.compile_s is not None else "-"
             first = f"{t.first_call_s:.3f}" if t.first_call_s is not None else "-"
             rows.append(
-                f"| `{case.name}` | {labels[kind]} | {_ms(t.median)} | {_ms(min(t.times))} "
-                f"| {_ms(max(t.times))} | {_rate(n, t.median)} | {speed} | {comp} | {first} |"
+                f"| `{case.name}` | {labels[kind]} | {_ms(t.median)} | {_ms(t.stats.min)} "
+                f"| {_ms(t.stats.max)} | {_rate(n, t.median)} | {speed} | {comp} | {first} |"
             )
     return rows
 
@@ -378,15 +291,6 @@ def targets(res: dict) -> list[str]:
 
 def section(res: dict, mach: dict, git: dict, date: str) -> str:
     n = res["n"]
-    dirty = ""
-    if git["dirty"]:
-        shown = ", ".join(f"`{p}`" for p in git["dirty"][:8])
-        more = f" and {len(git['dirty']) - 8} more" if len(git["dirty"]) > 8 else ""
-        dirty = f" (uncommitted: {shown}{more})"
-    fres = (
-        f"`fresnelfit/fresnel.py` blob `{git['fresnel_blob']}`"
-        f" ({'modified since HEAD' if git['fresnel_changed'] else 'as committed'})"
-    )
     lines = [
         SECTION,
         "",
@@ -394,12 +298,9 @@ def section(res: dict, mach: dict, git: dict, date: str) -> str:
         + f" --n {n} --runs {res['runs']} --warmup {res['warmup']} --seed {res['seed']}"
         + " --results benchmarks/RESULTS.md`",
         "",
-        f"- Machine: {mach['cpu']}, {mach['cores']} cores ({mach['usable_cores']} usable); "
-        f"Python {mach['python']}, jax {mach['jax']}, jaxlib {mach['jaxlib']}, "
-        f"numpy {mach['numpy']}; backend `{mach['backend']}` ({mach['device']}); "
-        f"XLA_FLAGS {('`' + mach['xla_flags'] + '`') if mach['xla_flags'] else 'unset'}.",
+        machine_line(mach),
         f"- Date: {date}.  Contention: {_contention(res)}.",
-        f"- Commit: `{git['commit']}`{dirty}; {fres}.",
+        git_lines(git),
         f"- N = {n:,} float32 cosines, uniform in [0, 1) with 0 and 1 included; "
         f"`exact(cos, {IOR})`, `schlick(cos, r0={res['r0']:.6f})` (= `r0_from_ior({IOR})`), "
         f"`conductor(cos, {COND_ETA}, {COND_K})`.",
@@ -427,19 +328,7 @@ def section(res: dict, mach: dict, git: dict, date: str) -> str:
 
 def write_section(path: Path, text: str) -> None:
     """Replace the ``SECTION`` of ``path`` by ``text`` (append it if absent)."""
-    old = path.read_text() if path.exists() else RESULTS_HEADER
-    lines = old.splitlines()
-    start = next((i for i, line in enumerate(lines) if line.strip() == SECTION), None)
-    if start is None:
-        new = old.rstrip("\n") + "\n\n" + text.rstrip("\n") + "\n"
-    else:
-        end = next(
-            (i for i in range(start + 1, len(lines)) if lines[i].startswith("## ")), len(lines)
-        )
-        before = "\n".join(lines[:start]).rstrip("\n")
-        after = "\n".join(lines[end:]).strip("\n")
-        new = before + "\n\n" + text.rstrip("\n") + "\n" + ("\n" + after + "\n" if after else "")
-    path.write_text(new)
+    _write_section(path, SECTION, text)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -458,12 +347,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.n < 2 or args.runs < 1 or args.warmup < 0:
         p.error("need --n >= 2, --runs >= 1, --warmup >= 0")
 
-    mach, git = machine_info(), git_info()
+    mach, git = machine_info(), git_info(CODE)
     date = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
-    load_before, cpu_before = os.getloadavg(), _cpu_counters()
-    res = run_benchmark(args.n, args.runs, args.warmup, args.seed)
-    res["load"] = (load_before, os.getloadavg())
-    res["other_cpu"] = other_cpu_share(cpu_before, _cpu_counters())
+    with Contention() as contention:
+        res = run_benchmark(args.n, args.runs, args.warmup, args.seed)
+    res["contention"] = contention
 
     print(
         f"{mach['cpu']} | {mach['cores']} cores | jax {mach['jax']} | numpy {mach['numpy']} "
