@@ -16,6 +16,19 @@ _FORMATS = ("markdown", "csv", "json")
 _SUFFIX = {"markdown": ".md", "csv": ".csv", "json": ".json"}
 
 
+_KINDS = ("latlong", "cube", "dual_paraboloid", "sphere", "hemisphere")
+
+
+def _resolution(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
 def _positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -42,6 +55,29 @@ def _build_parser() -> argparse.ArgumentParser:
         help="output folder (created if missing; default: ./fresnelfit-demo)",
     )
     demo.add_argument("--samples", type=_positive_int, default=20001, help=argparse.SUPPRESS)
+
+    conv = sub.add_parser(
+        "convert", help="convert an environment map into another parameterization or layout"
+    )
+    conv.add_argument("input", type=Path, help="input file (.exr or .hdr; {face}/{half} for sets)")
+    conv.add_argument("output", type=Path, help="output file (.exr, .hdr or .png for a preview)")
+    conv.add_argument("--to", dest="kind", choices=_KINDS, help="map kind (default: the input's)")
+    conv.add_argument(
+        "--resolution",
+        type=_resolution,
+        metavar="N",
+        help="face/image size N (lat-long: N x 2N); default: keep the input's",
+    )
+    conv.add_argument("--layout", help="output file layout (see fresnelfit.io.LAYOUTS)")
+    conv.add_argument("--input-layout", help="input file layout (default: from the file)")
+    conv.add_argument(
+        "--supersample",
+        type=_resolution,
+        default=2,
+        metavar="K",
+        help="K x K lookups per output texel (default 2)",
+    )
+    conv.add_argument("--exposure", type=float, default=0.0, help="preview exposure in stops")
 
     study = sub.add_parser("study", help="accuracy studies")
     study_sub = study.add_subparsers(dest="study", metavar="STUDY", required=True)
@@ -128,6 +164,54 @@ def _run_study(args) -> int:
     return 0
 
 
+def _convert_map(src, kind: str, resolution: int | None, supersample: int):
+    from . import envmap
+
+    cls = envmap.map_class(kind)
+    if resolution is None:
+        resolution = src.resolution[0]
+    return envmap.resample(src, cls, resolution, supersample=supersample)
+
+
+def _run_convert(args) -> int:
+    from . import io
+
+    src = io.read_envmap(args.input, args.input_layout)
+    kind = args.kind or src.kind
+    out = (
+        src
+        if kind == src.kind and args.resolution is None
+        else _convert_map(src, kind, args.resolution, args.supersample)
+    )
+    if args.output.suffix.lower() == ".png":
+        written = [io.write_preview(args.output, out, exposure=args.exposure)]
+    else:
+        written = io.write_envmap(args.output, out, args.layout)
+    for p in written:
+        print(f"wrote {p}")
+    return 0
+
+
+def _demo_envmaps(out: Path) -> list[Path]:
+    """The bundled probe in all five parameterizations: previews and one cube-cross EXR."""
+    from importlib.resources import as_file, files
+
+    from . import io
+
+    written: list[Path] = []
+    with as_file(files("fresnelfit").joinpath("data/courtyard.exr")) as probe_path:
+        probe = io.read_envmap(probe_path)
+    folder = out / "envmaps"
+    folder.mkdir(exist_ok=True)
+    sizes = {"latlong": 256, "cube": 128, "dual_paraboloid": 192, "sphere": 256, "hemisphere": 192}
+    for kind, res in sizes.items():
+        m = _convert_map(probe, kind, res, 2)
+        written.append(io.write_preview(folder / f"courtyard_{kind}.png", m))
+        if kind == "cube":
+            written.extend(io.write_envmap(folder / "courtyard_cube_vcross.exr", m, "cube_vcross"))
+    return written
+
+
 def _run_demo(args) -> int:
     from tqdm import tqdm
 
@@ -137,7 +221,7 @@ def _run_demo(args) -> int:
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
-    steps = tqdm(total=4, desc="fresnelfit demo", unit="step", file=sys.stderr)
+    steps = tqdm(total=5, desc="fresnelfit demo", unit="step", file=sys.stderr)
     dielectric = study.fresnel_accuracy(n_samples=args.samples)
     steps.update()
     conductors = study.conductor_accuracy(n_samples=args.samples)
@@ -150,6 +234,8 @@ def _run_demo(args) -> int:
     steps.update()
     written.append(study.plot(dielectric, out / "fresnel_accuracy.png"))
     written.append(study.plot(conductors, out / "conductor_accuracy.png"))
+    steps.update()
+    written.extend(_demo_envmaps(out))
     steps.update()
     steps.close()
     print(dielectric.to_markdown())
@@ -174,6 +260,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "demo":
             return _run_demo(args)
+        if args.command == "convert":
+            return _run_convert(args)
         return _run_study(args)
     except (ValueError, TypeError, OSError) as err:
         print(f"fresnelfit: error: {err}", file=sys.stderr)

@@ -8,10 +8,12 @@ import json
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
-from fresnelfit import cli, study
+from fresnelfit import cli, envmap, study
+from fresnelfit import io as ffio
 
 
 def test_demo_console_script_writes_results(tmp_path):
@@ -23,12 +25,19 @@ def test_demo_console_script_writes_results(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr
     assert f"results written to {out.resolve()}" in proc.stdout
-    names = sorted(p.name for p in out.iterdir())
+    names = sorted(p.name for p in out.iterdir() if p.is_file())
     assert names == sorted(
         f"{s}_accuracy.{ext}"
         for s in ("fresnel", "conductor")
         for ext in ("md", "csv", "json", "png")
     )
+    # The bundled probe in all five parameterizations, and a cube cross that reads back.
+    previews = sorted(p.name for p in (out / "envmaps").glob("*.png"))
+    assert previews == sorted(
+        f"courtyard_{k}.png" for k in ("latlong", "cube", "dual_paraboloid", "sphere", "hemisphere")
+    )
+    cube = ffio.read_envmap(out / "envmaps" / "courtyard_cube_vcross.exr")
+    assert cube.kind == "cube" and cube.resolution == (128, 128)
     # The demo's table is the study's table.
     rows = list(csv.DictReader(io.StringIO((out / "fresnel_accuracy.csv").read_text())))
     want = study.fresnel_accuracy()
@@ -114,3 +123,54 @@ def test_argparse_errors_and_help():
         [sys.executable, "-m", "fresnelfit", "--help"], capture_output=True, text=True, check=True
     )
     assert "demo" in proc.stdout and "study" in proc.stdout
+
+
+DATA = Path(__file__).parent / "data" / "envmaps"
+
+
+def test_convert_between_kinds_and_layouts(tmp_path, capsys):
+    out = tmp_path / "stage_{face}.exr"
+    assert (
+        cli.main(
+            [
+                "convert",
+                str(DATA / "StageEnvLatLong.exr"),
+                str(out),
+                "--to",
+                "cube",
+                "--resolution",
+                "32",
+                "--layout",
+                "cube_faces",
+            ]
+        )
+        == 0
+    )
+    assert len(list(tmp_path.glob("stage_*.exr"))) == 6
+    cube = ffio.read_envmap(out)
+    assert isinstance(cube, envmap.CubeMap) and cube.resolution == (32, 32)
+    png = tmp_path / "preview.png"
+    assert (
+        cli.main(
+            [
+                "convert",
+                str(tmp_path / "stage_{face}.exr"),
+                str(png),
+                "--to",
+                "sphere",
+                "--resolution",
+                "64",
+            ]
+        )
+        == 0
+    )
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_convert_reports_bad_input(tmp_path, capsys):
+    assert cli.main(["convert", str(tmp_path / "missing.exr"), str(tmp_path / "o.exr")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.main(["convert", "a.exr", "b.exr", "--to", "octahedral"])
+    assert list(tmp_path.iterdir()) == []
