@@ -37,38 +37,21 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from fresnelfit.gl import create_context, gl_info
 from fresnelfit.gl import envmap as glenv
 
+if __package__:  # imported as benchmarks.bench_envmap_gl
+    from ._common import Timing, cpu_counters, describe_contention, other_cpu_share, timed
+else:  # run as ``python benchmarks/bench_envmap_gl.py`` or imported with benchmarks/ on the path
+    from _common import Timing, cpu_counters, describe_contention, other_cpu_share, timed
+
 __all__ = ["GLLookupResult", "Timing", "gl_cube_lookups_per_second", "main"]
-
-
-@dataclass(frozen=True)
-class Timing:
-    """Seconds of ``runs`` timed calls: median, min, max."""
-
-    median: float
-    min: float
-    max: float
-    runs: int
-
-    @classmethod
-    def of(cls, seconds: list[float]) -> Timing:
-        return cls(statistics.median(seconds), min(seconds), max(seconds), len(seconds))
-
-    def __str__(self) -> str:
-        return (
-            f"{self.median * 1e3:8.2f} ms (min {self.min * 1e3:.2f}, max {self.max * 1e3:.2f}, "
-            f"{self.runs} runs)"
-        )
 
 
 @dataclass(frozen=True)
@@ -90,31 +73,6 @@ class GLLookupResult:
     max_abs_diff_vs_transform_feedback: float
     other_cpu_share: float | None  # CPU time other processes used during the run (0..1)
     load_average: tuple[float, float]  # 1-minute load average before and after
-
-
-def _cpu_counters() -> tuple[int, int, int] | None:
-    """(busy jiffies of the machine, all jiffies, jiffies of this process) from /proc."""
-    try:
-        fields = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
-        mine = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
-    except (OSError, ValueError):
-        return None
-    idle = fields[3] + fields[4]  # idle + iowait
-    return sum(fields) - idle, sum(fields), int(mine[11]) + int(mine[12])  # utime + stime
-
-
-def _other_cpu_share(before, after) -> float | None:
-    """Fraction of the machine's CPU time used by *other* processes between two counters."""
-    if before is None or after is None or after[1] <= before[1]:
-        return None
-    busy, total, mine = (a - b for a, b in zip(after, before, strict=True))
-    return max(0.0, (busy - mine) / total)
-
-
-def _timed(fn: Callable[[], object]) -> float:
-    start = time.perf_counter()
-    fn()
-    return time.perf_counter() - start
 
 
 def _time_uploads(ctx, faces, directions, runs: int) -> tuple[list[float], list[float]]:
@@ -143,12 +101,16 @@ def gl_cube_lookups_per_second(
     channels: int = 3,
     seed: int = 0,
     ctx=None,
+    each_round: Callable[[], object] | None = None,
 ) -> GLLookupResult:
     """Bilinear cube-map lookups per second by GL's fragment path (median of ``runs`` runs).
 
     **Arguments:** ``n`` directions (normal random, so every face and seam is hit) into random
     float32 faces ``[6, size, size, channels]``; ``runs`` >= 5 timed runs after ``warmup``
-    untimed ones; ``ctx`` a moderngl context (a fresh one is made and released if ``None``).
+    untimed ones; ``ctx`` a moderngl context (a fresh one is made and released if ``None``);
+    ``each_round``, if given, is called before each timed draw + read-back, followed by one
+    untimed draw + read-back (so whatever it leaves behind settles before the timed one): a
+    caller's own variants run there, interleaved round by round with GL's lookups.
 
     **Returns:** a :class:`GLLookupResult`; its ``lookups_per_second`` is ``n`` over the median
     of draw + finish + read-back.  Also checks the fragment path against the transform-feedback
@@ -160,7 +122,7 @@ def gl_cube_lookups_per_second(
         raise ValueError(f"n and size must be >= 1; got n={n}, size={size}")
     own = ctx is None
     ctx = create_context() if own else ctx
-    load_before, cpu_before = os.getloadavg()[0], _cpu_counters()
+    load_before, cpu_before = os.getloadavg()[0], cpu_counters()
     try:
         rng = np.random.default_rng(seed)
         faces = rng.random((6, size, size, channels), dtype=np.float32)
@@ -170,14 +132,19 @@ def gl_cube_lookups_per_second(
             with cube.fragment_pass(directions, filter="linear") as job:
                 for _ in range(warmup):
                     job.run()
-                t_draw = [_timed(job.draw) for _ in range(runs)]
-                t_lookup = [_timed(job.run) for _ in range(runs)]
+                t_draw = [timed(job.draw) for _ in range(runs)]
+                t_lookup = []
+                for _ in range(runs):
+                    if each_round is not None:
+                        each_round()
+                        job.run()
+                    t_lookup.append(timed(job.run))
                 values = job.read()
             head = directions[: min(n, 100_000)]
             tf = cube.sample(head, method="transform_feedback")
             diff = float(np.abs(tf - values[: len(head)]).max())
         info = gl_info(ctx)
-        other = _other_cpu_share(cpu_before, _cpu_counters())
+        other = other_cpu_share(cpu_before, cpu_counters())
     finally:
         if own:
             ctx.release()
@@ -203,7 +170,7 @@ def gl_cube_lookups_per_second(
 
 def format_result(r: GLLookupResult) -> str:
     """A short human-readable report of a :class:`GLLookupResult`."""
-    share = "unknown" if r.other_cpu_share is None else f"{100 * r.other_cpu_share:.0f}%"
+    contention = describe_contention(r.other_cpu_share, *r.load_average, during="")
     return "\n".join(
         [
             f"GL cube-map lookups (fragment path): {r.n} bilinear lookups into "
@@ -216,8 +183,7 @@ def format_result(r: GLLookupResult) -> str:
             f"  => {r.lookups_per_second / 1e6:.1f} M lookups/s (draw + read-back, median)",
             f"  fragment vs transform feedback: max |diff| = "
             f"{r.max_abs_diff_vs_transform_feedback:.3g}",
-            f"  contention: other processes used {share} of the machine's CPU time; 1-minute "
-            f"load average {r.load_average[0]:.2f} before, {r.load_average[1]:.2f} after",
+            f"  contention: {contention}",
         ]
     )
 

@@ -66,6 +66,15 @@ def _as_image(x, name: str, ndim: int) -> jax.Array:
     return jnp.asarray(x, dtype=jnp.float32)
 
 
+def _rows_times(d: jax.Array, m: jax.Array) -> jax.Array:
+    """``d @ m`` for directions ``d[..., 3]`` and a 3x3 ``m``, as elementwise multiply-adds.
+
+    XLA on the CPU runs a ``[N, 3] @ [3, 3]`` product as a separate, unfused kernel; written out
+    it fuses with the lookup around it (25-45% faster lookups, measured in benchmarks/).
+    """
+    return d[..., 0:1] * m[0] + d[..., 1:2] * m[1] + d[..., 2:3] * m[2]
+
+
 def safe_normalize(v: jax.Array) -> jax.Array:
     """``v / |v|`` with finite gradients at ``v = 0`` (where the result is 0)."""
     n2 = jnp.sum(v * v, axis=-1, keepdims=True)
@@ -152,7 +161,7 @@ class AbstractEnvMap(eqx.Module):
         return d
 
     def _to_map(self, directions) -> jax.Array:
-        return safe_normalize(self._check_directions(directions) @ self.rotation)
+        return safe_normalize(_rows_times(self._check_directions(directions), self.rotation))
 
     def rotate(self, rotation: Float[ArrayLike, "3 3"]):
         """The same map turned by ``rotation`` (applied after the map's current rotation)."""
@@ -171,7 +180,7 @@ class AbstractEnvMap(eqx.Module):
             layer = jnp.zeros(jnp.broadcast_shapes(s.shape, t.shape), jnp.int32)
         layer = jnp.asarray(layer, dtype=jnp.int32)
         s, t, layer = jnp.broadcast_arrays(s, t, layer)
-        return self._from_texcoords(s, t, layer) @ self.rotation.T
+        return _rows_times(self._from_texcoords(s, t, layer), self.rotation.T)
 
     def _grid(self, level: int, supersample: int = 1):
         """Texel-centre (``k = 1``) or stratified ``k x k`` sub-texel coordinates of a level.
@@ -285,7 +294,7 @@ class AbstractEnvMap(eqx.Module):
 
 @eqx.filter_jit
 def _sample(m: AbstractEnvMap, d: jax.Array, lod, filt: str) -> jax.Array:
-    tc = m._to_texcoords(safe_normalize(d @ m.rotation))
+    tc = m._to_texcoords(safe_normalize(_rows_times(d, m.rotation)))
     if lod is None:
         return m._sample_level(0, tc, filt)
     lod = jnp.clip(lod, 0, m.num_levels - 1)[..., None]
