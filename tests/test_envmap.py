@@ -464,3 +464,29 @@ def test_rotation_turns_the_field():
 def test_invalid_input(call, exc, match):
     with pytest.raises(exc, match=match):
         call()
+
+
+def test_sphere_map_near_its_singular_point():
+    # Towards -Z the sphere map's rim compresses whole circles of directions: a direction at
+    # angle delta from -Z sits 1 - rho ~ delta^2 / 8 inside the rim, so float32 rounding of
+    # (s, t) moves it by ~eps / (delta / 4).  The round trip is held to 8 eps / delta (+1e-6).
+    eps = float(np.finfo(np.float32).eps)
+    phi = np.linspace(0, 2 * np.pi, 50, endpoint=False)
+    for delta in (0.2, 1e-1, 1e-2, 3e-3, 1e-3):
+        d = np.stack(
+            [
+                np.sin(delta) * np.cos(phi),
+                np.sin(delta) * np.sin(phi),
+                -np.cos(delta) * np.ones_like(phi),
+            ],
+            -1,
+        ).astype(np.float32)
+        back = np.asarray(_ROUND_TRIP["sphere"](jnp.asarray(d)))
+        assert np.linalg.norm(back - d, axis=1).max() < 1e-6 + 8 * eps / delta, delta
+    # -Z itself maps onto the rim and back to -Z, with finite gradients.
+    m = E.SphereMap(np.ones((8, 8, 1)))
+    tc = m.to_texcoords(np.array([0, 0, -1.0], np.float32))
+    assert (float(tc.s), float(tc.t)) == (1.0, 0.5)
+    np.testing.assert_allclose(m.from_texcoords(tc.s, tc.t), [0, 0, -1], atol=1e-7)
+    g = jax.grad(lambda v: m.sample(v).sum())(jnp.array([0.0, 0.0, -1.0]))
+    assert np.all(np.isfinite(g))
