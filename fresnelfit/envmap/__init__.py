@@ -7,6 +7,7 @@ seamless filtering) and ``DualParaboloid`` (the lecture's matrix formulation) sh
 formula.
 """
 
+from . import lights as lights
 from ._base import AbstractEnvMap as AbstractEnvMap
 from ._base import TexCoords as TexCoords
 from .convert import KINDS as KINDS
@@ -19,6 +20,9 @@ from .dual_paraboloid import DualParaboloid as DualParaboloid
 from .dual_paraboloid import paraboloid_matrices as paraboloid_matrices
 from .hemisphere import Hemisphere as Hemisphere
 from .latlong import LatLong as LatLong
+from .lights import DiskLight as DiskLight
+from .lights import RectLight as RectLight
+from .lights import draw_lights as draw_lights
 from .sphere import SphereMap as SphereMap
 
 __all__ = [
@@ -26,12 +30,16 @@ __all__ = [
     "KINDS",
     "AbstractEnvMap",
     "CubeMap",
+    "DiskLight",
     "DualParaboloid",
     "Hemisphere",
     "LatLong",
+    "RectLight",
     "SphereMap",
     "TexCoords",
+    "draw_lights",
     "from_function",
+    "lights",
     "map_class",
     "paraboloid_matrices",
     "resample",
