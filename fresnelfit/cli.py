@@ -19,24 +19,23 @@ _SUFFIX = {"markdown": ".md", "csv": ".csv", "json": ".json"}
 _KINDS = ("latlong", "cube", "dual_paraboloid", "sphere", "hemisphere")
 
 
-def _resolution(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
+def _int_at_least(minimum: int):
+    """An argparse type: an integer >= ``minimum``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {value}")
+        return value
+
+    return parse
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 3:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 3, got {value}")
-    return value
+_resolution = _int_at_least(1)
+_positive_int = _int_at_least(3)  # sample counts: Simpson's rule needs at least 3
 
 
 def _build_parser() -> argparse.ArgumentParser:

@@ -27,6 +27,25 @@ settings.register_profile(
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 
+@pytest.fixture(scope="module")
+def ctx():
+    """A headless OpenGL context (EGL) for one test module.
+
+    Skips the module's GL tests with the reason when no context can be made, and fails them
+    instead when FRESNELFIT_REQUIRE_GL=1 (as CI sets it).
+    """
+    from fresnelfit.gl.context import GLUnavailableError, create_context
+
+    try:
+        gl = create_context()
+    except GLUnavailableError as err:
+        if os.environ.get("FRESNELFIT_REQUIRE_GL") == "1":
+            pytest.fail(f"FRESNELFIT_REQUIRE_GL=1 but no OpenGL context: {err}")
+        pytest.skip(f"no headless OpenGL context: {err}")
+    yield gl
+    gl.release()
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     """A NumPy generator with a fixed seed, fresh for each test."""

@@ -31,13 +31,12 @@ Accuracy criteria:
 
 from __future__ import annotations
 
-import os
 import re
 
 import numpy as np
 import pytest
 
-from fresnelfit.gl import GLError, GLUnavailableError, create_context, gl_info, load_shader_source
+from fresnelfit.gl import GLError, gl_info, load_shader_source
 from fresnelfit.gl import envmap as glenv
 from fresnelfit.gl import fresnel as glf
 
@@ -53,16 +52,7 @@ def linear_atol(n: int) -> float:
 # Fixtures
 
 
-@pytest.fixture(scope="module")
-def ctx():
-    try:
-        gl = create_context()
-    except GLUnavailableError as err:
-        if os.environ.get("FRESNELFIT_REQUIRE_GL") == "1":
-            pytest.fail(f"FRESNELFIT_REQUIRE_GL=1 but no OpenGL context: {err}")
-        pytest.skip(f"no headless OpenGL context: {err}")
-    yield gl
-    gl.release()
+# ``ctx``: the module-scoped headless GL context fixture of tests/conftest.py.
 
 
 @pytest.fixture(scope="module")

@@ -35,7 +35,6 @@ factor 4 for GPUs that contract multiply-adds to FMA or round sqrt and division 
 from __future__ import annotations
 
 import itertools
-import os
 import re
 import subprocess
 import sys
@@ -208,16 +207,7 @@ def critical(ior, ior_outside) -> float:
 # Fixture
 
 
-@pytest.fixture(scope="module")
-def ctx():
-    try:
-        gl = create_context()
-    except GLUnavailableError as err:
-        if os.environ.get("FRESNELFIT_REQUIRE_GL") == "1":
-            pytest.fail(f"FRESNELFIT_REQUIRE_GL=1 but no OpenGL context: {err}")
-        pytest.skip(f"no headless OpenGL context: {err}")
-    yield gl
-    gl.release()
+# ``ctx``: the module-scoped headless GL context fixture of tests/conftest.py.
 
 
 # --------------------------------------------------------------------------------------------

@@ -75,6 +75,13 @@ def _rows_times(d: jax.Array, m: jax.Array) -> jax.Array:
     return d[..., 0:1] * m[0] + d[..., 1:2] * m[1] + d[..., 2:3] * m[2]
 
 
+def _as_square_image(x, name: str) -> jax.Array:
+    img = _as_image(x, name, 3)
+    if img.shape[0] != img.shape[1]:
+        raise ValueError(f"{name} must be square [N, N, C]; got {tuple(img.shape)}")
+    return img
+
+
 def safe_normalize(v: jax.Array) -> jax.Array:
     """``v / |v|`` with finite gradients at ``v = 0`` (where the result is 0)."""
     n2 = jnp.sum(v * v, axis=-1, keepdims=True)

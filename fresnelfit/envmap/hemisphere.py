@@ -11,7 +11,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from .._numerics import safe_sqrt
 from . import _solid_angle
-from ._base import AbstractEnvMap, TexCoords, _as_image, _as_rotation
+from ._base import AbstractEnvMap, TexCoords, _as_rotation, _as_square_image
 
 __all__ = ["Hemisphere"]
 
@@ -40,10 +40,7 @@ class Hemisphere(AbstractEnvMap):
     kind: ClassVar[str] = "hemisphere"
 
     def __init__(self, image: Float[ArrayLike, "N N C"], *, rotation=None):
-        img = _as_image(image, "image", 3)
-        if img.shape[0] != img.shape[1]:
-            raise ValueError(f"image must be square [N, N, C]; got {tuple(img.shape)}")
-        self.levels = (img[None],)
+        self.levels = (_as_square_image(image, "image")[None],)
         self.rotation = _as_rotation(rotation)
 
     @property
