@@ -1,12 +1,24 @@
-"""fresnelfit: differentiable reflection mapping and Fresnel reflectance in JAX."""
+"""fresnelfit: differentiable reflection mapping and Fresnel reflectance in JAX.
+
+Modules: :mod:`~fresnelfit.fresnel` (Fresnel reflectance), :mod:`~fresnelfit.envmap` (the five
+environment-map parameterizations), :mod:`~fresnelfit.io` (EXR/HDR/PNG files), :mod:`~fresnelfit.sh`
+(spherical harmonics), :mod:`~fresnelfit.prefilter` (prefiltered and irradiance maps),
+:mod:`~fresnelfit.study` (accuracy studies) and :mod:`~fresnelfit.gl` (the OpenGL reference,
+imported on demand).
+"""
 
 from importlib.metadata import PackageNotFoundError, version
 
+from . import envmap as envmap
 from . import fresnel as fresnel
+from . import io as io
+from . import prefilter as prefilter
+from . import sh as sh
+from . import study as study
 
 try:
     __version__ = version("fresnelfit")
 except PackageNotFoundError:  # running from a source tree that was not installed
     __version__ = "0.0.0+unknown"
 
-__all__ = ["__version__", "fresnel"]
+__all__ = ["__version__", "envmap", "fresnel", "io", "prefilter", "sh", "study"]
