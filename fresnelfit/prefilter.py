@@ -14,12 +14,16 @@ r"""Prefiltered environment maps: normalized Phong lobes and irradiance (the exa
 
 This module holds the exact (brute-force) sums, chunked so memory stays bounded, and the
 spherical-harmonics irradiance (:mod:`fresnelfit.sh`); both are differentiable in the map and
-``phong_at`` in the exponent.  (The fast prefiltering method and the prefiltered mip chain of
-issue 4 are not here yet.)
+``phong_at`` in the exponent; and :class:`PrefilteredChain`, a ladder of prefiltered maps stored
+like a mip chain and sampled smoothly in the exponent.  (The fast prefiltering method of issue
+4 is not here yet: :func:`chain` builds its levels by brute force, practical for small maps.)
 """
 
 from __future__ import annotations
 
+import math
+
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -28,7 +32,15 @@ from jaxtyping import Array, ArrayLike, Float
 from . import sh
 from .envmap import AbstractEnvMap
 
-__all__ = ["irradiance", "irradiance_at", "phong", "phong_at"]
+__all__ = [
+    "PrefilteredChain",
+    "chain",
+    "gloss_exponents",
+    "irradiance",
+    "irradiance_at",
+    "phong",
+    "phong_at",
+]
 
 _CHUNK = 256  # lookup directions per chunk: memory is chunk x texels floats
 
@@ -149,3 +161,81 @@ def irradiance(envmap: AbstractEnvMap, *, method: str = "sh", bands: int = 2, re
     res = res if resolution is None else resolution
     fn = jax.tree_util.Partial(irradiance_at, envmap, method=method, bands=bands)
     return from_function(envmap, fn, res, rotation=envmap.rotation)
+
+
+def gloss_exponents(levels: int, *, gloss_scale: float = 10.0, gloss_bias: float = 1.0, size=None):
+    """cmft's exponent ladder: ``n_l = 2^(gloss_scale g + gloss_bias)``, ``g = 1 - l/(levels-1)``.
+
+    Level 0 is the sharpest.  With ``size`` (the level-0 face size), ``levels`` is clamped to
+    ``log2(size) + 1`` as cmft does.  Returns a tuple of floats.
+    """
+    if not isinstance(levels, int) or levels < 1:
+        raise ValueError(f"levels must be a positive integer; got {levels!r}")
+    if size is not None:
+        levels = min(levels, int(math.log2(size)) + 1)
+    if levels == 1:
+        return (2.0 ** (gloss_scale + gloss_bias),)
+    return tuple(
+        2.0 ** (gloss_scale * (1 - level / (levels - 1)) + gloss_bias) for level in range(levels)
+    )
+
+
+class PrefilteredChain(eqx.Module):
+    """Prefiltered maps for a ladder of Phong exponents, the blurrier ones at lower resolution.
+
+    ``maps[l]`` is the map prefiltered with ``exponents[l]`` (decreasing: level 0 is the
+    sharpest).  :meth:`sample` finds the level coordinate of an exponent by piecewise-linear
+    interpolation of ``log2(exponent)`` between the levels' ``log2(exponents)`` and blends the
+    bilinear lookups of the two levels around it, so it is continuous and differentiable in the
+    exponent; exponents outside the ladder clamp to its ends.
+    """
+
+    maps: tuple[AbstractEnvMap, ...]
+    exponents: tuple[float, ...] = eqx.field(static=True)
+
+    def __check_init__(self):
+        if len(self.maps) != len(self.exponents) or not self.maps:
+            raise ValueError("maps and exponents must be non-empty and of the same length")
+        e = np.asarray(self.exponents)
+        if np.any(e <= 0) or np.any(np.diff(e) >= 0):
+            raise ValueError(f"exponents must be positive and decreasing; got {self.exponents}")
+
+    def level_of(self, exponent) -> jax.Array:
+        """The (fractional) level coordinate of ``exponent``."""
+        log_e = np.log2(np.asarray(self.exponents))[::-1]  # increasing, for interp
+        levels = np.arange(len(self.exponents), dtype=np.float32)[::-1]
+        s = jnp.log2(jnp.asarray(exponent, jnp.float32))
+        return jnp.interp(s, jnp.asarray(log_e, jnp.float32), jnp.asarray(levels))
+
+    def sample(self, directions, exponent) -> jax.Array:
+        """Prefiltered radiance in ``directions`` for ``exponent`` (scalar or per direction)."""
+        lam = self.level_of(exponent)[..., None]
+        out = 0.0
+        for level, m in enumerate(self.maps):
+            weight = jnp.maximum(0.0, 1.0 - jnp.abs(lam - level))
+            out = out + weight * m.sample(directions)
+        return out
+
+
+def chain(
+    envmap: AbstractEnvMap,
+    *,
+    levels: int = 8,
+    exponents=None,
+    gloss_scale: float = 10.0,
+    gloss_bias: float = 1.0,
+) -> PrefilteredChain:
+    """A :class:`PrefilteredChain` of ``envmap``: level ``l`` at resolution ``N / 2^l`` with the
+    exponents of :func:`gloss_exponents` (or ``exponents``, decreasing), by brute force."""
+    _check_map(envmap)
+    n = envmap.resolution[0]
+    if exponents is None:
+        exponents = gloss_exponents(levels, gloss_scale=gloss_scale, gloss_bias=gloss_bias, size=n)
+    exponents = tuple(float(e) for e in exponents)
+    maps = []
+    for level, e in enumerate(exponents):
+        res = max(1, n >> level)
+        if envmap.kind == "latlong":
+            res = (res, max(1, envmap.resolution[1] >> level))
+        maps.append(phong(envmap, e, resolution=res))
+    return PrefilteredChain(tuple(maps), exponents)

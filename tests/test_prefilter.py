@@ -114,3 +114,51 @@ def test_sh_irradiance_matches_brute_force_for_band_limited_light(kind):
 def test_invalid_input(call, exc, match):
     with pytest.raises(exc, match=match):
         call()
+
+
+def test_gloss_exponents_follow_cmft():
+    # n = 2^(glossScale * g + glossBias), g = 1 - level / (levels - 1); levels <= log2(size) + 1.
+    e = P.gloss_exponents(8, gloss_scale=10, gloss_bias=1, size=128)
+    assert len(e) == 8
+    for level, n in enumerate(e):
+        assert n == pytest.approx(2 ** (10 * (1 - level / 7) + 1))
+    assert len(P.gloss_exponents(12, size=128)) == 8
+    with pytest.raises(ValueError, match="levels"):
+        P.gloss_exponents(0)
+
+
+@pytest.fixture(scope="module")
+def small_chain():
+    m = E.from_function(
+        "cube", lambda v: jnp.stack([1 + 0.5 * v[..., 0] + 0.3 * v[..., 1] * v[..., 2]], -1), 16
+    )
+    return P.chain(m, levels=4, gloss_scale=6, gloss_bias=1)
+
+
+def test_chain_levels_and_interpolation(small_chain):
+    c = small_chain
+    assert c.exponents == (128.0, 32.0, 8.0, 2.0)
+    assert [m.resolution for m in c.maps] == [(16, 16), (8, 8), (4, 4), (2, 2)]
+    d = unit(30, 4)
+    for level, e in enumerate(c.exponents):  # exactly the level at its own exponent
+        np.testing.assert_allclose(c.sample(d, e), c.maps[level].sample(d), atol=1e-6)
+    # Halfway in log2 between levels 1 and 2: the mean of the two.
+    mid = c.sample(d, 16.0)
+    np.testing.assert_allclose(mid, 0.5 * (c.maps[1].sample(d) + c.maps[2].sample(d)), atol=1e-6)
+    np.testing.assert_allclose(c.sample(d, 1e6), c.maps[0].sample(d), atol=1e-6)  # clamps
+
+
+def test_chain_is_differentiable_in_the_exponent(small_chain):
+    d = unit(10, 5)
+
+    def f(s):
+        return small_chain.sample(d, s).sum()
+
+    for s in (3.0, 20.0, 100.0):
+        g = float(jax.grad(f)(s))
+        # Piecewise linear in log2(s): central differences with a small step inside a piece.
+        h = s * 1e-3
+        fd = (float(f(s + h)) - float(f(s - h))) / (2 * h)
+        assert g == pytest.approx(fd, rel=2e-2, abs=1e-5)
+    with pytest.raises(ValueError, match="decreasing"):
+        P.PrefilteredChain(small_chain.maps[:2], (1.0, 2.0))
