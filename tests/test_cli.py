@@ -8,6 +8,7 @@ import json
 import shutil
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import pytest
@@ -36,7 +37,9 @@ def test_demo_console_script_writes_results(tmp_path):
     assert previews == sorted(
         f"courtyard_{k}.png" for k in ("latlong", "cube", "dual_paraboloid", "sphere", "hemisphere")
     )
-    cube = ffio.read_envmap(out / "envmaps" / "courtyard_cube_vcross.exr")
+    with warnings.catch_warnings():  # the CC0 probe's lossy DWAB pixels dip below zero
+        warnings.simplefilter("ignore", ffio.NegativeRadianceWarning)
+        cube = ffio.read_envmap(out / "envmaps" / "courtyard_cube_vcross.exr")
     assert cube.kind == "cube" and cube.resolution == (128, 128)
     # The demo's table is the study's table.
     rows = list(csv.DictReader(io.StringIO((out / "fresnel_accuracy.csv").read_text())))
