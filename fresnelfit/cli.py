@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 __all__ = ["main"]
@@ -199,7 +200,11 @@ def _demo_envmaps(out: Path) -> list[Path]:
 
     written: list[Path] = []
     with as_file(files("fresnelfit").joinpath("data/courtyard.exr")) as probe_path:
-        probe = io.read_envmap(probe_path)
+        with warnings.catch_warnings():
+            # The bundled probe's lossy (DWAB) compression leaves 12 pixels a hair below zero
+            # (down to -1.6e-4): known, harmless, and not worth alarming a new user.
+            warnings.simplefilter("ignore", io.NegativeRadianceWarning)
+            probe = io.read_envmap(probe_path)
     folder = out / "envmaps"
     folder.mkdir(exist_ok=True)
     sizes = {"latlong": 256, "cube": 128, "dual_paraboloid": 192, "sphere": 256, "hemisphere": 192}
