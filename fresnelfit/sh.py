@@ -127,6 +127,10 @@ def project(envmap, bands: int, *, level: int = 0) -> Float[Array, "K C"]:
     domain have zero weight, so a :class:`~fresnelfit.envmap.Hemisphere` projects as radiance
     on ``y >= 0`` and 0 below.  Differentiable in the map's texels.
     """
+    from .envmap import AbstractEnvMap
+
+    if not isinstance(envmap, AbstractEnvMap):
+        raise TypeError(f"envmap must be an environment map; got {type(envmap).__name__}")
     bands = _check_bands(bands)
     dirs = envmap.texel_directions(level)
     omega = envmap.solid_angles(level)

@@ -459,6 +459,16 @@ def test_rotation_turns_the_field():
         (lambda: E.from_function("cube", lambda d: d[..., 0], 8), ValueError, r"\[\.\.\., C\]"),
         (lambda: E.resample(np.zeros(3), "cube", 8), TypeError, "environment map"),
         (lambda: E.LatLong(np.zeros((4, 8, 1))).solid_angles(level=3), ValueError, "level"),
+        (
+            lambda: E.CubeMap(np.zeros((6, 4, 4, 1))).from_texcoords(0.5, 0.5, 6),
+            ValueError,
+            r"layer must hold integers in \[0, 5\]",
+        ),
+        (
+            lambda: E.CubeMap(np.zeros((6, 4, 4, 1))).from_texcoords(0.5, 0.5, 1.5),
+            ValueError,
+            "layer",
+        ),
     ],
 )
 def test_invalid_input(call, exc, match):

@@ -196,3 +196,8 @@ def test_real_hdri_sh_irradiance_against_brute_force(name):
 def test_invalid_input(call, match):
     with pytest.raises(ValueError, match=match):
         call()
+
+
+def test_project_needs_a_map():
+    with pytest.raises(TypeError, match="environment map"):
+        sh.project(np.zeros((4, 8, 3)), 2)

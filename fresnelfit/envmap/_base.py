@@ -185,6 +185,14 @@ class AbstractEnvMap(eqx.Module):
         t = jnp.asarray(t, dtype=jnp.float32)
         if layer is None:
             layer = jnp.zeros(jnp.broadcast_shapes(s.shape, t.shape), jnp.int32)
+        elif not is_traced(layer):
+            arr = np.asarray(layer)
+            if not np.issubdtype(arr.dtype, np.integer) or np.any(
+                (arr < 0) | (arr >= self.num_layers)
+            ):
+                raise ValueError(
+                    f"layer must hold integers in [0, {self.num_layers - 1}]; got {layer!r}"
+                )
         layer = jnp.asarray(layer, dtype=jnp.int32)
         s, t, layer = jnp.broadcast_arrays(s, t, layer)
         return _rows_times(self._from_texcoords(s, t, layer), self.rotation.T)
