@@ -45,6 +45,13 @@ __all__ = [
 _CHUNK = 256  # lookup directions per chunk: memory is chunk x texels floats
 
 
+def _resolution_of(envmap, level: int = 0):
+    """``envmap``'s level-0 size halved ``level`` times, as ``from_function`` takes it:
+    ``(H, W)`` for a lat-long map, ``N`` for the others."""
+    h, w = (max(1, n >> level) for n in envmap.resolution)
+    return (h, w) if envmap.kind == "latlong" else h
+
+
 def _check_map(envmap) -> None:
     if not isinstance(envmap, AbstractEnvMap):
         raise TypeError(f"envmap must be an environment map; got {type(envmap).__name__}")
@@ -115,9 +122,7 @@ def phong(envmap: AbstractEnvMap, exponent, *, resolution=None) -> AbstractEnvMa
     from .envmap import from_function
 
     _check_map(envmap)
-    res = envmap.resolution if resolution is None else resolution
-    if resolution is None and envmap.kind != "latlong":
-        res = envmap.resolution[0]
+    res = _resolution_of(envmap) if resolution is None else resolution
     return from_function(
         envmap,
         jax.tree_util.Partial(phong_at, envmap, exponent=exponent),
@@ -157,8 +162,7 @@ def irradiance(envmap: AbstractEnvMap, *, method: str = "sh", bands: int = 2, re
     from .envmap import from_function
 
     _check_map(envmap)
-    res = envmap.resolution if envmap.kind == "latlong" else envmap.resolution[0]
-    res = res if resolution is None else resolution
+    res = _resolution_of(envmap) if resolution is None else resolution
     fn = jax.tree_util.Partial(irradiance_at, envmap, method=method, bands=bands)
     return from_function(envmap, fn, res, rotation=envmap.rotation)
 
@@ -234,8 +238,5 @@ def chain(
     exponents = tuple(float(e) for e in exponents)
     maps = []
     for level, e in enumerate(exponents):
-        res = max(1, n >> level)
-        if envmap.kind == "latlong":
-            res = (res, max(1, envmap.resolution[1] >> level))
-        maps.append(phong(envmap, e, resolution=res))
+        maps.append(phong(envmap, e, resolution=_resolution_of(envmap, level)))
     return PrefilteredChain(tuple(maps), exponents)
