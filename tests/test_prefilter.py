@@ -150,15 +150,20 @@ def test_chain_levels_and_interpolation(small_chain):
 
 def test_chain_is_differentiable_in_the_exponent(small_chain):
     d = unit(10, 5)
+    c = small_chain
 
     def f(s):
-        return small_chain.sample(d, s).sum()
+        return c.sample(d, s).sum()
 
+    log_e = np.log2(c.exponents)
     for s in (3.0, 20.0, 100.0):
         g = float(jax.grad(f)(s))
-        # Piecewise linear in log2(s): central differences with a small step inside a piece.
-        h = s * 1e-3
-        fd = (float(f(s + h)) - float(f(s - h))) / (2 * h)
-        assert g == pytest.approx(fd, rel=2e-2, abs=1e-5)
+        # Closed form in float64: between levels l and l + 1 the sample is linear in the level
+        # coordinate lam = l + (log2 e_l - log2 s) / (log2 e_l - log2 e_(l+1)).
+        lo = int(np.searchsorted(-log_e, -np.log2(s))) - 1
+        dlam_ds = -1 / (s * np.log(2) * (log_e[lo] - log_e[lo + 1]))
+        hi_sum = np.asarray(c.maps[lo + 1].sample(d), np.float64).sum()
+        lo_sum = np.asarray(c.maps[lo].sample(d), np.float64).sum()
+        assert g == pytest.approx((hi_sum - lo_sum) * dlam_ds, rel=1e-4)
     with pytest.raises(ValueError, match="decreasing"):
         P.PrefilteredChain(small_chain.maps[:2], (1.0, 2.0))
