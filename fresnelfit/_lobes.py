@@ -44,9 +44,9 @@ __all__ = ["Plan", "lobe_sums", "make_plan", "tile_grid"]
 #: Truncation tolerance: skipped texels change a value by at most this fraction of the map's
 #: mean absolute value (and this fraction of the value itself).
 TOL = 0.5e-5
-_NEAREST = 32  # source texels whose weights bound each target's normalization from below
+_NEAREST = 8  # source texels whose weights bound each target's normalization from below
 _MAX_BUCKETS = 3
-_CHORD_ABOVE = 1024.0  # above this exponent, 1 - cos comes from the chord (see _mode)
+_CHORD_ABOVE = 2500.0  # above this exponent, 1 - cos comes from the chord (see _mode)
 
 
 def tile_grid(layers: int, height: int, width: int, tile: int) -> np.ndarray:
@@ -77,10 +77,24 @@ class Plan:
     n_targets: int
     exponent: float
     src_tiles: np.ndarray  # [nB + 1, b*b] int32 flat source indices (n_sources = padding)
+    tile_dirs: np.ndarray  # [nB + 1, b*b, 3] float32 their directions (padding: 0)
     buckets: tuple[Bucket, ...]
     mode: tuple  # how _block computes weights (static)
     pairs: int  # target-source pairs evaluated, padding included
     exact_pairs: int  # pairs a per-target cap alone would need
+
+    @functools.cached_property
+    def device_arrays(self):
+        """The plan's arrays on the device (made once): source-tile directions, source-tile
+        indices and per bucket ``(q, shift, lists, targets)``."""
+        return (
+            jnp.asarray(self.tile_dirs),
+            jnp.asarray(self.src_tiles),
+            tuple(
+                tuple(jnp.asarray(a) for a in (b.q, b.shift, b.lists, b.targets))
+                for b in self.buckets
+            ),
+        )
 
     @property
     def pairs_brute(self) -> int:
@@ -102,16 +116,30 @@ def _tile_caps(dirs: np.ndarray, tiles: np.ndarray):
     return centre, radius
 
 
-def _fit(fn, x_max: float, tol: float, max_degree: int = 14):
-    """Monomial coefficients (``c0 + c1 x + ...``) of a polynomial matching ``fn`` on
-    ``[0, x_max]`` to relative error ``tol`` (fitted in float64), or ``None``."""
-    k = np.arange(64)
-    nodes = x_max * (1 - np.cos((k + 0.5) * np.pi / 64)) / 2
-    grid = np.linspace(0, x_max, 2001)
+def _fit(fn, x_max: float, tol: float, weight=None, max_degree: int = 16):
+    """Monomial coefficients (``c0 + c1 x + ...``) of a polynomial ``p`` matching ``fn`` on
+    ``[0, x_max]`` (fitted in float64), or ``None`` if no degree up to ``max_degree`` does.
+
+    Without ``weight``: relative error ``|p / fn - 1| <= tol``.  With ``weight`` (the factor
+    that multiplies ``p`` in use, e.g. ``c^n``): ``|weight (p - fn)| <= tol * 1e-2`` absolute,
+    and relative error ``<= tol`` where ``weight fn >= 1e-4``.
+    """
+    k = np.arange(128)
+    nodes = x_max * (1 - np.cos((k + 0.5) * np.pi / 128)) / 2
+    grid = np.linspace(0, x_max, 4001)
+    f_nodes, f_grid = fn(nodes), fn(grid)
+    w_nodes = np.ones_like(nodes) if weight is None else weight(nodes)
     for degree in range(max_degree + 1):
-        coef = np.polynomial.polynomial.polyfit(nodes, fn(nodes), degree)
-        err = np.max(np.abs(np.polynomial.polynomial.polyval(grid, coef) / fn(grid) - 1))
-        if err <= tol:
+        coef = np.polynomial.polynomial.polyfit(nodes, f_nodes, degree, w=w_nodes)
+        p = np.polynomial.polynomial.polyval(grid, coef)
+        rel = np.abs(p / f_grid - 1)
+        if weight is None:
+            ok = rel.max() <= tol
+        else:
+            wt = weight(grid)
+            big = wt * f_grid >= 1e-4
+            ok = np.max(np.abs(wt * (p - f_grid))) <= tol * 1e-2 and rel[big].max() <= tol
+        if ok:
             return tuple(float(c) for c in coef)
     return None
 
@@ -133,7 +161,7 @@ def _mode(s: float, x_max: float, max_shift: float) -> tuple:
     if n >= 1 and max_shift < 40:
         coef = None
         if f > 0:
-            coef = _fit(lambda x: (1 - x) ** f, x_max, 1e-7) if x_max <= 0.5 else None
+            coef = _fit(lambda x: (1 - x) ** f, x_max, 1e-7, weight=lambda x: (1 - x) ** n)
         if f == 0 or coef is not None:
             complement = max(0, n.bit_length() - 4) if s > _CHORD_ABOVE else 0
             return ("power", n, coef, complement)
@@ -199,7 +227,7 @@ def make_plan(
     # normalization (the nearest sources' weights), both relative to that largest weight.
     live = np.flatnonzero(keep)
     k = min(_NEAREST, len(live))
-    _, near = cKDTree(src_dirs[live]).query(dst_dirs, k=k)
+    _, near = cKDTree(src_dirs[live]).query(dst_dirs, k=k, workers=-1)
     near = live[np.asarray(near).reshape(nt, k)]
     x = np.sum((src_dirs[near] - dst_dirs[:, None, :]) ** 2, axis=-1) / 2
     logw = np.where(x < 1, s * np.log1p(-np.where(x < 1, x, 0)), -np.inf)
@@ -259,6 +287,9 @@ def make_plan(
         n_targets=nt,
         exponent=s,
         src_tiles=np.where(src_tiles >= 0, src_tiles, ns).astype(np.int32),
+        tile_dirs=np.where(
+            (src_tiles >= 0)[..., None], src_dirs[np.maximum(src_tiles, 0)], 0
+        ).astype(np.float32),
         buckets=tuple(buckets),
         mode=mode,
         pairs=pairs,
@@ -337,44 +368,33 @@ def _block(q, shift, d, v, s, mode):
     return w @ v
 
 
-@functools.partial(jax.jit, static_argnames=("mode",))
-def _bucket_sums(q, shift, lists, tile_dirs, tile_vals, s, *, mode):
-    def one(args):
-        qa, sa, ids = args
-        d = tile_dirs[ids].reshape(-1, 3)
-        v = tile_vals[ids].reshape(-1, tile_vals.shape[-1])
-        return _block(qa, sa, d, v, s, mode)
-
-    return jax.lax.map(one, (q, shift, lists))
-
-
-def lobe_sums(plan: Plan, src_dirs, src_values, exponent) -> jax.Array:
-    """``[n_targets, C + 1]``: per target ``sum_i w_i v_i`` over the plan's sources, where the
-    caller passes ``src_values = [Omega L, Omega]`` (``[n_sources, C + 1]``) and the
-    ``src_dirs`` (``[n_sources, 3]``, unit float32) the plan was made for; ``w`` is relative
-    to each target's largest weight.  The last column is the normalization."""
-    src_dirs = jnp.asarray(src_dirs, jnp.float32)
-    vals = jnp.asarray(src_values, jnp.float32)
+@functools.partial(jax.jit, static_argnames=("mode", "n_targets"))
+def _sums(arrays, vals, s, *, mode, n_targets):
+    tile_dirs, src_tiles, buckets = arrays
     c = vals.shape[-1]
-    # Padding sources: direction 0 (c = 0, x = 1/2: a finite weight) and value 0.
-    d_pad = jnp.concatenate([src_dirs, jnp.zeros((1, 3), jnp.float32)])
-    v_pad = jnp.concatenate([vals, jnp.zeros((1, c), jnp.float32)])
-    idx = jnp.asarray(plan.src_tiles)
-    tile_dirs, tile_vals = d_pad[idx], v_pad[idx]
-    s = jnp.asarray(exponent, jnp.float32)
-    out = jnp.zeros((plan.n_targets + 1, c), jnp.float32)
-    for bk in plan.buckets:
-        part = _bucket_sums(
-            jnp.asarray(bk.q),
-            jnp.asarray(bk.shift),
-            jnp.asarray(bk.lists),
-            tile_dirs,
-            tile_vals,
-            s,
-            mode=plan.mode,
-        )
-        out = out.at[jnp.asarray(bk.targets).reshape(-1)].set(part.reshape(-1, c))
+    # Padding sources have direction 0 (c = 0, x = 1/2: a finite weight) and value 0.
+    tile_vals = jnp.concatenate([vals, jnp.zeros((1, c), vals.dtype)])[src_tiles]
+    out = jnp.zeros((n_targets + 1, c), jnp.float32)
+    for q, shift, lists, targets in buckets:
+
+        def one(args):
+            qa, sa, ids = args
+            d = tile_dirs[ids].reshape(-1, 3)
+            v = tile_vals[ids].reshape(-1, c)
+            return _block(qa, sa, d, v, s, mode)
+
+        part = jax.lax.map(one, (q, shift, lists))
+        out = out.at[targets.reshape(-1)].set(part.reshape(-1, c))
     return out[:-1]
+
+
+def lobe_sums(plan: Plan, src_values, exponent) -> jax.Array:
+    """``[n_targets, C + 1]``: per target ``sum_i w_i v_i`` over the plan's sources, for
+    ``src_values = [Omega L, Omega]`` (``[n_sources, C + 1]``, the plan's source order); ``w``
+    is relative to each target's largest weight.  The last column is the normalization."""
+    vals = jnp.asarray(src_values, jnp.float32)
+    s = jnp.asarray(exponent, jnp.float32)
+    return _sums(plan.device_arrays, vals, s, mode=plan.mode, n_targets=plan.n_targets)
 
 
 def cap_area_fraction(plan: Plan) -> float:

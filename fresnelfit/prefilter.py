@@ -162,15 +162,13 @@ def _local_grid(cls, shape: tuple[int, int]):
     h, w = shape
     t = (np.arange(h) + 0.5) / h
     s = (np.arange(w) + 0.5) / w
-    grid = np.broadcast_arrays(s[None, None, :], t[None, :, None], np.arange(layers)[:, None, None])
-    d = np.asarray(
-        cls._from_texcoords(
-            jnp.asarray(grid[0], jnp.float32),
-            jnp.asarray(grid[1], jnp.float32),
-            jnp.asarray(grid[2], jnp.int32),
-        ),
-        np.float64,
-    ).reshape(-1, 3)
+    grid = np.broadcast_arrays(
+        s[None, None, :].astype(np.float32),
+        t[None, :, None].astype(np.float32),
+        np.arange(layers, dtype=np.int32)[:, None, None],
+    )
+    # One compiled call (eager jnp ops would compile one by one for every new shape).
+    d = np.asarray(jax.jit(cls._from_texcoords)(*grid), np.float64).reshape(-1, 3)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     return layers, d, np.asarray(cls._solid_angles(h, w), np.float64).reshape(-1)
 
@@ -180,7 +178,7 @@ def _tile_sizes(exponent: float, src_shape, dst_shape) -> tuple[int, int]:
     lobes (fewer, larger dense blocks), smaller ones for narrow lobes (less overhang)."""
     cap = math.acos(math.exp(-20.0 / exponent)) if exponent > 20.0 / 745 else math.pi / 2
     texel = lambda shape: math.pi / 2 / min(shape)  # noqa: E731  (about a cube texel's angle)
-    target = 16 if cap / texel(dst_shape) >= 32 else 8
+    target = 16 if cap / texel(dst_shape) >= 10 else 8
     source = 4 if cap / texel(src_shape) >= 32 else 2
     return target, source
 
@@ -217,10 +215,10 @@ def _fast(envmap: AbstractEnvMap, exponent: float, resolution, view=None) -> Abs
     plan = _phong_plan(cls, src_shape, dst_shape, exponent, view)
     _, d_src, omega = _local_grid(cls, src_shape)
     if view is not None:
-        d_src, omega = _half_vectors(d_src, omega, np.asarray(view))
+        omega = _half_vectors(d_src, omega, np.asarray(view))[1]
     radiance = envmap.levels[0].reshape(-1, envmap.channels)
     w = jnp.asarray(omega, jnp.float32)[:, None]
-    sums = _lobes.lobe_sums(plan, d_src, jnp.concatenate([w * radiance, w], axis=1), exponent)
+    sums = _lobes.lobe_sums(plan, jnp.concatenate([w * radiance, w], axis=1), exponent)
     values = sums[:, :-1] / sums[:, -1:]
     layers = values.reshape(-1, *dst_shape, envmap.channels)
     return _build(cls, layers, envmap.rotation)

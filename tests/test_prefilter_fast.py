@@ -80,6 +80,8 @@ def hdr(request):
 
 @pytest.mark.parametrize("s", EXPONENTS)
 def test_fast_phong_meets_the_bound_on_every_texel(hdr, s):
+    # Every texel, including those outside a disk map's domain (they hold the field
+    # continued past the rim).
     got = P.phong(hdr, s, method="fast").levels[0]
     want = reference(hdr, hdr.texel_directions(), s).reshape(got.shape)
     assert_meets_bound(got, want, mean_abs(hdr), f"{hdr.kind} s={s}")

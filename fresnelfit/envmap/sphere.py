@@ -57,7 +57,9 @@ class SphereMap(AbstractEnvMap):
         outside = r2 > 1
         k = jnp.where(outside, 1 / jnp.sqrt(jnp.where(outside, r2, 1)), 1.0)
         x, y = x * k, y * k
-        nz = safe_sqrt(1 - (x * x + y * y))  # the mirror ball's normal is (x, y, nz)
+        # The mirror ball's normal is (x, y, nz); outside the disk exactly the rim (nz = 0,
+        # direction -Z), not whatever rounding leaves of 1 - (x^2 + y^2) there.
+        nz = jnp.where(outside, 0.0, safe_sqrt(1 - (x * x + y * y)))
         return jnp.stack([2 * nz * x, 2 * nz * y, 2 * nz * nz - 1], axis=-1)
 
     @classmethod
