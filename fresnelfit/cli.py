@@ -39,6 +39,17 @@ _resolution = _int_at_least(1)
 _positive_int = _int_at_least(3)  # sample counts: Simpson's rule needs at least 3
 
 
+def _positive_float(text: str) -> float:
+    """An argparse type: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fresnelfit",
@@ -78,6 +89,51 @@ def _build_parser() -> argparse.ArgumentParser:
         help="K x K lookups per output texel (default 2)",
     )
     conv.add_argument("--exposure", type=float, default=0.0, help="preview exposure in stops")
+
+    pre = sub.add_parser(
+        "prefilter",
+        help="prefilter an environment map: Phong, a Phong chain, irradiance or Blinn-Phong",
+        description=(
+            "Prefilter IN into OUT (any layout fresnelfit.io reads and writes; .png writes a "
+            "preview).  --chain writes one file per level (OUT may hold {level}; otherwise "
+            "_level<L> is added to its name) and a JSON index of the exponents."
+        ),
+    )
+    pre.add_argument("input", type=Path, help="input file (.exr or .hdr; {face}/{half} for sets)")
+    pre.add_argument("output", type=Path, help="output file (.exr, .hdr or .png)")
+    what = pre.add_mutually_exclusive_group(required=True)
+    what.add_argument("--exponent", type=_positive_float, metavar="S", help="Phong exponent")
+    what.add_argument("--chain", action="store_true", help="a chain over cmft's exponent ladder")
+    what.add_argument("--irradiance", action="store_true", help="irradiance E(n)")
+    what.add_argument(
+        "--blinn-phong", type=_positive_float, metavar="S", help="Blinn-Phong for one --view"
+    )
+    pre.add_argument(
+        "--view",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "Z"),
+        help="view direction (surface towards viewer) for --blinn-phong",
+    )
+    pre.add_argument(
+        "--method",
+        choices=("auto", "fast", "brute", "sh"),
+        default="auto",
+        help="Phong/Blinn-Phong: fast or brute; irradiance: sh or brute (default: fast / sh)",
+    )
+    pre.add_argument(
+        "--resolution",
+        type=_resolution,
+        metavar="N",
+        help="output size N (lat-long: N x 2N; a chain's level 0); default: the input's",
+    )
+    pre.add_argument("--levels", type=_resolution, default=8, help="chain levels (default 8)")
+    pre.add_argument("--gloss-scale", type=float, default=10.0, help="chain ladder (default 10)")
+    pre.add_argument("--gloss-bias", type=float, default=1.0, help="chain ladder (default 1)")
+    pre.add_argument("--bands", type=_int_at_least(0), default=2, help="SH bands (default 2)")
+    pre.add_argument("--layout", help="output file layout (see fresnelfit.io.LAYOUTS)")
+    pre.add_argument("--input-layout", help="input file layout (default: from the file)")
+    pre.add_argument("--exposure", type=float, default=0.0, help="preview exposure in stops")
 
     study = sub.add_parser("study", help="accuracy studies")
     study_sub = study.add_subparsers(dest="study", metavar="STUDY", required=True)
@@ -183,10 +239,98 @@ def _run_convert(args) -> int:
         if kind == src.kind and args.resolution is None
         else _convert_map(src, kind, args.resolution, args.supersample)
     )
-    if args.output.suffix.lower() == ".png":
-        written = [io.write_preview(args.output, out, exposure=args.exposure)]
+    for p in _write_map(args.output, out, args.layout, args.exposure):
+        print(f"wrote {p}")
+    return 0
+
+
+def _write_map(path: Path, m, layout, exposure: float) -> list[Path]:
+    from . import io
+
+    if path.suffix.lower() == ".png":
+        return [io.write_preview(path, m, exposure=exposure)]
+    return io.write_envmap(path, m, layout)
+
+
+def _level_path(path: Path, level: int) -> Path:
+    if "{level}" in path.name:
+        return path.with_name(path.name.replace("{level}", str(level)))
+    return path.with_name(f"{path.stem}_level{level}{path.suffix}")
+
+
+def _prefilter_method(args) -> str:
+    irradiance = args.irradiance
+    if irradiance and args.method == "fast":
+        raise ValueError("--irradiance takes --method sh or brute (the fast method is Phong's)")
+    if not irradiance and args.method == "sh":
+        raise ValueError("--method sh is for --irradiance; Phong takes auto, fast or brute")
+    if irradiance:
+        return "sh" if args.method == "auto" else args.method
+    return args.method
+
+
+def _run_prefilter(args) -> int:
+    import json
+
+    from tqdm import tqdm
+
+    from . import io, prefilter
+    from ._files import write_text_atomic
+
+    method = _prefilter_method(args)
+    if args.blinn_phong is not None and args.view is None:
+        raise ValueError("--blinn-phong needs --view X Y Z")
+    if args.view is not None and args.blinn_phong is None:
+        raise ValueError("--view is only used with --blinn-phong")
+    src = io.read_envmap(args.input, args.input_layout)
+    res = args.resolution
+    if res is None:
+        res = src.resolution if src.kind == "latlong" else src.resolution[0]
+    if args.chain:
+        src_for_chain = src
+        if args.resolution is not None:
+            from .envmap import resample
+
+            src_for_chain = resample(src, src.kind, res)
+        exponents = prefilter.gloss_exponents(
+            args.levels,
+            gloss_scale=args.gloss_scale,
+            gloss_bias=args.gloss_bias,
+            size=src_for_chain.resolution[0],
+        )
+        written: list[Path] = []
+        index = {"input": str(args.input), "method": method, "levels": []}
+        for level in tqdm(range(len(exponents)), desc="prefilter chain", unit="level"):
+            lres = prefilter._resolution_of(src_for_chain, level)
+            m = prefilter.phong(src_for_chain, exponents[level], resolution=lres, method=method)
+            files = _write_map(_level_path(args.output, level), m, args.layout, args.exposure)
+            written.extend(files)
+            index["levels"].append(
+                {"level": level, "exponent": exponents[level], "files": [str(f) for f in files]}
+            )
+        written.append(
+            write_text_atomic(
+                args.output.with_name(
+                    args.output.stem.replace("{level}", "").strip("_-.") + ".json"
+                ),
+                json.dumps(index, indent=2) + "\n",
+            )
+        )
     else:
-        written = io.write_envmap(args.output, out, args.layout)
+        steps = tqdm(total=2, desc="prefilter", unit="step")
+        if args.irradiance:
+            m = prefilter.irradiance(src, method=method, bands=args.bands, resolution=res)
+        elif args.blinn_phong is not None:
+            m = prefilter.blinn_phong(
+                src, args.blinn_phong, args.view, resolution=res, method=method
+            )
+        else:
+            m = prefilter.phong(src, args.exponent, resolution=res, method=method)
+        m.levels[0].block_until_ready()
+        steps.update()
+        written = _write_map(args.output, m, args.layout, args.exposure)
+        steps.update()
+        steps.close()
     for p in written:
         print(f"wrote {p}")
     return 0
@@ -266,6 +410,8 @@ def main(argv: list[str] | None = None) -> int:
             return _run_demo(args)
         if args.command == "convert":
             return _run_convert(args)
+        if args.command == "prefilter":
+            return _run_prefilter(args)
         return _run_study(args)
     except (ValueError, TypeError, OSError) as err:
         print(f"fresnelfit: error: {err}", file=sys.stderr)

@@ -11,6 +11,7 @@ import sys
 import warnings
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from fresnelfit import cli, envmap, study
@@ -177,3 +178,70 @@ def test_convert_reports_bad_input(tmp_path, capsys):
     with pytest.raises(SystemExit):
         cli.main(["convert", "a.exr", "b.exr", "--to", "octahedral"])
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.fixture(scope="module")
+def small_probe(tmp_path_factory):
+    """A 16^2 cube of the Stage probe, written as an EXR cross."""
+    path = tmp_path_factory.mktemp("probe") / "stage_cube.exr"
+    src = ffio.read_envmap(DATA / "StageEnvLatLong.exr")
+    ffio.write_envmap(path, envmap.resample(src, "cube", 16), "cube_vcross")
+    return path
+
+
+def test_prefilter_exponent_irradiance_and_blinn_phong(small_probe, tmp_path, capsys):
+    from fresnelfit import prefilter
+
+    src = ffio.read_envmap(small_probe)
+    out = tmp_path / "phong.exr"
+    assert cli.main(["prefilter", str(small_probe), str(out), "--exponent", "20"]) == 0
+    got = ffio.read_envmap(out)
+    # float32 EXR round trip: the file holds exactly what the library computes.
+    np.testing.assert_array_equal(got.levels[0], prefilter.phong(src, 20.0).levels[0])
+    irr = tmp_path / "irr.exr"
+    argv = ["prefilter", str(small_probe), str(irr), "--irradiance", "--resolution", "8"]
+    assert cli.main(argv) == 0
+    want = prefilter.irradiance(src, resolution=8).levels[0]
+    np.testing.assert_array_equal(ffio.read_envmap(irr).levels[0], want)
+    bp = tmp_path / "bp.exr"
+    argv = ["prefilter", str(small_probe), str(bp), "--blinn-phong", "30", "--view", "0", "0", "1"]
+    assert cli.main(argv) == 0
+    want = prefilter.blinn_phong(src, 30.0, (0.0, 0.0, 1.0)).levels[0]
+    np.testing.assert_array_equal(ffio.read_envmap(bp).levels[0], want)
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_prefilter_chain_writes_levels_and_index(small_probe, tmp_path):
+    from fresnelfit import prefilter
+
+    out = tmp_path / "chain_{level}.exr"
+    assert cli.main(["prefilter", str(small_probe), str(out), "--chain", "--gloss-scale", "6"]) == 0
+    index = json.loads((tmp_path / "chain.json").read_text())
+    want = prefilter.gloss_exponents(8, gloss_scale=6, gloss_bias=1, size=16)  # clamped to 5
+    assert [lv["exponent"] for lv in index["levels"]] == list(want) and len(want) == 5
+    src = ffio.read_envmap(small_probe)
+    for level, e in enumerate(want):
+        m = ffio.read_envmap(tmp_path / f"chain_{level}.exr")
+        assert m.resolution == (16 >> level, 16 >> level)
+        expected = prefilter.phong(src, e, resolution=16 >> level).levels[0]
+        np.testing.assert_array_equal(m.levels[0], expected)
+        assert index["levels"][level]["files"] == [str(tmp_path / f"chain_{level}.exr")]
+
+
+@pytest.mark.parametrize(
+    "extra, match",
+    [
+        (["--irradiance", "--method", "fast"], "sh or brute"),
+        (["--exponent", "8", "--method", "sh"], "for --irradiance"),
+        (["--blinn-phong", "8"], "needs --view"),
+        (["--exponent", "8", "--view", "0", "0", "1"], "only used with --blinn-phong"),
+    ],
+)
+def test_prefilter_rejects_bad_combinations_and_writes_nothing(
+    small_probe, tmp_path, capsys, extra, match
+):
+    assert cli.main(["prefilter", str(small_probe), str(tmp_path / "o.exr"), *extra]) == 2
+    assert match in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(SystemExit):
+        cli.main(["prefilter", str(small_probe), str(tmp_path / "o.exr"), "--exponent", "0"])
