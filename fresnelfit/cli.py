@@ -7,6 +7,7 @@ imports (JAX, matplotlib) happen inside the commands so that ``--help`` is insta
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import warnings
 from pathlib import Path
@@ -336,19 +337,24 @@ def _run_prefilter(args) -> int:
     return 0
 
 
-def _demo_envmaps(out: Path) -> list[Path]:
-    """The bundled probe in all five parameterizations: previews and one cube-cross EXR."""
+def _demo_probe():
     from importlib.resources import as_file, files
 
     from . import io
 
-    written: list[Path] = []
     with as_file(files("fresnelfit").joinpath("data/courtyard.exr")) as probe_path:
         with warnings.catch_warnings():
             # The bundled probe's lossy (DWAB) compression leaves 12 pixels a hair below zero
             # (down to -1.6e-4): known, harmless, and not worth alarming a new user.
             warnings.simplefilter("ignore", io.NegativeRadianceWarning)
-            probe = io.read_envmap(probe_path)
+            return io.read_envmap(probe_path)
+
+
+def _demo_envmaps(out: Path, probe) -> list[Path]:
+    """The bundled probe in all five parameterizations: previews and one cube-cross EXR."""
+    from . import io
+
+    written: list[Path] = []
     folder = out / "envmaps"
     folder.mkdir(exist_ok=True)
     sizes = {"latlong": 256, "cube": 128, "dual_paraboloid": 192, "sphere": 256, "hemisphere": 192}
@@ -357,6 +363,28 @@ def _demo_envmaps(out: Path) -> list[Path]:
         written.append(io.write_preview(folder / f"courtyard_{kind}.png", m))
         if kind == "cube":
             written.extend(io.write_envmap(folder / "courtyard_cube_vcross.exr", m, "cube_vcross"))
+    return written
+
+
+def _demo_prefilter(out: Path, probe) -> list[Path]:
+    """The probe as a 6 x 64^2 cube, Phong-prefiltered (s = 256, 32, 4) and as irradiance
+    (shown as lat-long previews, which read more easily than crosses)."""
+    from . import envmap, io, prefilter
+
+    folder = out / "prefilter"
+    folder.mkdir(exist_ok=True)
+    cube = envmap.resample(probe, "cube", 64, supersample=4)
+    maps = {"mirror": cube}
+    for s in (256.0, 32.0, 4.0):
+        maps[f"phong{int(s)}"] = prefilter.phong(cube, s)
+    maps["irradiance"] = prefilter.irradiance(cube)
+    written = []
+    for name, m in maps.items():
+        # Irradiance is pi times brighter than the radiance around it: show E / pi.
+        scale = 1 / math.pi if name == "irradiance" else 1.0
+        view = envmap.resample(m, "latlong", (128, 256))
+        view = envmap.LatLong(view.levels[0][0] * scale)
+        written.append(io.write_preview(folder / f"courtyard_{name}.png", view))
     return written
 
 
@@ -369,7 +397,7 @@ def _run_demo(args) -> int:
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
-    steps = tqdm(total=5, desc="fresnelfit demo", unit="step", file=sys.stderr)
+    steps = tqdm(total=6, desc="fresnelfit demo", unit="step", file=sys.stderr)
     dielectric = study.fresnel_accuracy(n_samples=args.samples)
     steps.update()
     conductors = study.conductor_accuracy(n_samples=args.samples)
@@ -383,7 +411,10 @@ def _run_demo(args) -> int:
     written.append(study.plot(dielectric, out / "fresnel_accuracy.png"))
     written.append(study.plot(conductors, out / "conductor_accuracy.png"))
     steps.update()
-    written.extend(_demo_envmaps(out))
+    probe = _demo_probe()
+    written.extend(_demo_envmaps(out, probe))
+    steps.update()
+    written.extend(_demo_prefilter(out, probe))
     steps.update()
     steps.close()
     print(dielectric.to_markdown())

@@ -42,6 +42,10 @@ def test_demo_console_script_writes_results(tmp_path):
         warnings.simplefilter("ignore", ffio.NegativeRadianceWarning)
         cube = ffio.read_envmap(out / "envmaps" / "courtyard_cube_vcross.exr")
     assert cube.kind == "cube" and cube.resolution == (128, 128)
+    prefiltered = sorted(p.name for p in (out / "prefilter").glob("*.png"))
+    assert prefiltered == sorted(
+        f"courtyard_{k}.png" for k in ("mirror", "phong256", "phong32", "phong4", "irradiance")
+    )
     # The demo's table is the study's table.
     rows = list(csv.DictReader(io.StringIO((out / "fresnel_accuracy.csv").read_text())))
     want = study.fresnel_accuracy()
