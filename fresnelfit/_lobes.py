@@ -19,13 +19,14 @@ The work is organised like a tiled renderer:
   tiles of neighbouring texels and sources into tiles of their grid; each target tile gets the
   list of source tiles within reach of any of its lobes (bounding caps on the sphere, found
   with a KD-tree), and tiles with lists of similar length share a padded bucket;
-* *sums* (JAX, jit-compiled per bucket shape): for each target tile, gather its source tiles
-  and compute ``w = exp(s log c - shift)`` and ``w @ [Omega L, Omega]`` as one dense block.
+* *sums* (JAX, one jit per plan): for each target tile, gather its source tiles and compute
+  the weights ``w`` and ``w @ [Omega L, Omega]`` as one dense block.
 
-``log c`` is computed from ``x = 1 - c = |q - d|^2 / 2`` (accurate for nearly parallel unit
-vectors, where ``1 - q . d`` in float32 loses every digit that a large exponent amplifies),
-as ``log1p(-x)`` or, when every lobe is narrower than 60 degrees, as the atanh series
-``2 (z + z^3/3 + ...)`` with ``z = -x / (2 - x)``, which is cheaper than a general log.
+The weights avoid ``exp``/``log`` where they can (see :func:`_mode`): ``c^n`` by repeated
+squaring, times a fitted polynomial in ``1 - c`` for a fractional part of ``s``.  For large
+exponents ``1 - c`` comes from the chord ``|q - d|^2 / 2`` (``1 - q . d`` in float32 loses the
+digits a large exponent amplifies) and the first squarings run on the complement
+``1 - c^(2^k)``, so float32 rounding is amplified at most 16-fold.
 """
 
 from __future__ import annotations
@@ -81,7 +82,7 @@ class Plan:
     buckets: tuple[Bucket, ...]
     mode: tuple  # how _block computes weights (static)
     pairs: int  # target-source pairs evaluated, padding included
-    exact_pairs: int  # pairs a per-target cap alone would need
+    exact_pairs: int  # about how many pairs per-target caps alone would need
 
     @functools.cached_property
     def device_arrays(self):
@@ -231,8 +232,12 @@ def make_plan(
     near = live[np.asarray(near).reshape(nt, k)]
     x = np.sum((src_dirs[near] - dst_dirs[:, None, :]) ** 2, axis=-1) / 2
     logw = np.where(x < 1, s * np.log1p(-np.where(x < 1, x, 0)), -np.inf)
-    shift = logw.max(axis=1)  # finite: the nearest source is within 90 degrees of any target
-    rel = np.log(np.sum(omega[near] * np.exp(logw - shift[:, None]), axis=1))
+    shift = logw.max(axis=1)
+    # A target with no source within 90 degrees (only possible for a half-sphere domain) has
+    # no weight at all; give it a harmless shift and the widest cap.
+    none = ~np.isfinite(shift)
+    shift = np.where(none, 0.0, shift)
+    rel = np.log(np.sum(omega[near] * np.exp(logw - shift[:, None]), axis=1) + none)
     lam = np.log(omega[keep].sum() / tol) - rel
     cap_cos = np.exp((shift - lam) / s)  # weights below exp(shift - lam) are skipped
     cap = np.arccos(np.clip(cap_cos, -1, 1))
@@ -250,7 +255,7 @@ def make_plan(
     tree = cKDTree(s_centre)
     limit = np.minimum(reach + s_radius.max(), np.pi)
     cands = tree.query_ball_point(t_centre, 2 * np.sin(limit / 2) + 1e-9)
-    lists, exact = [], 0
+    lists = []
     for a, cand in enumerate(cands):
         cand = np.asarray(sorted(cand), np.int64)
         ang = _angles(s_centre[cand], t_centre[a])
@@ -395,8 +400,3 @@ def lobe_sums(plan: Plan, src_values, exponent) -> jax.Array:
     vals = jnp.asarray(src_values, jnp.float32)
     s = jnp.asarray(exponent, jnp.float32)
     return _sums(plan.device_arrays, vals, s, mode=plan.mode, n_targets=plan.n_targets)
-
-
-def cap_area_fraction(plan: Plan) -> float:
-    """Evaluated pairs as a fraction of brute force (for benchmarks and docs)."""
-    return plan.pairs / max(1, plan.pairs_brute)

@@ -219,7 +219,8 @@ def _fast(envmap: AbstractEnvMap, exponent: float, resolution, view=None) -> Abs
     radiance = envmap.levels[0].reshape(-1, envmap.channels)
     w = jnp.asarray(omega, jnp.float32)[:, None]
     sums = _lobes.lobe_sums(plan, jnp.concatenate([w * radiance, w], axis=1), exponent)
-    values = sums[:, :-1] / sums[:, -1:]
+    total = sums[:, -1:]
+    values = sums[:, :-1] / jnp.where(total > 0, total, 1.0)  # no weight at all: 0, as brute
     layers = values.reshape(-1, *dst_shape, envmap.channels)
     return _build(cls, layers, envmap.rotation)
 
