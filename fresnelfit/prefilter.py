@@ -180,7 +180,9 @@ def _tile_sizes(exponent: float, src_shape, dst_shape) -> tuple[int, int]:
     texel = lambda shape: math.pi / 2 / min(shape)  # noqa: E731  (about a cube texel's angle)
     target = 16 if cap / texel(dst_shape) >= 10 else 8
     source = 4 if cap / texel(src_shape) >= 32 else 2
-    return target, source
+    # No tile larger than the grid (a 16 x 16 tile on a 2 x 2 face would be mostly padding).
+    fit = lambda shape, t: min(t, 1 << (min(shape).bit_length() - 1))  # noqa: E731
+    return fit(dst_shape, target), fit(src_shape, source)
 
 
 @functools.lru_cache(maxsize=16)
