@@ -3,16 +3,20 @@
 Modules: :mod:`~fresnelfit.fresnel` (Fresnel reflectance), :mod:`~fresnelfit.envmap` (the five
 environment-map parameterizations), :mod:`~fresnelfit.io` (EXR/HDR/PNG files), :mod:`~fresnelfit.sh`
 (spherical harmonics), :mod:`~fresnelfit.prefilter` (prefiltered and irradiance maps),
-:mod:`~fresnelfit.study` (accuracy studies) and :mod:`~fresnelfit.gl` (the OpenGL reference,
-imported on demand).
+:mod:`~fresnelfit.camera` and :mod:`~fresnelfit.mesh` (OpenGL cameras, triangle meshes),
+:mod:`~fresnelfit.raster` (the differentiable rasterizer), :mod:`~fresnelfit.study` (accuracy
+studies) and :mod:`~fresnelfit.gl` (the OpenGL reference, imported on demand).
 """
 
 from importlib.metadata import PackageNotFoundError, version
 
+from . import camera as camera
 from . import envmap as envmap
 from . import fresnel as fresnel
 from . import io as io
+from . import mesh as mesh
 from . import prefilter as prefilter
+from . import raster as raster
 from . import sh as sh
 from . import study as study
 
@@ -21,4 +25,15 @@ try:
 except PackageNotFoundError:  # running from a source tree that was not installed
     __version__ = "0.0.0+unknown"
 
-__all__ = ["__version__", "envmap", "fresnel", "io", "prefilter", "sh", "study"]
+__all__ = [
+    "__version__",
+    "camera",
+    "envmap",
+    "fresnel",
+    "io",
+    "mesh",
+    "prefilter",
+    "raster",
+    "sh",
+    "study",
+]

@@ -9,7 +9,7 @@ import pytest
 
 import fresnelfit
 
-MODULES = ["fresnel", "envmap", "io", "sh", "prefilter", "study"]
+MODULES = ["fresnel", "envmap", "io", "sh", "prefilter", "camera", "mesh", "raster", "study"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -40,7 +40,7 @@ from .._validate import is_traced
 
 __all__ = ["Fragments", "rasterize"]
 
-TILE = 8
+TILE = 4
 
 
 class Fragments(eqx.Module):
@@ -185,8 +185,8 @@ def _edges(x, y):
 SUBPIXEL = 256.0  # vertex positions snap to 1/256 pixel, as GL rasterizers' 8 subpixel bits
 
 
-@functools.partial(jax.jit, static_argnames=("resolution", "cull_backfaces", "max_tile_pairs"))
-def _rasterize(pos, faces, resolution, cull_backfaces, max_tile_pairs):
+def _setup(pos, faces, resolution, cull_backfaces):
+    """Clipping, screen set-up, bounding boxes and tile counts of every triangle slot."""
     h, w = resolution
     f = faces.shape[0]
     tri = pos[faces]  # [F, 3, 4]
@@ -222,6 +222,37 @@ def _rasterize(pos, faces, resolution, cull_backfaces, max_tile_pairs):
     nty = jnp.where(ok, ty1 - ty0 + 1, 0)
     counts = ntx * nty
     total = jnp.sum(counts)
+    return dict(
+        sub_v=sub_v,
+        sub_b=sub_b,
+        owner=owner,
+        x=x,
+        y=y,
+        z=z,
+        edges=edges,
+        area=area,
+        orient=orient,
+        tx0=tx0,
+        ty0=ty0,
+        ntx=ntx,
+        counts=counts,
+        total=total,
+    )
+
+
+@functools.partial(jax.jit, static_argnames=("resolution", "cull_backfaces"))
+def _pair_total(pos, faces, resolution, cull_backfaces):
+    return _setup(pos, faces, resolution, cull_backfaces)["total"]
+
+
+@functools.partial(jax.jit, static_argnames=("resolution", "cull_backfaces", "max_tile_pairs"))
+def _rasterize(pos, faces, resolution, cull_backfaces, max_tile_pairs):
+    h, w = resolution
+    f = faces.shape[0]
+    st = _setup(pos, faces, resolution, cull_backfaces)
+    sub_v, sub_b, owner = st["sub_v"], st["sub_b"], st["owner"]
+    x, y, z, edges, area, orient = st["x"], st["y"], st["z"], st["edges"], st["area"], st["orient"]
+    tx0, ty0, ntx, counts, total = st["tx0"], st["ty0"], st["ntx"], st["counts"], st["total"]
 
     # (triangle, tile) pairs: a static-capacity expansion.
     slot = jnp.repeat(
@@ -304,7 +335,7 @@ def rasterize(
     pos, f = _check_inputs(clip_positions, faces, resolution)
     resolution = (int(resolution[0]), int(resolution[1]))
     if max_tile_pairs is None:
-        max_tile_pairs = _default_capacity(pos, f, resolution)
+        max_tile_pairs = _default_capacity(pos, f, resolution, bool(cull_backfaces))
     elif not isinstance(max_tile_pairs, int) or max_tile_pairs < 1:
         raise ValueError(f"max_tile_pairs must be a positive int; got {max_tile_pairs!r}")
     ids_slot, overflow, (_, sub_b, owner) = _rasterize(
@@ -318,33 +349,16 @@ def rasterize(
     return _fragments(pos, f, ids_slot, sub_b, owner, resolution)
 
 
-def _default_capacity(pos, faces, resolution) -> int:
+def _default_capacity(pos, faces, resolution, cull_backfaces=False) -> int:
     h, w = resolution
     tiles = math.ceil(h / TILE) * math.ceil(w / TILE)
     if is_traced(pos) or is_traced(faces):
         return 8 * faces.shape[0] + 4 * tiles
-    counts = _pair_counts(np.asarray(pos, np.float64), np.asarray(faces), h, w)
-    need = max(int(counts), 1)
-    return 1 << (need - 1).bit_length()
-
-
-def _pair_counts(pos, faces, h, w) -> int:
-    """An upper bound on the (triangle, tile) pairs (NumPy, for the default capacity)."""
-    tri = pos[faces]
-    wc = tri[..., 3]
-    behind = np.any(tri[..., 2] + wc < 0, axis=-1) | np.any(wc <= 0, axis=-1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x = (tri[..., 0] / wc + 1) * (0.5 * w)
-        y = (1 - tri[..., 1] / wc) * (0.5 * h)
-    tiles_x, tiles_y = math.ceil(w / TILE), math.ceil(h / TILE)
-    x0 = np.clip(np.floor(np.nanmin(x, -1) / TILE) - 1, 0, tiles_x - 1)
-    x1 = np.clip(np.floor(np.nanmax(x, -1) / TILE) + 1, 0, tiles_x - 1)
-    y0 = np.clip(np.floor(np.nanmin(y, -1) / TILE) - 1, 0, tiles_y - 1)
-    y1 = np.clip(np.floor(np.nanmax(y, -1) / TILE) + 1, 0, tiles_y - 1)
-    n = (x1 - x0 + 1) * (y1 - y0 + 1)
-    # Triangles crossing the near plane or w = 0: the whole image, twice (two clipped parts).
-    n = np.where(behind | ~np.isfinite(n), 2 * tiles_x * tiles_y, n)
-    return int(np.sum(n))
+    # The exact count, from the same set-up code; rounded up (to 1/8 of its power of two) so
+    # that similar scenes share a compiled program.
+    need = max(int(_pair_total(pos, faces, resolution, cull_backfaces)), 1)
+    step = max(1024, 1 << max(0, need.bit_length() - 4))
+    return -(-need // step) * step
 
 
 def _fragments(pos, faces, ids_slot, sub_b, owner, resolution) -> Fragments:
