@@ -326,3 +326,46 @@ def test_capacity_overflow_is_an_error():
     v, f = ndc_quad(-1, 1, -1, 1)
     with pytest.raises(Exception, match="max_tile_pairs"):
         jax.block_until_ready(raster.rasterize(v, f, (64, 64), max_tile_pairs=8).triangle_id)
+
+
+@pytest.fixture(scope="module")
+def sphere_camera():
+    from fresnelfit import camera
+
+    eye, target, up = (0.3, 0.4, 3.0), (0, 0, 0), (0, 1, 0)
+    return camera.Camera.look_at(eye, target, up, np.radians(40), 1.0, 0.5, 10)
+
+
+def ray_sphere(cam, res):
+    """Analytic coverage and outward normals of the unit sphere, per pixel (float64)."""
+    rays = np.asarray(cam.ray_directions(res), np.float64)
+    eye = np.asarray(cam.eye, np.float64)
+    b = rays @ eye
+    disc = b * b - (eye @ eye - 1)
+    hit = disc > 0
+    t = -b - np.sqrt(np.where(hit, disc, 0))
+    return hit, eye + t[..., None] * rays
+
+
+def test_sphere_coverage_and_normals_converge_to_ray_casting(sphere_camera):
+    from fresnelfit import mesh
+
+    res = (64, 64)
+    hit, point = ray_sphere(sphere_camera, res)
+    errors = []
+    for n in (8, 32, 128):
+        m = mesh.uv_sphere(n, 2 * n)
+        fr = raster.rasterize(sphere_camera.project(m.vertices), m.faces, res)
+        normals = np.array(raster.interpolate(m.normals, fr, m.faces), np.float64)
+        normals /= np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-12)
+        covered = np.asarray(fr.mask)
+        both = covered & hit
+        cos = np.clip(np.sum(normals[both] * point[both], -1), -1, 1)
+        errors.append((np.mean(covered != hit), np.degrees(np.arccos(cos)).max()))
+    # The polygon is inscribed in the sphere: its silhouette falls short by ~(1 - cos(pi/n)) of
+    # the radius (a ring of pixels: 8 -> ~1.5 px, 128 -> ~0.01 px) and interpolated normals
+    # miss the true ones by up to ~half a facet angle.  Both must fall with tessellation.
+    (m8, a8), (m32, a32), (m128, a128) = errors
+    assert m8 > m32 >= m128 and a8 > a32 > a128
+    assert m128 <= 2e-3  # only pixels whose centre is within ~0.01 px of the silhouette
+    assert a128 <= 1.5 and a8 <= 25

@@ -38,5 +38,8 @@ def _interpolate(attr, fragments, faces):
     covered = fragments.triangle_id >= 0
     face = faces[jnp.where(covered, fragments.triangle_id, 0)]  # [H, W, 3]
     corners = attr[face]  # [H, W, 3, K]
-    out = jnp.einsum("hwk,hwkc->hwc", fragments.barycentrics.astype(attr.dtype), corners)
+    b = fragments.barycentrics.astype(attr.dtype)
+    # (multiply-adds, not a batched dot: XLA's CPU dot with [H, W] batch dims is slow)
+    out = b[..., 0:1] * corners[..., 0, :] + b[..., 1:2] * corners[..., 1, :]
+    out = out + b[..., 2:3] * corners[..., 2, :]
     return jnp.where(covered[..., None], out, 0.0)

@@ -362,38 +362,56 @@ def _default_capacity(pos, faces, resolution, cull_backfaces=False) -> int:
 
 
 def _fragments(pos, faces, ids_slot, sub_b, owner, resolution) -> Fragments:
-    """Differentiable barycentrics and depth of the winning triangles."""
+    """Differentiable barycentrics and depth of the winning triangles.
+
+    Per triangle slot (differentiable in ``pos``): the sub-triangle's corners in clip space
+    (combinations of the original corners), their screen positions, and the screen-space
+    barycentric planes ``lam_k(x, y) = A_k x + B_k y + C_k``; per pixel one gather of them.
+    """
     h, w = resolution
     covered = ids_slot >= 0
     slot = jnp.where(covered, ids_slot, 0)
     tri_id = jnp.where(covered, owner[slot], -1)
-    face = faces[jnp.where(covered, tri_id, 0)]  # [H, W, 3]
-    corners_b = sub_b[slot]  # [H, W, 3 sub-corners, 3 original]
-    # Sub-triangle corners in clip space, as combinations of the original (differentiable).
-    tri = pos[face]  # [H, W, 3, 4]
-    sub = jnp.einsum("hwkj,hwjc->hwkc", corners_b, tri)
+    n_slots = sub_b.shape[0]
+    tri = pos[faces[owner[jnp.arange(n_slots)]]]  # [S, 3, 4]
+    sub = jnp.einsum("skj,sjc->skc", sub_b, tri)
     wc = sub[..., 3]
-    safe_w = jnp.where(wc > 0, wc, 1.0)
+    ok = jnp.all(wc > 0, -1, keepdims=True)
+    safe_w = jnp.where(ok, wc, 1.0)
     sx = (sub[..., 0] / safe_w + 1) * (0.5 * w)
     sy = (1 - sub[..., 1] / safe_w) * (0.5 * h)
-    rows = jnp.arange(h, dtype=jnp.float32) + 0.5
-    cy, cx = jnp.meshgrid(rows, jnp.arange(w, dtype=jnp.float32) + 0.5, indexing="ij")
-    # Screen-space barycentrics from the three sub-edges (plain formula: these values feed
-    # gradients and interpolation, not the coverage decision).
-    lam = []
+    planes = []
     for k in range(3):
         i, j = (k + 1) % 3, (k + 2) % 3
-        ex, ey = sx[..., j] - sx[..., i], sy[..., j] - sy[..., i]
-        lam.append(ex * (cy - sy[..., i]) - ey * (cx - sx[..., i]))
-    lam = jnp.stack(lam, -1)
-    total = jnp.sum(lam, -1, keepdims=True)
-    lam = lam / jnp.where(covered[..., None] & (total != 0), total, 1.0)
-    depth_ndc = jnp.sum(lam * sub[..., 2] / safe_w, -1)
+        ex, ey = sx[:, j] - sx[:, i], sy[:, j] - sy[:, i]
+        # lam_k = ex (y - sy_i) - ey (x - sx_i)
+        planes.append(jnp.stack([-ey, ex, ey * sx[:, i] - ex * sy[:, i]], -1))
+    planes = jnp.stack(planes, 1)  # [S, 3, 3]
+    area = jnp.sum(planes[:, :, 0] * sx[:, :1] + planes[:, :, 1] * sy[:, :1] + planes[:, :, 2], 1)
+    area = area[:, None, None]
+    planes = planes / jnp.where(area != 0, area, 1.0)
+    per_slot = jnp.concatenate(
+        [
+            planes.reshape(n_slots, 9),
+            sub[..., 2] / safe_w,  # z_ndc at the corners
+            1.0 / safe_w,
+            sub_b.reshape(n_slots, 9),
+        ],
+        axis=1,
+    )
+    g = per_slot[slot]  # [H, W, 24]
+    rows = jnp.arange(h, dtype=pos.dtype) + 0.5
+    cy, cx = jnp.meshgrid(rows, jnp.arange(w, dtype=pos.dtype) + 0.5, indexing="ij")
+    pl = g[..., :9].reshape(h, w, 3, 3)
+    lam = pl[..., 0] * cx[..., None] + pl[..., 1] * cy[..., None] + pl[..., 2]
+    depth_ndc = jnp.sum(lam * g[..., 9:12], -1)
     # Perspective correction, then back to the original triangle's corners.
-    pc = lam / safe_w
+    pc = lam * g[..., 12:15]
     norm = jnp.sum(pc, -1, keepdims=True)
     pc = pc / jnp.where(covered[..., None] & (norm != 0), norm, 1.0)
-    bary = jnp.einsum("hwk,hwkj->hwj", pc, corners_b)
+    cb = g[..., 15:].reshape(h, w, 3, 3)
+    bary = pc[..., 0:1] * cb[..., 0, :] + pc[..., 1:2] * cb[..., 1, :]
+    bary = bary + pc[..., 2:3] * cb[..., 2, :]
     bary = jnp.where(covered[..., None], bary, 0.0)
     depth = jnp.where(covered, 0.5 * depth_ndc + 0.5, 1.0)
     return Fragments(tri_id, bary, depth)
