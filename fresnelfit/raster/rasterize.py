@@ -91,15 +91,14 @@ def _check_inputs(clip_positions, faces, resolution):
     return pos, f.astype(jnp.int32)
 
 
-def _clip_near(tri):
-    """Clip triangles ``[F, 3, 4]`` against ``z >= -w``.
+def _clip_near(tri, d):
+    """Clip triangles ``[F, 3, 4]`` to ``d >= 0`` (``d [F, 3]``: ``z + w`` for the near plane).
 
     Returns two slots per triangle: vertices ``[F, 2, 3, 4]``, their barycentric coordinates in
     the original triangle ``[F, 2, 3, 3]`` and validity ``[F, 2]``.  A new vertex on edge
     ``(a, b)`` is computed with its endpoints in a canonical order, so triangles sharing that
     edge create bitwise the same vertex; the corner order (orientation) is kept.
     """
-    d = tri[..., 2] + tri[..., 3]  # >= 0 inside
     inside = d >= 0
     n_in = jnp.sum(inside, axis=-1)
     eye = jnp.eye(3, dtype=tri.dtype)
@@ -185,12 +184,16 @@ def _edges(x, y):
 SUBPIXEL = 256.0  # vertex positions snap to 1/256 pixel, as GL rasterizers' 8 subpixel bits
 
 
-def _setup(pos, faces, resolution, cull_backfaces):
+def _setup(pos, faces, resolution, cull_backfaces, clip_distance=None):
     """Clipping, screen set-up, bounding boxes and tile counts of every triangle slot."""
     h, w = resolution
     f = faces.shape[0]
-    tri = pos[faces]  # [F, 3, 4]
-    sub_v, sub_b, sub_ok = _clip_near(jax.lax.stop_gradient(tri))
+    tri = jax.lax.stop_gradient(pos[faces])  # [F, 3, 4]
+    if clip_distance is None:
+        d = tri[..., 2] + tri[..., 3]  # the near plane, z >= -w
+    else:
+        d = jax.lax.stop_gradient(clip_distance[faces]).astype(tri.dtype)
+    sub_v, sub_b, sub_ok = _clip_near(tri, d)
     sub_v = sub_v.reshape(2 * f, 3, 4)
     sub_b = sub_b.reshape(2 * f, 3, 3)
     sub_ok = sub_ok.reshape(2 * f)
@@ -241,15 +244,15 @@ def _setup(pos, faces, resolution, cull_backfaces):
 
 
 @functools.partial(jax.jit, static_argnames=("resolution", "cull_backfaces"))
-def _pair_total(pos, faces, resolution, cull_backfaces):
-    return _setup(pos, faces, resolution, cull_backfaces)["total"]
+def _pair_total(pos, faces, resolution, cull_backfaces, clip_distance=None):
+    return _setup(pos, faces, resolution, cull_backfaces, clip_distance)["total"]
 
 
 @functools.partial(jax.jit, static_argnames=("resolution", "cull_backfaces", "max_tile_pairs"))
-def _rasterize(pos, faces, resolution, cull_backfaces, max_tile_pairs):
+def _rasterize(pos, faces, resolution, cull_backfaces, max_tile_pairs, clip_distance=None):
     h, w = resolution
     f = faces.shape[0]
-    st = _setup(pos, faces, resolution, cull_backfaces)
+    st = _setup(pos, faces, resolution, cull_backfaces, clip_distance)
     sub_v, sub_b, owner = st["sub_v"], st["sub_b"], st["owner"]
     x, y, z, edges, area, orient = st["x"], st["y"], st["z"], st["edges"], st["area"], st["orient"]
     tx0, ty0, ntx, counts, total = st["tx0"], st["ty0"], st["ntx"], st["counts"], st["total"]
@@ -319,6 +322,7 @@ def rasterize(
     *,
     cull_backfaces: bool = False,
     max_tile_pairs: int | None = None,
+    clip_distance: Float[ArrayLike, " V"] | None = None,
 ) -> Fragments:
     """Rasterize triangles given in clip space into an ``(H, W)`` image (row 0 at the top).
 
@@ -334,12 +338,19 @@ def rasterize(
     """
     pos, f = _check_inputs(clip_positions, faces, resolution)
     resolution = (int(resolution[0]), int(resolution[1]))
+    if clip_distance is not None:
+        clip_distance = jnp.asarray(clip_distance)
+        if clip_distance.shape != (pos.shape[0],):
+            raise ValueError(
+                f"clip_distance must have shape [V] = [{pos.shape[0]}]; "
+                f"got {tuple(clip_distance.shape)}"
+            )
     if max_tile_pairs is None:
-        max_tile_pairs = _default_capacity(pos, f, resolution, bool(cull_backfaces))
+        max_tile_pairs = _default_capacity(pos, f, resolution, bool(cull_backfaces), clip_distance)
     elif not isinstance(max_tile_pairs, int) or max_tile_pairs < 1:
         raise ValueError(f"max_tile_pairs must be a positive int; got {max_tile_pairs!r}")
     ids_slot, overflow, (_, sub_b, owner) = _rasterize(
-        pos, f, resolution, bool(cull_backfaces), int(max_tile_pairs)
+        pos, f, resolution, bool(cull_backfaces), int(max_tile_pairs), clip_distance
     )
     ids_slot = eqx.error_if(
         ids_slot,
@@ -349,14 +360,14 @@ def rasterize(
     return _fragments(pos, f, ids_slot, sub_b, owner, resolution)
 
 
-def _default_capacity(pos, faces, resolution, cull_backfaces=False) -> int:
+def _default_capacity(pos, faces, resolution, cull_backfaces=False, clip_distance=None) -> int:
     h, w = resolution
     tiles = math.ceil(h / TILE) * math.ceil(w / TILE)
-    if is_traced(pos) or is_traced(faces):
+    if is_traced(pos) or is_traced(faces) or is_traced(clip_distance):
         return 8 * faces.shape[0] + 4 * tiles
     # The exact count, from the same set-up code; rounded up (to 1/8 of its power of two) so
     # that similar scenes share a compiled program.
-    need = max(int(_pair_total(pos, faces, resolution, cull_backfaces)), 1)
+    need = max(int(_pair_total(pos, faces, resolution, cull_backfaces, clip_distance)), 1)
     step = max(1024, 1 << max(0, need.bit_length() - 4))
     return -(-need // step) * step
 

@@ -1,0 +1,132 @@
+"""fresnelfit.render: views and reflection maps rendered from a reflector agree with ray casting.
+
+The scene is a room (the inside of an axis-aligned box, each wall a tessellated plane) shaded by
+a smooth function of the world position; the reference casts rays from the reflector's centre
+against the box analytically (float64) and evaluates the same function at the hit point.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fresnelfit import envmap, mesh, render
+
+HALF = np.array([4.0, 3.0, 5.0])  # the room's half extents
+CENTER = np.array([0.6, -0.4, 0.3])
+
+
+def colour(p):
+    return jnp.stack(
+        [
+            0.5 + 0.4 * jnp.sin(0.9 * p[..., 0] + 0.4 * p[..., 1]),
+            0.5 + 0.4 * jnp.cos(0.7 * p[..., 2] - 0.5 * p[..., 0]),
+            0.3 + 0.05 * (p[..., 1] + p[..., 2]),
+        ],
+        -1,
+    )
+
+
+def shader(inputs):
+    return colour(inputs.position)
+
+
+def room(n):
+    """The six walls, n x n cells each (vertices duplicated along the room's edges)."""
+    # plane() lies in xz facing +y; rotate it onto each wall.
+    rots = {
+        "+y": np.diag([1.0, 1, 1]),
+        "-y": np.diag([1.0, -1, -1]),
+        "+x": np.array([[0.0, 1, 0], [1, 0, 0], [0, 0, -1]]),
+        "-x": np.array([[0.0, -1, 0], [-1, 0, 0], [0, 0, -1]]),
+        "+z": np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]),
+        "-z": np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]),
+    }
+    verts, faces, offset = [], [], 0
+    for r in rots.values():
+        p = np.asarray(mesh.plane((2, 2), (n, n)).vertices, np.float64)
+        f = np.asarray(mesh.plane((2, 2), (n, n)).faces)
+        p = p + np.array([0, 1, 0])  # the plane y = 1 of the unit cube [-1, 1]^3
+        p = (p @ r.T) * HALF
+        verts.append(p)
+        faces.append(f + offset)
+        offset += len(p)
+    m = mesh.Mesh(np.concatenate(verts).astype(np.float32), np.concatenate(faces))
+    return render.Scene(m, np.zeros((len(m.vertices), 1)), shader)
+
+
+def cast(d):
+    """Analytic ray casting from CENTER inside the box: hit points and the distance from the
+    hit to the nearest room edge (where a texel footprint straddles two walls)."""
+    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    t = np.min(np.where(d != 0, (np.sign(d) * HALF - CENTER) / np.where(d != 0, d, 1), np.inf), -1)
+    hit = CENTER + t[:, None] * d
+    gap = np.sort(HALF - np.abs(hit), axis=-1)[:, 1]  # second-smallest: distance to an edge
+    return hit, gap
+
+
+def directions(n, seed):
+    d = np.random.default_rng(seed).normal(size=(n, 3))
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+@pytest.fixture(scope="module")
+def room_scene():
+    return room(8)
+
+
+def test_render_cube_matches_ray_casting(room_scene):
+    cube = render.render_cube(room_scene, CENTER, 64)
+    assert isinstance(cube, envmap.CubeMap) and cube.resolution == (64, 64)
+    d = directions(2000, 0)
+    hit, gap = cast(d)
+    want = np.asarray(colour(jnp.asarray(hit)))
+    got = np.asarray(cube.sample(d))
+    away = gap > 0.3  # texels near a room edge blend two walls
+    # Bilinear lookup of a smooth field sampled at texel centres: error ~ h^2 |f''| / 8, with
+    # |f''| up to ~0.4 per unit^2 and h up to 2 / 64 * 5 * 2 = 0.3 world units per texel (a
+    # far wall seen near a cube face's corner, where texels stretch 2x): ~5e-3.
+    np.testing.assert_allclose(got[away], want[away], atol=8e-3)
+    assert np.median(np.abs(got[away] - want[away])) < 1e-3
+    # Nearest lookups hit a texel whose centre ray is within half a texel: the error is the
+    # field's change over that, and no face is mirrored or swapped (that would be O(1)).
+    near = np.asarray(cube.sample(d, filter="nearest"))
+    assert np.max(np.abs(near[away] - want[away])) < 0.08
+
+
+def test_render_dual_paraboloid_error_falls_with_tessellation():
+    d = directions(2000, 1)
+    hit, gap = cast(d)
+    want = np.asarray(colour(jnp.asarray(hit)))
+    away = gap > 0.3
+    errors = []
+    for n in (2, 8, 32):
+        dp = render.render_dual_paraboloid(room(n), CENTER, 96)
+        assert isinstance(dp, envmap.DualParaboloid)
+        got = np.asarray(dp.sample(d))
+        errors.append(np.median(np.abs(got[away] - want[away])))
+    # The per-vertex transform bends nothing: long edges cut the paraboloid's curve as chords,
+    # so coarse walls are visibly wrong; the error falls as the cells shrink, towards the
+    # texel-sampling floor.
+    assert errors[0] > errors[1] > errors[2]
+    assert errors[2] < 5e-3 and errors[0] > 4 * errors[2]
+
+
+def test_render_view_and_validation(room_scene):
+    from fresnelfit import camera
+
+    ahead = CENTER + np.array([0, 0, -1])
+    cam = camera.Camera.look_at(CENTER, ahead, (0, 1, 0), np.pi / 2, 1.0, 0.01, 50)
+    img = render.render(room_scene, cam, (33, 33))
+    # The centre pixel looks straight down -Z at the wall z = -5.
+    want = np.asarray(colour(jnp.asarray([CENTER[0], CENTER[1], -HALF[2]])))
+    np.testing.assert_allclose(np.asarray(img[16, 16]), want, atol=1e-5)
+    with pytest.raises(TypeError, match="Scene"):
+        render.render_cube(room_scene.mesh, CENTER, 8)
+    with pytest.raises(ValueError, match="center"):
+        render.render_cube(room_scene, [0, 0], 8)
+    with pytest.raises(ValueError, match="near"):
+        render.render_dual_paraboloid(room_scene, CENTER, 8, near=0.0)
+    with pytest.raises(ValueError, match="attributes"):
+        render.Scene(room_scene.mesh, np.zeros((3, 1)))
