@@ -4,7 +4,8 @@ Modules: :mod:`~fresnelfit.fresnel` (Fresnel reflectance), :mod:`~fresnelfit.env
 environment-map parameterizations), :mod:`~fresnelfit.io` (EXR/HDR/PNG files), :mod:`~fresnelfit.sh`
 (spherical harmonics), :mod:`~fresnelfit.prefilter` (prefiltered and irradiance maps),
 :mod:`~fresnelfit.camera` and :mod:`~fresnelfit.mesh` (OpenGL cameras, triangle meshes),
-:mod:`~fresnelfit.raster` (the differentiable rasterizer), :mod:`~fresnelfit.study` (accuracy
+:mod:`~fresnelfit.raster` (the differentiable rasterizer), :mod:`~fresnelfit.render` (views and
+reflection maps), :mod:`~fresnelfit.study` (accuracy
 studies) and :mod:`~fresnelfit.gl` (the OpenGL reference, imported on demand).
 """
 
@@ -17,6 +18,7 @@ from . import io as io
 from . import mesh as mesh
 from . import prefilter as prefilter
 from . import raster as raster
+from . import render as render
 from . import sh as sh
 from . import study as study
 
@@ -34,6 +36,7 @@ __all__ = [
     "mesh",
     "prefilter",
     "raster",
+    "render",
     "sh",
     "study",
 ]

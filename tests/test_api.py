@@ -9,7 +9,18 @@ import pytest
 
 import fresnelfit
 
-MODULES = ["fresnel", "envmap", "io", "sh", "prefilter", "camera", "mesh", "raster", "study"]
+MODULES = [
+    "fresnel",
+    "envmap",
+    "io",
+    "sh",
+    "prefilter",
+    "camera",
+    "mesh",
+    "raster",
+    "render",
+    "study",
+]
 
 
 @pytest.mark.parametrize("name", MODULES)
