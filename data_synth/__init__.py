@@ -6,5 +6,7 @@ together with the parameters that produced it.
 
 from .fresnel_curves import ReflectanceCurves as ReflectanceCurves
 from .fresnel_curves import reflectance_curves as reflectance_curves
+from .scenes import Room as Room
+from .scenes import room as room
 
-__all__ = ["ReflectanceCurves", "reflectance_curves"]
+__all__ = ["ReflectanceCurves", "Room", "reflectance_curves", "room"]

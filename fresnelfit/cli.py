@@ -388,6 +388,26 @@ def _demo_prefilter(out: Path, probe) -> list[Path]:
     return written
 
 
+def _demo_render(out: Path) -> list[Path]:
+    """A synthetic room baked from a reflector's centre into a cube map and a dual-paraboloid
+    map by the JAX rasterizer (render to texture), with previews and the cube as EXR."""
+    import data_synth
+
+    from . import io, render
+
+    folder = out / "render"
+    folder.mkdir(exist_ok=True)
+    room = data_synth.room(tessellation=8)
+    centre = (0.5, -0.5, 0.3)
+    cube = render.render_cube(room.scene, centre, 128)
+    paraboloid = render.render_dual_paraboloid(room.scene, centre, 128)
+    return [
+        io.write_preview(folder / "room_cube.png", cube),
+        io.write_preview(folder / "room_dual_paraboloid.png", paraboloid),
+        *io.write_envmap(folder / "room_cube_vcross.exr", cube, "cube_vcross"),
+    ]
+
+
 def _run_demo(args) -> int:
     from tqdm import tqdm
 
@@ -397,7 +417,7 @@ def _run_demo(args) -> int:
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
-    steps = tqdm(total=6, desc="fresnelfit demo", unit="step", file=sys.stderr)
+    steps = tqdm(total=7, desc="fresnelfit demo", unit="step", file=sys.stderr)
     dielectric = study.fresnel_accuracy(n_samples=args.samples)
     steps.update()
     conductors = study.conductor_accuracy(n_samples=args.samples)
@@ -415,6 +435,8 @@ def _run_demo(args) -> int:
     written.extend(_demo_envmaps(out, probe))
     steps.update()
     written.extend(_demo_prefilter(out, probe))
+    steps.update()
+    written.extend(_demo_render(out))
     steps.update()
     steps.close()
     print(dielectric.to_markdown())

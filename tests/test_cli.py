@@ -46,6 +46,8 @@ def test_demo_console_script_writes_results(tmp_path):
     assert prefiltered == sorted(
         f"courtyard_{k}.png" for k in ("mirror", "phong256", "phong32", "phong4", "irradiance")
     )
+    rendered = sorted(p.name for p in (out / "render").iterdir())
+    assert rendered == ["room_cube.png", "room_cube_vcross.exr", "room_dual_paraboloid.png"]
     # The demo's table is the study's table.
     rows = list(csv.DictReader(io.StringIO((out / "fresnel_accuracy.csv").read_text())))
     want = study.fresnel_accuracy()

@@ -48,3 +48,52 @@ def test_reflectance_curves_noise_statistics_and_determinism():
 def test_reflectance_curves_rejects_bad_input(kwargs, match):
     with pytest.raises(ValueError, match=match):
         data_synth.reflectance_curves(jax.random.key(0), **kwargs)
+
+
+def _cast_room(r, origin, dirs):
+    """Ray casting against the room (inside) and its boxes and panels (outside), float64:
+    the radiance seen along each ray and whether the hit is within 0.05 of a silhouette or
+    crease (where a texel's centre ray may legitimately pick the neighbour)."""
+    n = len(dirs)
+    best_t = np.full(n, np.inf)
+    colour = np.zeros((n, 3))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # Room walls: leave the box [-half, half].
+        t_wall = (np.sign(dirs) * r.half - origin) / dirs
+        axis = np.argmin(np.where(np.isfinite(t_wall), t_wall, np.inf), axis=1)
+        t = t_wall[np.arange(n), axis]
+        face = 2 * axis + (dirs[np.arange(n), axis] < 0)
+        best_t, colour = t, r.wall_colours[face]
+        for centre, size, c in r.boxes + r.panels:
+            lo, hi = centre - size, centre + size
+            t0, t1 = (lo - origin) / dirs, (hi - origin) / dirs
+            tn = np.max(np.minimum(t0, t1), axis=1)
+            tf = np.min(np.maximum(t0, t1), axis=1)
+            hit = (tn <= tf) & (tn > 0) & (tn < best_t)
+            best_t = np.where(hit, tn, best_t)
+            colour = np.where(hit[:, None], c, colour)
+    point = origin + best_t[:, None] * dirs
+    # Distance to the nearest edge of any box face, in world units (second-smallest margin).
+    near_edge = np.zeros(n, bool)
+    for centre, size in [(np.zeros(3), r.half)] + [(b[0], b[1]) for b in r.boxes + r.panels]:
+        margin = np.sort(np.abs(np.abs(point - centre) - size), axis=1)[:, 1]
+        inside = np.all(np.abs(point - centre) <= size + 1e-6, axis=1)
+        near_edge |= inside & (margin < 0.05)
+    return colour, near_edge
+
+
+def test_room_bakes_into_a_cube_map_that_matches_ray_casting():
+    from fresnelfit import render
+
+    r = data_synth.room(jax.random.PRNGKey(3), n_boxes=3, tessellation=2)
+    origin = np.array([0.5, 0.2, -0.4])
+    cube = render.render_cube(r.scene, origin, 48)
+    dirs = np.asarray(cube.texel_directions(), np.float64).reshape(-1, 3)
+    want, edge = _cast_room(r, origin, dirs)
+    got = np.asarray(cube.faces, np.float64).reshape(-1, 3)
+    same = np.all(np.abs(got - want) <= 1e-5 * np.maximum(1, want), axis=1)  # float32 sums
+    # Constant colours: every texel whose centre ray is clear of silhouettes and creases is
+    # exactly the colour of the surface the ray hits.
+    assert same[~edge].all(), f"{np.sum(~same[~edge])} texels differ away from edges"
+    assert edge.mean() < 0.1
+    assert np.any(np.all(got == 20.0, axis=1))  # the emissive panels are seen
