@@ -8,6 +8,8 @@ to cross-check the JAX implementations against what a real shader computes.
 * :mod:`fresnelfit.gl.fresnel`: Fresnel reflectance in GLSL through transform feedback.
 * :mod:`fresnelfit.gl.envmap`: cube-map lookups by GLSL's ``samplerCube``
   (:func:`~fresnelfit.gl.envmap.sample_cube`), the reference for :mod:`fresnelfit.envmap`.
+* :mod:`fresnelfit.gl.raster`: meshes drawn into a framebuffer object (float32 colour, integer
+  triangle ids, float32 depth renderbuffer), the reference for :mod:`fresnelfit.raster`.
 * :mod:`fresnelfit.gl.shaders`: :func:`load_shader_source` and :func:`assemble_shader`, which
   put together the GLSL function libraries of the folder ``shaders/*.glsl`` (no ``#version``
   lines of their own).
@@ -17,6 +19,7 @@ Importing this package needs no GL: moderngl is imported only when a context is 
 
 from . import envmap as envmap
 from . import fresnel as fresnel
+from . import raster as raster
 from .context import (
     MIN_GL_VERSION,
     GLError,
@@ -40,4 +43,5 @@ __all__ = [
     "fresnel",
     "gl_info",
     "load_shader_source",
+    "raster",
 ]

@@ -391,36 +391,46 @@ def _fragments(pos, faces, ids_slot, sub_b, owner, resolution) -> Fragments:
     safe_w = jnp.where(ok, wc, 1.0)
     sx = (sub[..., 0] / safe_w + 1) * (0.5 * w)
     sy = (1 - sub[..., 1] / safe_w) * (0.5 * h)
-    planes = []
+    # lam_k = ex_k (y - sy_i) - ey_k (x - sx_i) / (2 area), as gradients (A_k, B_k) about
+    # corner 0: lam = e_k0 + A_k (x - sx_0) + B_k (y - sy_0), which does not cancel digits the
+    # way an absolute plane constant would.
+    grads = []
     for k in range(3):
         i, j = (k + 1) % 3, (k + 2) % 3
         ex, ey = sx[:, j] - sx[:, i], sy[:, j] - sy[:, i]
-        # lam_k = ex (y - sy_i) - ey (x - sx_i)
-        planes.append(jnp.stack([-ey, ex, ey * sx[:, i] - ex * sy[:, i]], -1))
-    planes = jnp.stack(planes, 1)  # [S, 3, 3]
-    area = jnp.sum(planes[:, :, 0] * sx[:, :1] + planes[:, :, 1] * sy[:, :1] + planes[:, :, 2], 1)
-    area = area[:, None, None]
-    planes = planes / jnp.where(area != 0, area, 1.0)
+        grads.append(jnp.stack([-ey, ex], -1))
+    grads = jnp.stack(grads, 1)  # [S, 3, 2]
+    e1x, e1y = sx[:, 1] - sx[:, 0], sy[:, 1] - sy[:, 0]
+    e2x, e2y = sx[:, 2] - sx[:, 0], sy[:, 2] - sy[:, 0]
+    area = e1x * e2y - e1y * e2x  # = lam_0's numerator at corner 0
+    grads = grads / jnp.where(area != 0, area, 1.0)[:, None, None]
+    z_ndc = sub[..., 2] / safe_w
     per_slot = jnp.concatenate(
         [
-            planes.reshape(n_slots, 9),
-            sub[..., 2] / safe_w,  # z_ndc at the corners
+            grads.reshape(n_slots, 6),
+            sx[:, :1],
+            sy[:, :1],
+            z_ndc,
             1.0 / safe_w,
             sub_b.reshape(n_slots, 9),
         ],
         axis=1,
     )
-    g = per_slot[slot]  # [H, W, 24]
+    g = per_slot[slot]  # [H, W, 23]
     rows = jnp.arange(h, dtype=pos.dtype) + 0.5
     cy, cx = jnp.meshgrid(rows, jnp.arange(w, dtype=pos.dtype) + 0.5, indexing="ij")
-    pl = g[..., :9].reshape(h, w, 3, 3)
-    lam = pl[..., 0] * cx[..., None] + pl[..., 1] * cy[..., None] + pl[..., 2]
-    depth_ndc = jnp.sum(lam * g[..., 9:12], -1)
+    gr = g[..., :6].reshape(h, w, 3, 2)
+    dx, dy = (cx - g[..., 6])[..., None], (cy - g[..., 7])[..., None]
+    lam = gr[..., 0] * dx + gr[..., 1] * dy + jnp.asarray([1.0, 0.0, 0.0], pos.dtype)
+    z = g[..., 8:11]
+    depth_ndc = (
+        z[..., 0] + lam[..., 1] * (z[..., 1] - z[..., 0]) + lam[..., 2] * (z[..., 2] - z[..., 0])
+    )
     # Perspective correction, then back to the original triangle's corners.
-    pc = lam * g[..., 12:15]
+    pc = lam * g[..., 11:14]
     norm = jnp.sum(pc, -1, keepdims=True)
     pc = pc / jnp.where(covered[..., None] & (norm != 0), norm, 1.0)
-    cb = g[..., 15:].reshape(h, w, 3, 3)
+    cb = g[..., 14:].reshape(h, w, 3, 3)
     bary = pc[..., 0:1] * cb[..., 0, :] + pc[..., 1:2] * cb[..., 1, :]
     bary = bary + pc[..., 2:3] * cb[..., 2, :]
     bary = jnp.where(covered[..., None], bary, 0.0)

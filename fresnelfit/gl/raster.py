@@ -1,0 +1,549 @@
+"""Triangle meshes rasterized by OpenGL: the GL reference for :mod:`fresnelfit.raster`.
+
+The vertex shader passes the given clip-space positions straight through (``gl_Position =
+clip``), so GL sees exactly the vertices :func:`fresnelfit.raster.rasterize` is given, and the
+vertex attributes (1 to 4 floats) are interpolated with GLSL's default ``smooth`` qualifier
+(perspective-correct), as :func:`fresnelfit.raster.interpolate` does.
+
+    ctx = fresnelfit.gl.create_context()
+    coverage, attributes, depth = fresnelfit.gl.raster.render_mesh(
+        ctx, clip_positions, faces, normals, (H, W)
+    )  # [H, W] bool, [H, W, K] float32, [H, W] float32; row 0 at the top
+
+    with fresnelfit.gl.raster.GLMeshRenderer(ctx, faces, (H, W), channels=3) as r:
+        r.upload(clip_positions, normals)  # new vertex data, same faces
+        r.draw()                           # clear, draw, ctx.finish()
+        image = r.read()                   # GLRaster: coverage, attributes, depth, triangle_id
+
+**What GL draws into.** A framebuffer of size ``W x H`` (viewport ``(0, 0, W, H)``) with three
+attachments, each checked complete (``glCheckFramebufferStatus``; :class:`GLError` names the
+status otherwise):
+
+* colour 0, float32 RGBA (``GL_RGBA32F``): the interpolated attributes, cleared to 0 (the
+  first ``K`` channels are returned; unused channels hold GL's attribute defaults);
+* colour 1, 32-bit integer (``GL_R32I``): ``gl_PrimitiveID + 1`` of the triangle that won the
+  pixel, cleared to 0, the background marker: ``coverage = id > 0`` and
+  ``triangle_id = id - 1`` (the index into ``faces``; -1 for background, as
+  :class:`fresnelfit.raster.Fragments`);
+* depth, a **float32 depth renderbuffer** (``GL_DEPTH_COMPONENT32F``; moderngl's own depth
+  renderbuffer is 24-bit fixed point, so its storage is re-specified), cleared to 1, with the
+  depth test ``GL_LESS``: the depth returned is the float32 window depth ``(z_ndc + 1) / 2``
+  GL computed (``glDepthRange(0, 1)``), 1 for background, as fresnelfit's rasterizer.
+
+GL's window rows start at the bottom; the images read back with ``glReadPixels`` are flipped
+vertically, so that **row 0 is the top of the image (NDC y = +1)**, fresnelfit's convention
+(:mod:`fresnelfit.camera`).
+
+**Agreement with fresnelfit.raster.** Both sample at pixel centres, clip at the near plane
+(``z >= -w``; GL clips at the far plane and fresnelfit drops fragments beyond it, which is the
+same set of samples) and snap vertices to 1/256 pixel (llvmpipe has 8 subpixel bits), but GL
+uses its own fill rule for samples exactly on an edge (top-left on llvmpipe; fresnelfit gives
+such a sample to the triangle whose inward edge normal is lexicographically positive) and its
+own rounding of the snapped positions and of the edge functions, so tiny differences along
+edges are expected: a few pixels whose covering triangle (or, on a silhouette, whose coverage)
+differs.  Exact depth ties are broken differently too (GL: the first triangle drawn, i.e. the
+lowest face index; fresnelfit: the highest).  Interiors agree to float32 rounding.
+
+Every draw checks ``ctx.error`` before and after its GL work (raising :class:`GLError`), draws
+with only the depth test (and, with ``cull_backfaces``, back-face culling: ``GL_BACK`` with
+``GL_CCW`` front faces, GL's default, dropping triangles whose corners run clockwise in NDC)
+enabled, filled polygons, no polygon offset, no depth clamp and ``glDepthRange(0, 1)``; the
+context's previous settings and framebuffer binding are restored afterwards, and every GL object
+made is released (:meth:`GLMeshRenderer.release`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import functools
+from collections.abc import Iterator
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+
+from .context import GLError, check_gl_error
+from .envmap import _build_program, _gl_function, _unbind_released_framebuffer
+from .fresnel import _check_context, _is_live
+from .shaders import assemble_shader
+
+if TYPE_CHECKING:
+    import moderngl
+
+__all__ = ["GLMeshRenderer", "GLRaster", "render_mesh"]
+
+_VERTEX = """
+// Clip-space positions pass straight through; the attributes are interpolated by GL
+// (smooth = perspective-correct, the default qualifier).  A vertex buffer with fewer than 4
+// components fills the rest of in_attributes with GL's defaults (0, 0, 1).
+in vec4 in_clip;
+in vec4 in_attributes;
+smooth out vec4 v_attributes;
+void main() {
+    gl_Position = in_clip;
+    v_attributes = in_attributes;
+}
+"""
+
+_FRAGMENT = """
+smooth in vec4 v_attributes;
+layout(location = 0) out vec4 out_attributes;
+layout(location = 1) out int out_triangle;  // 0 (the clear value) marks the background
+void main() {
+    out_attributes = v_attributes;
+    out_triangle = gl_PrimitiveID + 1;  // the index of the triangle in the draw call, + 1
+}
+"""
+
+# GL enums (core profile).
+_GL_FRAMEBUFFER = 0x8D40
+_GL_FRAMEBUFFER_COMPLETE = 0x8CD5
+_GL_RENDERBUFFER = 0x8D41
+_GL_DEPTH_COMPONENT32F = 0x8CAC
+_GL_DEPTH_FUNC = 0x0B74
+_GL_LESS = 0x0201
+_GL_CULL_FACE_MODE = 0x0B45
+_GL_BACK = 0x0405
+_GL_FRONT_FACE = 0x0B46
+_GL_CCW = 0x0901
+_GL_POLYGON_MODE = 0x0B40
+_GL_FRONT_AND_BACK = 0x0408
+_GL_FILL = 0x1B02
+_GL_POLYGON_OFFSET_FILL = 0x8037
+_GL_POLYGON_OFFSET_FACTOR = 0x8038
+_GL_POLYGON_OFFSET_UNITS = 0x2A00
+_GL_DEPTH_CLAMP = 0x864F
+_GL_DEPTH_RANGE = 0x0B70
+_GL_FRAMEBUFFER_STATUS = {
+    0x8CD5: "GL_FRAMEBUFFER_COMPLETE",
+    0x8219: "GL_FRAMEBUFFER_UNDEFINED",
+    0x8CD6: "GL_FRAMEBUFFER_INCOMPLETE_ATTACHMENT",
+    0x8CD7: "GL_FRAMEBUFFER_INCOMPLETE_MISSING_ATTACHMENT",
+    0x8CDB: "GL_FRAMEBUFFER_INCOMPLETE_DRAW_BUFFER",
+    0x8CDC: "GL_FRAMEBUFFER_INCOMPLETE_READ_BUFFER",
+    0x8CDD: "GL_FRAMEBUFFER_UNSUPPORTED",
+    0x8D56: "GL_FRAMEBUFFER_INCOMPLETE_MULTISAMPLE",
+    0x8DA8: "GL_FRAMEBUFFER_INCOMPLETE_LAYER_TARGETS",
+}
+
+
+class GLRaster(NamedTuple):
+    """What :meth:`GLMeshRenderer.read` returns (``[H, W]`` images, row 0 at the top).
+
+    ``coverage`` bool; ``attributes`` float32 ``[H, W, K]`` (0 for background);
+    ``depth`` float32 window depth in [0, 1] (1 for background); ``triangle_id`` int32, the
+    index into ``faces`` of the covering triangle, -1 for background.
+    """
+
+    coverage: np.ndarray
+    attributes: np.ndarray
+    depth: np.ndarray
+    triangle_id: np.ndarray
+
+
+# --------------------------------------------------------------------------------------------
+# Argument checks
+
+
+def _check_resolution(resolution) -> tuple[int, int]:
+    ok = (
+        isinstance(resolution, tuple | list)
+        and len(resolution) == 2
+        and all(
+            isinstance(n, int | np.integer) and not isinstance(n, bool) and n >= 1
+            for n in resolution
+        )
+    )
+    if not ok:
+        raise ValueError(f"resolution must be (H, W), two positive ints; got {resolution!r}")
+    return int(resolution[0]), int(resolution[1])
+
+
+def _check_faces(faces) -> np.ndarray:
+    f = np.asarray(faces)
+    if f.dtype == np.bool_ or not np.issubdtype(f.dtype, np.integer):
+        raise TypeError(f"faces must hold integers; got dtype {f.dtype}")
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"faces must have shape [F, 3] (triangles); got {f.shape}")
+    if f.shape[0] == 0:
+        raise ValueError("faces must not be empty")
+    if f.min() < 0 or f.max() >= 2**31:
+        bad = f[(f < 0) | (f >= 2**31)][0]
+        raise ValueError(f"faces must index vertices in [0, 2^31); got {bad}")
+    return np.ascontiguousarray(f, dtype=np.uint32)
+
+
+def _float32_rows(x, name: str, width: int | tuple[int, int]) -> np.ndarray:
+    """``x`` as contiguous float32 ``[V, width]`` (``width`` an int or an inclusive range)."""
+    a = np.asarray(x)
+    if a.dtype == np.bool_ or not (
+        np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)
+    ):
+        raise TypeError(f"{name} must be an array of real numbers; got dtype {a.dtype}")
+    lo, hi = (width, width) if isinstance(width, int) else width
+    if a.ndim != 2 or not lo <= a.shape[1] <= hi:
+        want = f"[V, {lo}]" if lo == hi else f"[V, K] with K in {lo}..{hi}"
+        raise ValueError(f"{name} must have shape {want}; got {a.shape}")
+    with np.errstate(over="ignore"):  # reported below, by name
+        out = np.ascontiguousarray(a, dtype=np.float32)
+    if not np.isfinite(out).all():
+        raise ValueError(f"{name} must be finite (and representable in float32)")
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# GL helpers
+
+
+@functools.cache
+def _gl(name: str, restype, *argtypes):
+    """A cached GL entry point (looked up once per process through ``eglGetProcAddress``)."""
+    return _gl_function(name, restype, *argtypes)
+
+
+def _get_ints(pname: int, count: int = 1) -> list[int]:
+    out = (ctypes.c_int * 4)()
+    _gl("glGetIntegerv", None, ctypes.c_uint, ctypes.POINTER(ctypes.c_int))(pname, out)
+    return list(out[:count])
+
+
+def _get_floats(pname: int, count: int) -> list[float]:
+    out = (ctypes.c_float * 4)()
+    _gl("glGetFloatv", None, ctypes.c_uint, ctypes.POINTER(ctypes.c_float))(pname, out)
+    return list(out[:count])
+
+
+def _is_enabled(cap: int) -> bool:
+    return bool(_gl("glIsEnabled", ctypes.c_ubyte, ctypes.c_uint)(cap))
+
+
+def _set_enabled(cap: int, on: bool) -> None:
+    _gl("glEnable" if on else "glDisable", None, ctypes.c_uint)(cap)
+
+
+def _fixed_state() -> dict:
+    """The GL settings :func:`_drawing_into` changes, as they are now."""
+    return {
+        "depth_func": _get_ints(_GL_DEPTH_FUNC)[0],
+        "cull_face": _get_ints(_GL_CULL_FACE_MODE)[0],
+        "front_face": _get_ints(_GL_FRONT_FACE)[0],
+        "polygon_mode": _get_ints(_GL_POLYGON_MODE, 2)[0],
+        "polygon_offset_fill": _is_enabled(_GL_POLYGON_OFFSET_FILL),
+        "polygon_offset": _get_floats(_GL_POLYGON_OFFSET_FACTOR, 1)
+        + _get_floats(_GL_POLYGON_OFFSET_UNITS, 1),
+        "depth_clamp": _is_enabled(_GL_DEPTH_CLAMP),
+        "depth_range": _get_floats(_GL_DEPTH_RANGE, 2),
+    }
+
+
+def _apply_state(state: dict) -> None:
+    u = ctypes.c_uint
+    _gl("glDepthFunc", None, u)(state["depth_func"])
+    _gl("glCullFace", None, u)(state["cull_face"])
+    _gl("glFrontFace", None, u)(state["front_face"])
+    _gl("glPolygonMode", None, u, u)(_GL_FRONT_AND_BACK, state["polygon_mode"])
+    _set_enabled(_GL_POLYGON_OFFSET_FILL, state["polygon_offset_fill"])
+    # (llvmpipe applies a non-zero offset even with GL_POLYGON_OFFSET_FILL disabled)
+    _gl("glPolygonOffset", None, ctypes.c_float, ctypes.c_float)(*state["polygon_offset"])
+    _set_enabled(_GL_DEPTH_CLAMP, state["depth_clamp"])
+    _gl("glDepthRange", None, ctypes.c_double, ctypes.c_double)(*state["depth_range"])
+
+
+_DRAW_STATE = {
+    "depth_func": _GL_LESS,
+    "cull_face": _GL_BACK,
+    "front_face": _GL_CCW,
+    "polygon_mode": _GL_FILL,
+    "polygon_offset_fill": False,
+    "polygon_offset": [0.0, 0.0],
+    "depth_clamp": False,
+    "depth_range": [0.0, 1.0],
+}
+
+
+@contextlib.contextmanager
+def _drawing_into(
+    ctx: moderngl.Context, fbo: moderngl.Framebuffer, cull_backfaces: bool
+) -> Iterator[None]:
+    """Bind ``fbo`` with the depth test (and culling) only, GL_LESS, filled polygons, no
+    polygon offset (disabled, and factor and units 0) or depth clamp, depth range (0, 1);
+    restore all of it and the binding."""
+    import moderngl
+
+    _unbind_released_framebuffer(ctx)  # see fresnelfit.gl.envmap._drawing_into
+    flags = moderngl.DEPTH_TEST | (moderngl.CULL_FACE if cull_backfaces else moderngl.NOTHING)
+    scope = ctx.scope(fbo, enable_only=flags)
+    try:
+        with scope:
+            old = _fixed_state()
+            _apply_state(_DRAW_STATE)
+            try:
+                yield
+            finally:
+                _apply_state(old)
+    finally:
+        scope.release()
+
+
+def _framebuffer_status(fbo: moderngl.Framebuffer) -> int:
+    """``glCheckFramebufferStatus`` of ``fbo`` (bound briefly; the binding is restored)."""
+    ctx = fbo.ctx
+    _unbind_released_framebuffer(ctx)
+    previous = ctx.fbo
+    fbo.use()
+    try:
+        return int(_gl("glCheckFramebufferStatus", ctypes.c_uint, ctypes.c_uint)(_GL_FRAMEBUFFER))
+    finally:
+        previous.use()
+
+
+# --------------------------------------------------------------------------------------------
+# The renderer
+
+
+class GLMeshRenderer:
+    """A triangle list drawn by GL into a ``(H, W)`` float32 framebuffer, redrawable.
+
+    **Arguments:** ``ctx``: a context from :func:`fresnelfit.gl.create_context`; ``faces``:
+    integer ``[F, 3]`` vertex indices (uploaded once, as a ``uint32`` index buffer; drawn in
+    this order); ``resolution``: ``(H, W)``; ``channels``: ``K``, the number of attribute
+    floats per vertex, 1 to 4; ``cull_backfaces``: drop triangles whose corners run clockwise
+    in NDC (as :func:`fresnelfit.raster.rasterize`).
+
+    :meth:`upload` writes new vertex data (clip positions and attributes; the number of
+    vertices may change), :meth:`draw` clears and draws (waiting for GL: ``ctx.finish``),
+    :meth:`read` reads the images back (``glReadPixels``, flipped so row 0 is the top) as a
+    :class:`GLRaster`; :meth:`render` does all three.  Use it as a context manager or call
+    :meth:`release`.  See the module docstring for the framebuffer and the GL state used.
+    """
+
+    def __init__(
+        self,
+        ctx: moderngl.Context,
+        faces,
+        resolution: tuple[int, int],
+        *,
+        channels: int = 4,
+        cull_backfaces: bool = False,
+    ):
+        _check_context(ctx)
+        h, w = _check_resolution(resolution)
+        if isinstance(channels, bool) or not isinstance(channels, int) or not 1 <= channels <= 4:
+            raise ValueError(f"channels must be an int from 1 to 4; got {channels!r}")
+        f = _check_faces(faces)
+        info = ctx.info
+        limit = min(info["GL_MAX_RENDERBUFFER_SIZE"], *info["GL_MAX_VIEWPORT_DIMS"])
+        if max(h, w) > limit:
+            raise ValueError(f"resolution must be at most {limit} pixels a side here; got {h}x{w}")
+        self.ctx, self.resolution, self.channels = ctx, (h, w), channels
+        self.cull_backfaces = bool(cull_backfaces)
+        self.face_count = f.shape[0]
+        self._min_vertices = int(f.max()) + 1
+        self.vertex_count = 0
+        self._vbo_clip = self._vbo_attr = self._vao = None
+        self._objects: list = []  # released in reverse order
+        what = f"a {h}x{w} mesh framebuffer"
+        check_gl_error(ctx, f"was pending before creating {what} (left by earlier GL work)")
+        try:
+            self._program = _build_program(
+                ctx,
+                "mesh rasterization",
+                vertex_shader=assemble_shader(_VERTEX),
+                fragment_shader=assemble_shader(_FRAGMENT),
+            )
+            self._objects.append(self._program)
+            self._ibo = ctx.buffer(f.tobytes())
+            self._objects.append(self._ibo)
+            self._fbo = self._framebuffer(what)
+            check_gl_error(ctx, f"while creating {what}")
+        except BaseException:
+            self.release()
+            raise
+
+    def _framebuffer(self, what: str) -> moderngl.Framebuffer:
+        ctx, (h, w) = self.ctx, self.resolution
+        _unbind_released_framebuffer(ctx)  # moderngl rebinds the bound one after creating ours
+        color = ctx.renderbuffer((w, h), 4, dtype="f4")
+        self._objects.append(color)
+        ids = ctx.renderbuffer((w, h), 1, dtype="i4")
+        self._objects.append(ids)
+        depth = ctx.depth_renderbuffer((w, h))  # GL_DEPTH_COMPONENT24: made float32 below
+        self._objects.append(depth)
+        bind = _gl("glBindRenderbuffer", None, ctypes.c_uint, ctypes.c_uint)
+        storage = _gl(
+            "glRenderbufferStorage", None, ctypes.c_uint, ctypes.c_uint, ctypes.c_int, ctypes.c_int
+        )
+        bind(_GL_RENDERBUFFER, depth.glo)
+        storage(_GL_RENDERBUFFER, _GL_DEPTH_COMPONENT32F, w, h)
+        bind(_GL_RENDERBUFFER, 0)
+        check_gl_error(ctx, f"while allocating the float32 depth renderbuffer of {what}")
+        try:
+            fbo = ctx.framebuffer(color_attachments=[color, ids], depth_attachment=depth)
+        except Exception as err:  # moderngl checks glCheckFramebufferStatus too
+            raise GLError(f"the framebuffer for {what} is not usable: {err}") from err
+        self._objects.append(fbo)
+        status = _framebuffer_status(fbo)
+        if status != _GL_FRAMEBUFFER_COMPLETE:
+            name = _GL_FRAMEBUFFER_STATUS.get(status, f"status 0x{status:04X}")
+            raise GLError(
+                f"the framebuffer for {what} (RGBA32F + R32I colour, DEPTH_COMPONENT32F depth) "
+                f"is incomplete: {name}"
+            )
+        fbo.viewport = (0, 0, w, h)
+        return fbo
+
+    # ---------------------------------------------------------------------------------------
+
+    def _check_live(self) -> None:
+        if not _is_live(getattr(self, "_fbo", None)):
+            raise ValueError("this GLMeshRenderer has been released")
+
+    def upload(self, clip_positions, attributes) -> None:
+        """Write new vertex data: ``clip_positions`` real ``[V, 4]`` (before the perspective
+        divide) and ``attributes`` real ``[V, K]`` (``K = channels``), rounded to float32 and
+        finite; ``V`` must cover every index in ``faces``."""
+        self._check_live()
+        clip = _float32_rows(clip_positions, "clip_positions", 4)
+        attr = _float32_rows(attributes, "attributes", (1, 4))
+        v = clip.shape[0]
+        if attr.shape != (v, self.channels):
+            raise ValueError(
+                f"attributes must have shape [V, K] = [{v}, {self.channels}] (V of "
+                f"clip_positions, K = channels); got {attr.shape}"
+            )
+        if v < self._min_vertices:
+            raise ValueError(
+                f"faces index vertices up to {self._min_vertices - 1}; clip_positions has "
+                f"only {v} rows"
+            )
+        ctx = self.ctx
+        check_gl_error(ctx, "was pending before uploading vertices (left by earlier GL work)")
+        if v != self.vertex_count:
+            self._release_vertex_data()
+            self._vbo_clip = ctx.buffer(clip)
+            self._vbo_attr = ctx.buffer(attr)
+            self._vao = ctx.vertex_array(
+                self._program,
+                [
+                    (self._vbo_clip, "4f", "in_clip"),
+                    (self._vbo_attr, f"{self.channels}f", "in_attributes"),
+                ],
+                index_buffer=self._ibo,
+                index_element_size=4,
+            )
+            self.vertex_count = v
+        else:
+            self._vbo_clip.write(clip)
+            self._vbo_attr.write(attr)
+        check_gl_error(ctx, f"while uploading {v} vertices")
+
+    def draw(self) -> None:
+        """Clear (attributes 0, triangle 0 = background, depth 1), draw every triangle of
+        ``faces`` with the vertices last uploaded, and wait for GL (``ctx.finish``)."""
+        import moderngl
+
+        self._check_live()
+        if self._vao is None:
+            raise ValueError("no vertices uploaded yet: call upload(clip_positions, attributes)")
+        ctx = self.ctx
+        what = f"drawing {self.face_count} triangles into {self.resolution[0]}x{self.resolution[1]}"
+        check_gl_error(ctx, f"was pending before {what} (left by earlier GL work)")
+        with _drawing_into(ctx, self._fbo, self.cull_backfaces):
+            self._fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+            self._vao.render(moderngl.TRIANGLES, vertices=3 * self.face_count)
+            ctx.finish()
+        check_gl_error(ctx, f"while {what}")
+
+    def read(self) -> GLRaster:
+        """The images last drawn, row 0 at the top: a :class:`GLRaster`."""
+        self._check_live()
+        h, w = self.resolution
+        fbo = self._fbo
+        raw = fbo.read(components=4, attachment=0, dtype="f4")
+        attr = np.frombuffer(raw, np.float32).reshape(h, w, 4)[::-1, :, : self.channels]
+        raw = fbo.read(components=1, attachment=1, dtype="i4")
+        ids = np.frombuffer(raw, np.int32).reshape(h, w)[::-1] - 1
+        raw = fbo.read(components=1, attachment=-1, dtype="f4")
+        depth = np.frombuffer(raw, np.float32).reshape(h, w)[::-1]
+        check_gl_error(self.ctx, f"while reading back a {h}x{w} mesh framebuffer")
+        return GLRaster(
+            coverage=ids >= 0,
+            attributes=np.ascontiguousarray(attr),
+            depth=np.ascontiguousarray(depth),
+            triangle_id=np.ascontiguousarray(ids),
+        )
+
+    def render(self, clip_positions, attributes) -> GLRaster:
+        """:meth:`upload`, :meth:`draw` and :meth:`read`."""
+        self.upload(clip_positions, attributes)
+        self.draw()
+        return self.read()
+
+    # ---------------------------------------------------------------------------------------
+
+    def _release_vertex_data(self) -> None:
+        for name in ("_vao", "_vbo_attr", "_vbo_clip"):
+            obj = getattr(self, name)
+            if obj is not None:
+                obj.release()
+                setattr(self, name, None)
+        self.vertex_count = 0
+
+    def release(self) -> None:
+        """Release the buffers, the framebuffer and its attachments, the program (idempotent)."""
+        fbo = getattr(self, "_fbo", None)
+        if fbo is not None and self.ctx.fbo is fbo:
+            self.ctx.detect_framebuffer(0).use()  # never leave a released framebuffer bound
+        self._release_vertex_data()
+        while self._objects:
+            obj = self._objects.pop()
+            if _is_live(obj):
+                obj.release()  # Framebuffer.release does not release its attachments
+
+    def __enter__(self) -> GLMeshRenderer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+# --------------------------------------------------------------------------------------------
+# One-shot API
+
+
+def render_mesh(
+    ctx: moderngl.Context,
+    clip_positions,
+    faces,
+    attributes,
+    resolution: tuple[int, int],
+    *,
+    cull_backfaces: bool = False,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rasterize a triangle mesh with GL, as :func:`fresnelfit.raster.rasterize` followed by
+    :func:`fresnelfit.raster.interpolate`.
+
+    **Arguments:** ``clip_positions`` real ``[V, 4]`` (the vertices after the world-to-clip
+    transform, before the divide), ``faces`` integer ``[F, 3]``, ``attributes`` real
+    ``[V, K]`` with ``K`` in 1..4 (interpolated perspective-correctly), ``resolution``
+    ``(H, W)``; ``cull_backfaces`` drops triangles whose corners run clockwise in NDC.  All
+    are rounded to float32.
+
+    **Returns:** ``(coverage, attributes, depth)``: ``[H, W]`` bool, ``[H, W, K]`` float32 (0
+    for background) and ``[H, W]`` float32 window depth (1 for background), row 0 at the top.
+    Uploads, draws, reads back and releases everything (see :class:`GLMeshRenderer` to draw
+    repeatedly, and for the covering triangle's index).
+
+    **Raises:** ``ValueError``/``TypeError`` for bad arguments;
+    :class:`~fresnelfit.gl.context.GLError` if GL reports an error or the framebuffer is
+    incomplete.
+    """
+    attr = np.asarray(attributes)
+    channels = attr.shape[1] if attr.ndim == 2 else 0
+    if not 1 <= channels <= 4:
+        raise ValueError(f"attributes must have shape [V, K] with K in 1..4; got {attr.shape}")
+    with GLMeshRenderer(
+        ctx, faces, resolution, channels=channels, cull_backfaces=cull_backfaces
+    ) as renderer:
+        out = renderer.render(clip_positions, attr)
+    return out.coverage, out.attributes, out.depth
