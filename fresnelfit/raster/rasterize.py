@@ -14,9 +14,9 @@ Pipeline (all static shapes, one ``jit``):
    goes to the one triangle of the fan that a fixed infinitesimal nudge of it would enter).
    Vertex positions snap to 1/256 pixel first (GL's 8 subpixel bits), which makes "exactly on
    a vertex" a well-defined, exact test.
-3. **Bin** triangles into 8 x 8 pixel tiles by their bounding boxes: the work is one 64-pixel
-   test per (triangle, tile) pair, so it grows with triangles plus covered pixels, not with
-   their product.
+3. **Bin** triangles into 4 x 4 pixel tiles (``TILE``) by their bounding boxes: the work is
+   one 16-pixel test per (triangle, tile) pair, so it grows with triangles plus covered
+   pixels, not with their product.
 4. **Resolve** with a z-buffer (nearest depth wins; equal depths: the higher triangle id).
 5. **Barycentrics** of the winning triangle at each pixel centre, perspective-correct, recomputed
    *differentiably* from the clip positions (the triangle id itself is piecewise constant).
@@ -268,7 +268,7 @@ def _rasterize(pos, faces, resolution, cull_backfaces, max_tile_pairs, clip_dist
     tile_x = tx0[slot] + k % nx
     tile_y = ty0[slot] + k // nx
 
-    # 64 pixel tests per pair.
+    # TILE x TILE pixel tests per pair.
     oy, ox = jnp.divmod(jnp.arange(TILE * TILE, dtype=jnp.int32), TILE)
     px = tile_x[:, None] * TILE + ox[None, :]
     py = tile_y[:, None] * TILE + oy[None, :]
@@ -331,9 +331,10 @@ def rasterize(
     triangles whose corners run clockwise in NDC (GL's default front face is counter-clockwise).
     Triangles crossing the near plane are clipped; fragments beyond the far plane are dropped.
 
-    ``max_tile_pairs`` is the static capacity of the (triangle, 8 x 8 tile) work list; by
-    default it is computed from the inputs when they are concrete (rounded up to a power of 2 to
-    limit recompilation) and ``8 F + 4 (tiles in the image)`` under ``jit``.  If a scene needs
+    ``max_tile_pairs`` is the static capacity of the (triangle, 4 x 4 tile) work list; by
+    default it is the exact count for concrete inputs (rounded up to 1/8 of its power of two,
+    so similar scenes share a compiled program) and ``8 F + 4 (tiles in the image)`` under
+    ``jit`` (pass it explicitly there for large triangles).  If a scene needs
     more, the call fails (``equinox.error_if``) asking for a larger value.
     """
     pos, f = _check_inputs(clip_positions, faces, resolution)
