@@ -21,8 +21,14 @@ jax.config.update("jax_enable_x64", True)
 settings.register_profile(
     "default", deadline=None, max_examples=60, suppress_health_check=[HealthCheck.too_slow]
 )
+# CI draws more examples, from a fixed seed (derandomize) so that a run is reproducible and a
+# failure there is one a developer can replay; local runs keep exploring new examples.
 settings.register_profile(
-    "ci", deadline=None, max_examples=200, suppress_health_check=[HealthCheck.too_slow]
+    "ci",
+    deadline=None,
+    max_examples=200,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
 )
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import assume, given
+from hypothesis import assume, example, given
 from hypothesis import strategies as st
 
 from fresnelfit import fresnel as F
@@ -473,6 +473,7 @@ iors = st.floats(0.1, 10.0)
 
 
 @given(cosines, iors, iors)
+@example(1.0, 1.0, 7.915008881527603)  # normal incidence: rs = rp, float32 differs by 1.2e-6
 def test_dielectric_reflectance_in_unit_interval(c, n, o):
     for dtype in (np.float32, np.float64):
         args = (dtype(c), dtype(n), dtype(o))
@@ -481,7 +482,10 @@ def test_dielectric_reflectance_in_unit_interval(c, n, o):
         s = float(F.schlick_ior(*args))
         for v in (r, rs, rp, s):
             assert 0.0 <= v <= 1.0
-        assert rp <= rs + 1e-6  # p-polarized light is never reflected more than s-polarized
+        # p-polarized light is never reflected more than s-polarized.  The two are computed
+        # along different paths, each to a few ulps; where they are equal (normal incidence)
+        # float32 leaves them up to ~10 ulps apart: allow 32 ulps of the value.
+        assert rp <= rs + 32 * np.finfo(dtype).eps * max(rs, 1e-30)
 
 
 @given(cosines, st.floats(0.01, 10.0), st.floats(0.0, 10.0))
