@@ -87,7 +87,12 @@ class Plan:
     @functools.cached_property
     def device_arrays(self):
         """The plan's arrays on the device (made once): source-tile directions, source-tile
-        indices and per bucket ``(q, shift, lists, targets)``."""
+        indices and per bucket ``(q, shift, lists, targets)``.  Made eagerly even when first
+        asked for inside a caller's trace (the plan outlives it)."""
+        with jax.ensure_compile_time_eval():
+            return self._device_arrays()
+
+    def _device_arrays(self):
         return (
             jnp.asarray(self.tile_dirs),
             jnp.asarray(self.src_tiles),

@@ -167,8 +167,10 @@ def _local_grid(cls, shape: tuple[int, int]):
         t[None, :, None].astype(np.float32),
         np.arange(layers, dtype=np.int32)[:, None, None],
     )
-    # One compiled call (eager jnp ops would compile one by one for every new shape).
-    d = np.asarray(jax.jit(cls._from_texcoords)(*grid), np.float64).reshape(-1, 3)
+    # One compiled call (eager jnp ops would compile one by one for every new shape), run now
+    # even when phong is being traced inside a caller's jit (the grid is static).
+    with jax.ensure_compile_time_eval():
+        d = np.asarray(jax.jit(cls._from_texcoords)(*grid), np.float64).reshape(-1, 3)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     return layers, d, np.asarray(cls._solid_angles(h, w), np.float64).reshape(-1)
 

@@ -9,6 +9,7 @@ absolute error <= 1e-5 of the mean elsewhere.
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -137,6 +138,13 @@ def test_methods_and_traced_exponents():
         P.phong(m, 30.0, method="cmft")
     with pytest.raises(ValueError, match="exponent must be finite and > 0"):
         P.phong(m, -1.0)
+    # A concrete exponent inside a caller's jit (traced map): still the fast method, also when
+    # its plan is first made there (a size used nowhere else; the plan outlives the trace).
+    m10 = hdr_map("cube", 10)
+    fast_in_jit = eqx.filter_jit(lambda x: P.phong(x, 31.0, method="fast").levels[0])
+    inside = fast_in_jit(m10)
+    np.testing.assert_allclose(inside, P.phong(m10, 31.0).levels[0], rtol=1e-6)
+    np.testing.assert_allclose(fast_in_jit(m10), inside, rtol=0)
     # The fast method is linear in the map, hence differentiable in it.
     g = jax.grad(lambda x: P.phong(x, 30.0).levels[0].sum())(m)
     assert np.all(np.isfinite(np.asarray(g.levels[0])))
