@@ -10,11 +10,28 @@ from __future__ import annotations
 import jax
 import numpy as np
 
-__all__ = ["check_range", "is_traced"]
+__all__ = ["check_range", "check_resolution", "is_traced"]
 
 
 def is_traced(x) -> bool:
     return isinstance(x, jax.core.Tracer)
+
+
+def check_resolution(resolution) -> tuple[int, int]:
+    """An image size ``(height, width)``: two positive integers (not bools), as a tuple."""
+    ok = (
+        isinstance(resolution, tuple | list)
+        and len(resolution) == 2
+        and all(
+            isinstance(n, int | np.integer) and not isinstance(n, bool) and n >= 1
+            for n in resolution
+        )
+    )
+    if not ok:
+        raise ValueError(
+            f"resolution must be (height, width), two positive integers; got {resolution!r}"
+        )
+    return int(resolution[0]), int(resolution[1])
 
 
 def _where(bad: np.ndarray) -> str:

@@ -44,7 +44,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._numerics import as_float, float_dtype, tiny
-from ._validate import check_range, is_traced
+from ._validate import check_range, check_resolution, is_traced
 
 __all__ = [
     "Camera",
@@ -224,22 +224,6 @@ def _orthographic(l, r, b, t, n, f):  # noqa: E741
 # ---- image coordinates -----------------------------------------------------------------------
 
 
-def _check_resolution(resolution) -> tuple[int, int]:
-    ok = (
-        isinstance(resolution, tuple | list)
-        and len(resolution) == 2
-        and all(
-            isinstance(n, int | np.integer) and not isinstance(n, bool) and n >= 1
-            for n in resolution
-        )
-    )
-    if not ok:
-        raise ValueError(
-            f"resolution must be (height, width), two positive integers; got {resolution!r}"
-        )
-    return int(resolution[0]), int(resolution[1])
-
-
 def _xy(x, name: str) -> jax.Array:
     check_range(x, name)
     a = as_float(x, float_dtype(x))
@@ -257,7 +241,7 @@ def ndc_to_pixel(
     pixel ``(i, j)`` covers ``[j, j + 1) x [i, i + 1)`` and its centre is ``(j + 1/2, i + 1/2)``,
     so ``floor`` gives the column and row a point falls in.  Inverse of :func:`pixel_to_ndc`.
     """
-    h, w = _check_resolution(resolution)
+    h, w = check_resolution(resolution)
     p = _xy(ndc, "ndc")
     return jnp.stack([(p[..., 0] + 1) * (w / 2), (1 - p[..., 1]) * (h / 2)], axis=-1)
 
@@ -271,7 +255,7 @@ def pixel_to_ndc(
     of pixel ``(i, j)`` maps to ``(-1 + (2 j + 1) / W, 1 - (2 i + 1) / H)``.  Inverse of
     :func:`ndc_to_pixel`.
     """
-    h, w = _check_resolution(resolution)
+    h, w = check_resolution(resolution)
     p = _xy(pixel, "pixel")
     return jnp.stack([p[..., 0] * (2 / w) - 1, 1 - p[..., 1] * (2 / h)], axis=-1)
 
@@ -390,7 +374,7 @@ class Camera(eqx.Module):
         The directions are computed in eye space and turned into the world with the view's
         linear part, so they stay accurate however far the camera is from the origin.
         """
-        h, w = _check_resolution(resolution)
+        h, w = check_resolution(resolution)
         return _ray_directions(self, h, w)
 
 

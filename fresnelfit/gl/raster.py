@@ -62,6 +62,7 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
+from .._validate import check_resolution
 from .context import GLError, check_gl_error
 from .envmap import _build_program, _gl_function, _unbind_released_framebuffer
 from .fresnel import _check_context, _is_live
@@ -143,20 +144,6 @@ class GLRaster(NamedTuple):
 
 # --------------------------------------------------------------------------------------------
 # Argument checks
-
-
-def _check_resolution(resolution) -> tuple[int, int]:
-    ok = (
-        isinstance(resolution, tuple | list)
-        and len(resolution) == 2
-        and all(
-            isinstance(n, int | np.integer) and not isinstance(n, bool) and n >= 1
-            for n in resolution
-        )
-    )
-    if not ok:
-        raise ValueError(f"resolution must be (H, W), two positive ints; got {resolution!r}")
-    return int(resolution[0]), int(resolution[1])
 
 
 def _check_faces(faces) -> np.ndarray:
@@ -327,7 +314,7 @@ class GLMeshRenderer:
         cull_backfaces: bool = False,
     ):
         _check_context(ctx)
-        h, w = _check_resolution(resolution)
+        h, w = check_resolution(resolution)
         if isinstance(channels, bool) or not isinstance(channels, int) or not 1 <= channels <= 4:
             raise ValueError(f"channels must be an int from 1 to 4; got {channels!r}")
         f = _check_faces(faces)

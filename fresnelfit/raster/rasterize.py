@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
-from .._validate import is_traced
+from .._validate import check_resolution, is_traced
 
 __all__ = ["Fragments", "rasterize"]
 
@@ -63,12 +63,7 @@ class Fragments(eqx.Module):
 
 
 def _check_inputs(clip_positions, faces, resolution):
-    if (
-        not isinstance(resolution, tuple | list)
-        or len(resolution) != 2
-        or not all(isinstance(r, int) and not isinstance(r, bool) and r >= 1 for r in resolution)
-    ):
-        raise ValueError(f"resolution must be (H, W) positive ints; got {resolution!r}")
+    check_resolution(resolution)
     pos = jnp.asarray(clip_positions)
     if pos.ndim != 2 or pos.shape[1] != 4:
         raise ValueError(f"clip_positions must have shape [V, 4]; got {tuple(pos.shape)}")
@@ -338,7 +333,7 @@ def rasterize(
     more, the call fails (``equinox.error_if``) asking for a larger value.
     """
     pos, f = _check_inputs(clip_positions, faces, resolution)
-    resolution = (int(resolution[0]), int(resolution[1]))
+    resolution = check_resolution(resolution)
     if clip_distance is not None:
         clip_distance = jnp.asarray(clip_distance)
         if clip_distance.shape != (pos.shape[0],):
