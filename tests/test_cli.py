@@ -5,9 +5,9 @@ from __future__ import annotations
 import csv
 import io
 import json
-import shutil
 import subprocess
 import sys
+import sysconfig
 import warnings
 from pathlib import Path
 
@@ -18,9 +18,27 @@ from fresnelfit import cli, envmap, study
 from fresnelfit import io as ffio
 
 
+def _console_script(name: str) -> Path:
+    """The console script ``name`` that the running interpreter's environment installed.
+
+    It is looked up in that environment's scripts directory (``sysconfig``'s "scripts" path for
+    ``sys.executable``), not on ``PATH``: the README's test command runs ``.venv/bin/python -m
+    pytest`` without activating the venv, and a ``fresnelfit`` elsewhere on ``PATH`` (an older
+    install) is not the one under test.
+    """
+    scripts = Path(sysconfig.get_path("scripts"))
+    for candidate in (scripts / name, scripts / f"{name}.exe"):
+        if candidate.is_file():
+            return candidate
+    raise AssertionError(
+        f"the {name!r} console script is not installed in this interpreter's environment: "
+        f"looked for {scripts / name} (sys.executable = {sys.executable}); install the package "
+        "into it, e.g. `.venv/bin/pip install -e .[test]`"
+    )
+
+
 def test_demo_console_script_writes_results(tmp_path):
-    exe = shutil.which("fresnelfit")
-    assert exe is not None, "the fresnelfit console script is not installed"
+    exe = _console_script("fresnelfit")
     out = tmp_path / "demo"
     proc = subprocess.run(
         [exe, "demo", "--out", str(out)], capture_output=True, text=True, timeout=600, check=False
