@@ -7,10 +7,68 @@ public function documents what it returns for invalid traced values instead.
 
 from __future__ import annotations
 
+import os
+
 import jax
 import numpy as np
 
-__all__ = ["check_range", "check_resolution", "is_traced"]
+__all__ = [
+    "RequestTooLargeError",
+    "check_directions",
+    "check_memory",
+    "check_range",
+    "check_resolution",
+    "format_bytes",
+    "is_traced",
+    "memory_limit",
+]
+
+
+class RequestTooLargeError(ValueError):
+    """A request whose estimated memory exceeds what this machine has, refused before allocating."""
+
+
+def format_bytes(n: float) -> str:
+    """``n`` bytes in binary units: ``"35.5 PiB"``, ``"512 MiB"``."""
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if abs(n) < 1024 or unit == "PiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    raise AssertionError("unreachable")
+
+
+def memory_limit() -> int:
+    """The most memory one request may plan to use, in bytes.
+
+    The machine's physical memory, or ``FRESNELFIT_MEMORY_LIMIT`` (bytes) when that is set: a
+    request estimated above it is refused with :class:`RequestTooLargeError` instead of failing
+    half-way with a ``MemoryError`` or an XLA ``RESOURCE_EXHAUSTED``.
+    """
+    env = os.environ.get("FRESNELFIT_MEMORY_LIMIT")
+    if env:
+        try:
+            return int(float(env))
+        except ValueError:
+            raise ValueError(
+                f"FRESNELFIT_MEMORY_LIMIT must be a number of bytes; got {env!r}"
+            ) from None
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):  # not POSIX: no limit we can know
+        return 2**62
+
+
+def check_memory(nbytes: float, what: str, *, hint: str = "") -> None:
+    """Refuse ``what`` (a short description) when its estimated ``nbytes`` cannot fit.
+
+    Call it with an estimate of the largest working set before allocating anything.
+    """
+    limit = memory_limit()
+    if not nbytes <= limit:  # also catches NaN and inf estimates
+        raise RequestTooLargeError(
+            f"{what} needs about {format_bytes(float(nbytes))}, more than the "
+            f"{format_bytes(limit)} of memory available{f'; {hint}' if hint else ''}"
+        )
 
 
 def is_traced(x) -> bool:
@@ -32,6 +90,39 @@ def check_resolution(resolution) -> tuple[int, int]:
             f"resolution must be (height, width), two positive integers; got {resolution!r}"
         )
     return int(resolution[0]), int(resolution[1])
+
+
+def check_directions(x, name: str = "directions", *, unit_tol: float | None = None) -> None:
+    """Raise unless a concrete ``x`` has shape ``[..., 3]`` of finite, non-zero vectors.
+
+    With ``unit_tol``, the vectors must also be unit length to within that (for functions whose
+    formulas assume unit input and do not normalize); without it any non-zero length is accepted
+    (for functions that normalize).  Skipped under a trace, like every check here.
+    """
+    shape = np.shape(x)
+    if len(shape) < 1 or shape[-1] != 3:
+        raise ValueError(f"{name} must have shape [..., 3]; got {tuple(shape)}")
+    if is_traced(x):
+        return
+    a = np.asarray(x)
+    if a.dtype == object or not (
+        np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)
+    ):
+        raise TypeError(f"{name} must be real vectors; got dtype {a.dtype}")
+    norms = np.linalg.norm(a.astype(np.float64), axis=-1)
+    bad = ~np.isfinite(norms)
+    if bad.any():
+        raise ValueError(f"{name} must be finite; got NaN or Inf{_where(bad)}")
+    bad = norms == 0
+    if bad.any():
+        raise ValueError(f"{name} must be non-zero vectors; got a zero vector{_where(bad)}")
+    if unit_tol is not None:
+        bad = np.abs(norms - 1) > unit_tol
+        if bad.any():
+            raise ValueError(
+                f"{name} must be unit vectors (|d| = 1 within {unit_tol:g}); got "
+                f"|d| = {float(norms[bad].flat[0]):.9g}{_where(bad)}"
+            )
 
 
 def _where(bad: np.ndarray) -> str:

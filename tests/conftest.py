@@ -1,8 +1,9 @@
 """Shared test configuration.
 
-* 64-bit mode is on for the whole session so float64 references can be computed with JAX; every
-  fresnelfit function still computes in float32 unless given float64 arrays, and the tests check
-  that dtypes are preserved.
+* The suite runs in JAX's default float32 mode, as users do.  A test that needs JAX to compute a
+  float64 reference (or to run fresnelfit on float64 input) is marked ``@pytest.mark.x64``; it then
+  runs inside ``jax.enable_x64(True)`` and nowhere else.  References that need no JAX are computed
+  in NumPy float64 or mpmath.
 * Hypothesis: no deadline (the first call of a shape compiles), a moderate example count; the
   ``ci`` profile (selected with HYPOTHESIS_PROFILE=ci) draws more examples.
 """
@@ -16,7 +17,26 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, settings
 
-jax.config.update("jax_enable_x64", True)
+
+
+def _enable_x64():
+    """``jax.enable_x64(True)``: a context manager (``jax.experimental`` in older releases)."""
+    if hasattr(jax, "enable_x64"):
+        return jax.enable_x64(True)
+    from jax.experimental import enable_x64
+
+    return enable_x64()
+
+
+@pytest.fixture(autouse=True)
+def _x64_for_marked_tests(request):
+    """Run tests marked ``x64`` with 64-bit JAX; every other test sees the float32 default."""
+    if request.node.get_closest_marker("x64") is None:
+        assert not jax.config.jax_enable_x64, "64-bit mode leaked out of an x64 test"
+        yield
+        return
+    with _enable_x64():
+        yield
 
 settings.register_profile(
     "default", deadline=None, max_examples=60, suppress_health_check=[HealthCheck.too_slow]

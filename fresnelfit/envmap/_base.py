@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
-from .._validate import is_traced
+from .._validate import check_directions, is_traced
 from . import _sampling
 
 __all__ = ["AbstractEnvMap", "TexCoords"]
@@ -158,14 +158,8 @@ class AbstractEnvMap(eqx.Module):
 
     @staticmethod
     def _check_directions(directions) -> jax.Array:
-        d = jnp.asarray(directions, dtype=jnp.float32)
-        if d.ndim < 1 or d.shape[-1] != 3:
-            raise ValueError(f"directions must have shape [..., 3]; got {tuple(d.shape)}")
-        if not is_traced(directions):
-            norms = np.linalg.norm(np.asarray(directions, dtype=np.float64), axis=-1)
-            if not np.all(np.isfinite(norms)) or np.any(norms == 0):
-                raise ValueError("directions must be finite and non-zero")
-        return d
+        check_directions(directions)
+        return jnp.asarray(directions, dtype=jnp.float32)
 
     def _to_map(self, directions) -> jax.Array:
         return safe_normalize(_rows_times(self._check_directions(directions), self.rotation))
