@@ -16,6 +16,8 @@ from fresnelfit import fresnel as F
 
 EPS32 = float(np.finfo(np.float32).eps)
 EPS64 = float(np.finfo(np.float64).eps)
+# float64 inputs compute in float64 only with JAX's 64-bit mode, which those cases turn on.
+DTYPES = [np.float32, pytest.param(np.float64, marks=pytest.mark.x64, id="float64")]
 
 # Relative IORs on both sides of the interface: entering water, glass and diamond from air, and
 # leaving them (light coming from inside, total internal reflection past the critical angle).
@@ -31,7 +33,7 @@ def _cos_grid(n=4001):
 
 
 @pytest.mark.parametrize(("ior", "ior_outside"), SIDES)
-@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("dtype", DTYPES)
 def test_exact_matches_amplitude_equations(ior, ior_outside, dtype):
     cos = _cos_grid().astype(dtype)
     got = np.asarray(F.exact(cos, dtype(ior), dtype(ior_outside)))
@@ -61,6 +63,7 @@ def test_exact_matches_amplitude_equations(ior, ior_outside, dtype):
         assert np.max(np.abs(got - want)[away]) < 1e-6
 
 
+@pytest.mark.x64
 @pytest.mark.parametrize(("ior", "ior_outside"), SIDES)
 def test_exact_sp_matches_amplitude_equations(ior, ior_outside):
     cos = _cos_grid().astype(np.float64)
@@ -99,6 +102,7 @@ MP_POINTS = [
 ]
 
 
+@pytest.mark.x64
 @pytest.mark.parametrize(("cos", "ior", "ior_outside"), MP_POINTS)
 def test_exact_matches_mpmath(cos, ior, ior_outside):
     want = float(ref.dielectric_mp(cos, ior, ior_outside))
@@ -112,6 +116,7 @@ def test_exact_matches_mpmath(cos, ior, ior_outside):
     assert abs(float(F.exact(c32, n32, o32)) - want32) < 1e-6
 
 
+@pytest.mark.x64
 @pytest.mark.parametrize(
     ("eta", "k"), [(0.2, 3.0), (1.0, 6.7), (1.5, 2.0), (0.05, 4.2), (2.5, 0.3)]
 )
@@ -134,6 +139,7 @@ def test_conductor_matches_complex_amplitudes(eta, k):
 # Closed-form facts
 
 
+@pytest.mark.x64
 @pytest.mark.parametrize(("ior", "ior_outside"), [*SIDES, (1.2, 1.7), (3.0, 1.5)])
 def test_normal_incidence_is_r0(ior, ior_outside):
     r0 = ((ior - ior_outside) / (ior + ior_outside)) ** 2
@@ -146,6 +152,7 @@ def test_normal_incidence_is_r0(ior, ior_outside):
     assert float(F.exact(1.0, 1.5)) == pytest.approx(0.04, abs=1e-7)
 
 
+@pytest.mark.x64
 @pytest.mark.parametrize(("ior", "ior_outside"), [*SIDES, (1.0001, 1.0), (0.9999, 1.0)])
 def test_grazing_is_one(ior, ior_outside):
     for fn in (F.exact, F.schlick_ior):
@@ -162,6 +169,7 @@ def test_relative_ior_one_reflects_nothing():
         assert np.all(np.asarray(F.conductor(cos, ior / out, 0.0, 1.0 / out * out)) <= 1e-7)
 
 
+@pytest.mark.x64
 @pytest.mark.parametrize("ior", [1.33, 1.5, 2.4])
 def test_brewster_angle(ior):
     cb = F.brewster_cos(np.float64(ior))
@@ -170,19 +178,22 @@ def test_brewster_angle(ior):
     assert abs(float(rp)) < 1e-28
     _, rp32 = F.exact_sp(F.brewster_cos(ior), ior)
     assert abs(float(rp32)) < 1e-12
-    if ior == 1.5:
-        assert float(rs) == pytest.approx(0.14793, abs=5e-6)  # CONVENTIONS reference value
+    # At Brewster's angle theta_i + theta_t = 90 degrees, so cos(theta_t) = sin(theta_i) and
+    # r_s = (cos_i - n sin_i)/(cos_i + n sin_i) with tan(theta_i) = n: Rs = ((n^2-1)/(n^2+1))^2
+    # (0.147929 for n = 1.5).
+    assert float(rs) == pytest.approx(((ior**2 - 1) / (ior**2 + 1)) ** 2, rel=1e-14)
     # Inside the medium Brewster's angle is atan(1/n) and rp vanishes there too.
     cbi = F.brewster_cos(np.float64(1.0), np.float64(ior))
     assert abs(float(F.exact_sp(cbi, np.float64(1.0), np.float64(ior))[1])) < 1e-28
 
 
+@pytest.mark.x64
 @pytest.mark.parametrize("ior", [1.33, 1.5, 2.4])
 def test_total_internal_reflection(ior):
     cc = float(F.critical_cos(np.float64(1.0), np.float64(ior)))
     assert cc == pytest.approx(math.cos(math.asin(1 / ior)), abs=1e-15)
-    if ior == 1.5:
-        assert math.degrees(math.acos(cc)) == pytest.approx(41.81, abs=0.005)
+    # sin(theta_c) = 1/n from Snell's law with theta_t = 90 degrees: asin(2/3) = 41.8103 degrees.
+    assert math.sin(math.acos(cc)) == pytest.approx(1 / ior, rel=1e-14)
     cos = np.linspace(0.0, cc, 200, endpoint=False)
     for dtype in (np.float32, np.float64):
         c = cos.astype(dtype)
@@ -194,6 +205,7 @@ def test_total_internal_reflection(ior):
     assert float(F.critical_cos(ior)) == 0.0
 
 
+@pytest.mark.x64
 def test_schlick_closed_forms():
     r0 = np.linspace(0.0, 1.0, 11)
     np.testing.assert_allclose(F.schlick(1.0, r0), r0, atol=1e-7)
@@ -202,6 +214,7 @@ def test_schlick_closed_forms():
     np.testing.assert_allclose(F.schlick(0.5, np.float64(0.04)), 0.04 + 0.96 / 32, atol=1e-15)
 
 
+@pytest.mark.x64
 def test_schlick_ior_outside_is_plain_schlick_and_continuous_at_critical():
     cos = np.linspace(0, 1, 1001)
     for n in (1.33, 1.5, 2.4):
@@ -224,6 +237,7 @@ def test_schlick_ior_outside_is_plain_schlick_and_continuous_at_critical():
         assert just_past == pytest.approx(1.0, abs=1e-5)
 
 
+@pytest.mark.x64
 @pytest.mark.parametrize("ior_outside", [1.0, 1.33, 2.0])
 def test_ior_r0_round_trip(ior_outside):
     n = ior_outside * np.linspace(1.0, 5.0, 41)
@@ -236,6 +250,7 @@ def test_ior_r0_round_trip(ior_outside):
     assert float(F.ior_from_r0(0.04)) == pytest.approx(1.5, rel=1e-6)
 
 
+@pytest.mark.x64
 def test_conductor_normal_incidence_closed_form():
     eta = np.array([0.2, 1.0, 1.5, 0.05, 2.5])
     k = np.array([3.0, 6.7, 2.0, 4.2, 0.0])
@@ -243,6 +258,7 @@ def test_conductor_normal_incidence_closed_form():
     np.testing.assert_allclose(F.conductor(1.0, eta, k), want, atol=1e-15)
 
 
+@pytest.mark.x64
 def test_conductor_without_extinction_is_dielectric():
     cos = np.linspace(0, 1, 1001)
     for eta in (0.5, 0.8, 1.33, 1.5, 2.4):
@@ -259,6 +275,7 @@ def test_conductor_without_extinction_is_dielectric():
     )
 
 
+@pytest.mark.x64
 def test_f82_tint_and_lazanyi():
     cos = np.linspace(0, 1, 1001)
     for eta, k in ((0.2, 3.0), (1.0, 6.7), (1.5, 2.0)):
@@ -353,7 +370,7 @@ FUNCS = {
 
 
 @pytest.mark.parametrize("name", sorted(FUNCS))
-@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("dtype", DTYPES)
 def test_dtype_is_preserved(name, dtype):
     fn, params = FUNCS[name]
     out = fn(np.linspace(0, 1, 7, dtype=dtype), *(dtype(p) for p in params))
@@ -424,7 +441,7 @@ _GRADS = {
 }
 
 
-@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("dtype", DTYPES)
 @pytest.mark.parametrize("name", ["exact", "rs", "rp", "schlick_ior"])
 def test_gradients_finite_on_edges(name, dtype):
     grad = _GRADS[name]
@@ -434,7 +451,7 @@ def test_gradients_finite_on_edges(name, dtype):
             assert all(np.isfinite(x) for x in g), (name, c, n, o, g)
 
 
-@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("dtype", DTYPES)
 def test_other_gradients_finite_on_edges(dtype):
     for c in _EDGE_COS:
         for eta, k in ((1.0, 0.0), (0.5, 0.0), (1.5, 0.0), (0.2, 3.0), (1.0, 1e-20)):
@@ -456,6 +473,7 @@ def test_other_gradients_finite_on_edges(dtype):
         assert np.all(np.isfinite(jax.grad(F.critical_cos, argnums=(0, 1))(dtype(1.0), dtype(n))))
 
 
+@pytest.mark.x64
 def test_gradient_values_at_normal_incidence():
     # dR0/dn = 4 (n - 1) / (n + 1)^3 for R0 = ((n - 1)/(n + 1))^2, and dR/dcos = 0 at cos = 1
     # (R is even in theta).
@@ -472,6 +490,7 @@ cosines = st.floats(0.0, 1.0)
 iors = st.floats(0.1, 10.0)
 
 
+@pytest.mark.x64
 @given(cosines, iors, iors)
 @example(1.0, 1.0, 7.915008881527603)  # normal incidence: rs = rp, float32 differs by 1.2e-6
 def test_dielectric_reflectance_in_unit_interval(c, n, o):
@@ -497,6 +516,7 @@ def test_conductor_reflectance_in_unit_interval(c, eta, k):
     )
 
 
+@pytest.mark.x64
 @given(cosines, iors, iors)
 def test_gradients_finite_everywhere(c, n, o):
     for dtype in (np.float32, np.float64):
@@ -513,6 +533,7 @@ def _central_difference(fn, args, i, h):
     return (float(fn(*up)) - float(fn(*dn))) / (2 * h)
 
 
+@pytest.mark.x64
 @given(st.floats(0.02, 0.98), st.floats(0.3, 4.0), st.floats(0.3, 4.0))
 def test_float64_gradients_match_finite_differences(c, n, o):
     ccos = math.sqrt(max(0.0, 1 - (n / o) ** 2))
@@ -531,6 +552,7 @@ def test_float64_gradients_match_finite_differences(c, n, o):
             assert float(grad[i]) == pytest.approx(fd, rel=1e-5, abs=1e-6), (name, i)
 
 
+@pytest.mark.x64
 @given(st.floats(0.02, 0.98), st.floats(0.05, 4.0), st.floats(1e-3, 8.0))
 def test_conductor_float64_gradients_match_finite_differences(c, eta, k):
     args = (np.float64(c), np.float64(eta), np.float64(k), np.float64(1.0))
@@ -540,6 +562,7 @@ def test_conductor_float64_gradients_match_finite_differences(c, eta, k):
         assert float(grad[i]) == pytest.approx(fd, rel=1e-5, abs=1e-6), i
 
 
+@pytest.mark.x64
 @given(st.floats(0.0, 0.95))
 def test_ior_from_r0_inverts_r0_from_ior(r0):
     n = F.ior_from_r0(np.float64(r0))

@@ -74,16 +74,57 @@ def test_table_matches_independent_float64_computation(dielectric_study):
                     assert getattr(row, key) == pytest.approx(want[key], abs=0.05), (row, key)
 
 
-def test_schlick_glass_matches_published_extremes(dielectric_study):
-    # Schlick's largest errors for glass from air (float64 reference, CONVENTIONS):
-    # +0.036 at about 85 degrees, -0.020 at about 62 degrees.
+def _mp_extremes(ior: float, dps: int = 30):
+    """The extremes of Schlick's error for a dielectric seen from outside, found in mpmath.
+
+    Independent of the study's grid and of the fresnelfit code: a coarse scan brackets each
+    interior extremum of e(theta) = Schlick - exact, and a golden-section search in mpmath at
+    ``dps`` digits narrows the bracket to 1e-12 rad.  Returns ``[(theta_deg, e), ...]`` for the
+    maximum and the minimum.
+    """
+
+    def err(theta):
+        c = mpmath.cos(theta)
+        r0 = ((mpmath.mpf(ior) - 1) / (mpmath.mpf(ior) + 1)) ** 2
+        return r0 + (1 - r0) * (1 - c) ** 5 - ref.dielectric_mp(c, ior, 1.0, dps=dps)
+
+    theta = np.linspace(0.01, math.pi / 2 - 0.01, 400)
+    values = np.array([float(err(mpmath.mpf(t))) for t in theta])
+    out = []
+    for sign, pick in ((1, np.argmax), (-1, np.argmin)):
+        i = int(pick(values))
+        with mpmath.workdps(dps):
+            a, b = mpmath.mpf(theta[i - 1]), mpmath.mpf(theta[i + 1])
+            g = (mpmath.sqrt(5) - 1) / 2
+            while b - a > 1e-12:
+                x1, x2 = b - g * (b - a), a + g * (b - a)
+                if sign * err(x1) > sign * err(x2):
+                    b = x2
+                else:
+                    a = x1
+            t = (a + b) / 2
+            out.append((float(mpmath.degrees(t)), float(err(t))))
+    return out
+
+
+def test_schlick_glass_extremes_match_an_independent_mpmath_search(dielectric_study):
+    """Schlick's largest over- and under-estimate for glass from air, found in mpmath.
+
+    (They are about +0.036 near 85 degrees and -0.020 near 62 degrees; the test derives them
+    rather than quoting them.)
+    """
+    (over_deg, over), (under_deg, under) = _mp_extremes(1.5)
+    assert 80 < over_deg < 90 and 55 < under_deg < 70  # the scan found the interior extremes
     row = next(
         r for r in dielectric_study.rows if r.config == "n=1.5 outside" and r.model == "schlick"
     )
-    assert row.max_over == pytest.approx(0.036, abs=5e-4)
-    assert row.max_over_deg == pytest.approx(85, abs=0.5)
-    assert row.max_under == pytest.approx(-0.020, abs=5e-4)
-    assert row.max_under_deg == pytest.approx(62, abs=0.5)
+    # The study samples a grid of step 90/20000 degrees (7.9e-5 rad): at a smooth extremum the
+    # sampled value is within e''(theta) h^2 / 2 < 1e-7 of the true one (|e''| < 10 here), and
+    # the sampled angle within one step of the true angle.
+    assert row.max_over == pytest.approx(over, abs=1e-6)
+    assert row.max_under == pytest.approx(under, abs=1e-6)
+    assert row.max_over_deg == pytest.approx(over_deg, abs=0.0045)
+    assert row.max_under_deg == pytest.approx(under_deg, abs=0.0045)
 
 
 def test_schlick_albedo_closed_form(dielectric_study):
