@@ -18,7 +18,6 @@ import pytest
 from hypothesis import HealthCheck, settings
 
 
-
 def _enable_x64():
     """``jax.enable_x64(True)``: a context manager (``jax.experimental`` in older releases)."""
     if hasattr(jax, "enable_x64"):
@@ -37,6 +36,7 @@ def _x64_for_marked_tests(request):
         return
     with _enable_x64():
         yield
+
 
 settings.register_profile(
     "default", deadline=None, max_examples=60, suppress_health_check=[HealthCheck.too_slow]
