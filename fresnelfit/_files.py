@@ -1,41 +1,241 @@
-"""Crash-safe file output: write to a temporary name in the target folder, then rename."""
+"""Crash-safe file output: write to a temporary name beside the target, then rename.
+
+Every file fresnelfit writes goes through :func:`atomic_path`, which
+
+* writes to a temporary name in the target's folder and renames it onto the target only when
+  the writer succeeded, so a failed or interrupted write leaves nothing behind and never
+  truncates an existing file;
+* writes *through* a symbolic link: the temporary goes beside the link's final target and is
+  renamed over that target, so the link stays a link;
+* keeps an existing target's permission bits (a new file gets the usual ``0666 & ~umask``) and,
+  where it may, its owner and group;
+* refuses to replace a file that is read-only (no write permission bit set, or not writable by
+  the caller), a folder, or anything that is not a regular file (a device, a pipe).
+
+:func:`transaction` groups writes: inside it every :func:`atomic_path` keeps its temporary
+until the whole group succeeded, then renames them all; if anything in the group fails, every
+temporary is removed and no target is touched.  Writers that produce several files (a cube as
+six faces, a prefiltered chain and its index) use it to succeed whole or leave nothing.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import os
+import stat
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-__all__ = ["atomic_path", "write_text_atomic"]
+__all__ = [
+    "OutputIsInputError",
+    "atomic_path",
+    "check_not_inputs",
+    "resolve_target",
+    "transaction",
+    "write_text_atomic",
+]
+
+
+class OutputIsInputError(ValueError):
+    """An output path names one of the inputs (the same file, also through links)."""
+
+
+class _Transaction:
+    def __init__(self, protect: tuple[Path, ...]):
+        self.protect = protect
+        # (temporary, final target, the path as the caller named it), in order of writing
+        self.pending: list[tuple[Path, Path, Path]] = []
+        self.targets: dict[Path, Path] = {}
+
+
+_CURRENT: contextvars.ContextVar[_Transaction | None] = contextvars.ContextVar(
+    "fresnelfit_file_transaction", default=None
+)
+
+
+def resolve_target(path: str | Path) -> Path:
+    """The file a write to ``path`` replaces: ``path`` with every symbolic link followed.
+
+    Raises ``FileNotFoundError`` when the folder it would go in does not exist, and
+    ``IsADirectoryError``/``PermissionError``/``ValueError`` when the target exists but may not
+    be replaced (a folder; a read-only file; not a regular file).
+    """
+    path = Path(path)
+    target = Path(os.path.realpath(path))
+    linked = path.is_symlink()
+    shown = f"{path} (a link to {target})" if linked else f"{path}"
+    if not target.parent.is_dir():
+        raise FileNotFoundError(f"cannot write {shown}: folder {target.parent} does not exist")
+    try:
+        st = os.stat(target)
+    except FileNotFoundError:
+        return target
+    if stat.S_ISDIR(st.st_mode):
+        raise IsADirectoryError(f"cannot write {shown}: it is a folder")
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(
+            f"cannot write {shown}: it exists and is not a regular file (a device, pipe or socket)"
+        )
+    # Root may write anything; a file with no write permission bit is still meant read-only.
+    if not os.access(target, os.W_OK) or not st.st_mode & 0o222:
+        raise PermissionError(
+            f"cannot write {shown}: the file is read-only (mode {stat.S_IMODE(st.st_mode):04o}); "
+            "make it writable (chmod u+w) or choose another output path"
+        )
+    return target
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them does not exist (or cannot be examined): not the same file
+        return False
+
+
+def check_not_inputs(outputs: Iterable[str | Path], inputs: Iterable[str | Path]) -> None:
+    """Raise :class:`OutputIsInputError` if an output is one of the inputs.
+
+    Compares files, not names (``os.path.samefile``): a symbolic link to the input, a hard link
+    of it, or another spelling of its path all count as the input.
+    """
+    inputs = [Path(p) for p in inputs]
+    for out in outputs:
+        out = Path(out)
+        for inp in inputs:
+            if _same_file(out, inp):
+                also = "" if str(out) == str(inp) else f" (it is the same file as {inp})"
+                raise OutputIsInputError(
+                    f"output {out} would overwrite the input {inp}{also}; choose another output "
+                    "path (or pass --force on the command line to overwrite the input)"
+                )
+
+
+def _make_temp(target: Path) -> Path:
+    fd, tmp = tempfile.mkstemp(
+        prefix=f".{target.stem}.", suffix=f".tmp{target.suffix}", dir=target.parent
+    )
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        try:
+            st = os.stat(target)
+        except FileNotFoundError:
+            # mkstemp creates the file owner-only (0600); give it the mode a plain open() would.
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)
+        else:
+            os.chmod(tmp, stat.S_IMODE(st.st_mode) & 0o777)
+            if (st.st_uid, st.st_gid) != (os.getuid(), os.getgid()):
+                with contextlib.suppress(OSError):  # only root may give files away
+                    os.chown(tmp, st.st_uid, st.st_gid)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return tmp
+
+
+def _commit(pending: list[tuple[Path, Path, Path]]) -> None:
+    """Rename every temporary onto its target; if one rename fails, undo those already done.
+
+    Before a target is replaced, the old file is kept under a hard link (no copy), so a failure
+    half-way through can put every replaced file back.
+    """
+    done: list[tuple[Path, Path | None]] = []  # (target, its old file's backup, or None)
+    backups: list[Path] = []
+    try:
+        for tmp, target, _ in pending:
+            backup = None
+            if target.exists():
+                backup = target.with_name(f".{target.name}.{os.getpid()}.{len(done)}.bak")
+                try:
+                    backup.unlink(missing_ok=True)
+                    os.link(target, backup)
+                    backups.append(backup)
+                except OSError:  # no hard links here: this file cannot be rolled back
+                    backup = None
+            os.replace(tmp, target)
+            done.append((target, backup))
+    except BaseException:
+        for target, backup in reversed(done):
+            with contextlib.suppress(OSError):
+                if backup is not None:
+                    os.replace(backup, target)
+                else:
+                    target.unlink()
+        raise
+    finally:
+        for backup in backups:
+            backup.unlink(missing_ok=True)
 
 
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it onto ``path`` if the block succeeds.
+    """Yield a temporary path for ``path``; rename it onto ``path`` if the block succeeds.
 
     The temporary file keeps ``path``'s suffix (writers that pick a format from the extension
-    still work) and is removed if the block raises, so a failed write leaves nothing behind and
-    never truncates an existing file.
+    still work) and is removed if the block raises.  See the module docstring for symbolic
+    links, permissions and :func:`transaction`.
     """
     path = Path(path)
-    if not path.parent.is_dir():
-        raise FileNotFoundError(f"cannot write {path}: folder {path.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(
-        prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent
-    )
-    os.close(fd)
-    tmp = Path(tmp)
-    # mkstemp creates the file owner-only (0600); give it the mode a plain open() would.
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
+    target = resolve_target(path)
+    txn = _CURRENT.get()
+    if txn is not None:
+        if target in txn.targets:
+            raise ValueError(
+                f"cannot write {path}: the same file is written twice in one operation (also "
+                f"as {txn.targets[target]})"
+            )
+        check_not_inputs([path], txn.protect)
+    tmp = _make_temp(target)
     try:
         yield tmp
-        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    if txn is not None:
+        txn.pending.append((tmp, target, path))
+        txn.targets[target] = path
+        return
+    try:
+        os.replace(tmp, target)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def transaction(protect: Iterable[str | Path] = ()) -> Iterator[None]:
+    """Group every :func:`atomic_path` write in the block: all are renamed into place when the
+    block succeeds; if it raises, every temporary is removed and no target is touched.
+
+    ``protect``: files that no write in the block may replace (the inputs of a command); a write
+    to one of them raises :class:`OutputIsInputError` before anything is written.  A
+    transaction opened inside another joins it (its ``protect`` is added for its block).
+    """
+    protect = tuple(Path(p) for p in protect)
+    outer = _CURRENT.get()
+    if outer is not None:
+        saved = outer.protect
+        outer.protect = saved + protect
+        try:
+            yield
+        finally:
+            outer.protect = saved
+        return
+    txn = _Transaction(protect)
+    token = _CURRENT.set(txn)
+    try:
+        yield
+        _CURRENT.reset(token)
+        token = None
+        _commit(txn.pending)
+    finally:
+        if token is not None:
+            _CURRENT.reset(token)
+        for tmp, _, _ in txn.pending:
+            tmp.unlink(missing_ok=True)
 
 
 def write_text_atomic(path: str | Path, text: str) -> Path:

@@ -3,7 +3,11 @@
 Images are ``[rows, columns, channels]`` float32 arrays, row 0 at the top of the file (the row
 viewers show first). Every writer writes to a temporary name beside the target and renames it
 (:func:`fresnelfit._files.atomic_path`), so a failed write leaves nothing behind and never
-clobbers an existing file.
+clobbers an existing file; a symbolic link is written through (its target is replaced, the link
+stays), an existing file keeps its permission bits, and a read-only file is not replaced.  The
+files of a multi-file layout are written all or nothing.  Readers check a header's size claim
+against the file and the machine's memory before allocating (``ValueError``, or
+:class:`fresnelfit._validate.RequestTooLargeError`, naming the file).
 
 **Environment-map layouts** (``layout=`` of :func:`read_envmap` / :func:`write_envmap`):
 
@@ -46,8 +50,8 @@ OpenEXR cube reads into the same radiance field.
 
 from __future__ import annotations
 
-import contextlib
 import math
+import numbers
 import os
 import re
 import struct
@@ -58,7 +62,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ._files import atomic_path
+from ._files import atomic_path, transaction
+from ._validate import check_memory, is_traced
 
 __all__ = [
     "CROSS_CELLS",
@@ -186,11 +191,26 @@ class EnvmapArrays(NamedTuple):
 def _as_path(path, name: str = "path") -> Path:
     if isinstance(path, bytes) or not isinstance(path, str | os.PathLike):
         raise TypeError(f"{name} must be a str or os.PathLike; got {type(path).__name__}")
-    return Path(path)
+    p = Path(path)
+    if not str(p) or str(p) == ".":
+        raise ValueError(f"{name} must name a file; got {str(path)!r}")
+    if "\0" in str(p):
+        raise ValueError(f"{name} must not contain a NUL character; got {str(path)!r}")
+    return p
 
 
 def _as_float_image(image, name: str, *, ndim: tuple[int, ...] = (3,)) -> np.ndarray:
-    a = np.asarray(image)
+    if is_traced(image):
+        raise TypeError(
+            f"{name} must be a concrete array; files cannot be read or written inside jit, vmap "
+            "or grad"
+        )
+    try:
+        a = np.asarray(image)
+    except (TypeError, ValueError) as e:
+        raise TypeError(
+            f"{name} must be an array of real numbers; got {type(image).__name__} ({e})"
+        ) from None
     if a.dtype == object or not (
         np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)
     ):
@@ -206,6 +226,39 @@ def _as_float_image(image, name: str, *, ndim: tuple[int, ...] = (3,)) -> np.nda
 def _check_choice(value, name: str, choices) -> None:
     if not isinstance(value, str) or value not in choices:
         raise ValueError(f"{name} must be one of {sorted(choices)}; got {value!r}")
+
+
+def _is_int(x) -> bool:
+    return isinstance(x, int | np.integer) and not isinstance(x, bool | np.bool_)
+
+
+def _check_real(x, name: str) -> float:
+    """A finite real number (Python or NumPy scalar, not bool)."""
+    if isinstance(x, bool | np.bool_) or not isinstance(x, numbers.Real):
+        raise TypeError(f"{name} must be a real number; got {x!r}")
+    if not math.isfinite(float(x)):
+        raise ValueError(f"{name} must be finite; got {x!r}")
+    return float(x)
+
+
+def _check_rotation(rotation, where: str = "rotation") -> np.ndarray:
+    """A proper 3x3 rotation as float32, checked as fresnelfit.envmap's maps check theirs
+    (orthonormal to 1e-4, determinant +1), so every rotation written reads back."""
+    try:
+        r = np.asarray(rotation, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"{where} must be a 3x3 matrix of real numbers; got {rotation!r}") from None
+    if r.shape != (3, 3):
+        raise ValueError(f"{where} must be a 3x3 matrix; got shape {r.shape}")
+    if not np.all(np.isfinite(r)):
+        raise ValueError(f"{where} must be finite; got {r.tolist()}")
+    err = float(np.max(np.abs(r @ r.T - np.eye(3))))
+    if err > 1e-4 or np.linalg.det(r) < 0:
+        raise ValueError(
+            f"{where} must be a proper rotation matrix (orthonormal, determinant +1); got "
+            f"|R R^T - I| = {err:.2g}, det = {np.linalg.det(r):.3g}"
+        )
+    return r.astype(np.float32)
 
 
 def _check_layout(layout) -> None:
@@ -306,6 +359,15 @@ def _check_exr_structure(path: Path) -> None:
             attrs[name.decode("latin-1")] = value
         table_start = f.tell()
         count = _exr_chunk_count(attrs, tiled_flag)
+        if count is not None and count < 0:
+            raise ValueError(f"{path}: not a valid OpenEXR file (negative chunk count {count})")
+        if count is not None and 8 * count > size - table_start:  # never allocate the claim
+            raise ValueError(
+                f"{path}: truncated or corrupt OpenEXR file (the header's image needs a chunk "
+                f"offset table of {8 * count} bytes at offset {table_start}; the file has {size} "
+                "bytes)"
+            )
+        _check_exr_memory(path, attrs)
         if count is None:
             return
         table = f.read(8 * count)
@@ -335,6 +397,47 @@ def _check_exr_structure(path: Path) -> None:
                 f"{path}: truncated OpenEXR file (the last chunk, at offset {last}, needs "
                 f"{chunk_head + data_size} bytes; the file ends after {size - last})"
             )
+
+
+# Bytes per sample of OpenEXR's pixel types (UINT, HALF, FLOAT).
+_EXR_TYPE_BYTES = {0: 4, 1: 2, 2: 4}
+
+
+def _exr_channel_bytes(chlist: bytes) -> list[int] | None:
+    """Bytes per pixel of each channel of a ``chlist`` attribute, or None if it is malformed."""
+    out, pos = [], 0
+    while pos < len(chlist) and chlist[pos] != 0:
+        end = chlist.find(b"\0", pos)
+        if end < 0 or end + 17 > len(chlist):
+            return None
+        ptype, _, _, xs, ys = struct.unpack("<iB3sii", chlist[end + 1 : end + 17])
+        if ptype not in _EXR_TYPE_BYTES or xs < 1 or ys < 1:
+            return None
+        out.append(_EXR_TYPE_BYTES[ptype])
+        pos = end + 17
+    return out
+
+
+def _check_exr_memory(path: Path, attrs: dict[str, bytes]) -> None:
+    """Refuse, before the OpenEXR library allocates it, an image too large for this machine.
+
+    The library holds every channel at its own type; read_exr copies them (np.array) and then
+    builds the float32 ``[H, W, C]`` image from float32 copies of the channels it returns.
+    """
+    dw = attrs.get("dataWindow")
+    if dw is None or len(dw) != 16:
+        return
+    x0, y0, x1, y1 = struct.unpack("<4i", dw)
+    w, h = x1 - x0 + 1, y1 - y0 + 1
+    if w < 1 or h < 1:
+        raise ValueError(f"{path}: not a valid OpenEXR file (empty data window {w} x {h})")
+    sizes = _exr_channel_bytes(attrs.get("channels", b"")) or [4]
+    per_pixel = 2 * sum(sizes) + 8 * len(sizes)
+    check_memory(
+        w * h * per_pixel,
+        f"{path}: reading its {w} x {h} image ({len(sizes)} channels)",
+        hint="the file's header may be corrupt",
+    )
 
 
 def _exr_chunk_count(attrs: dict[str, bytes], tiled: bool) -> int | None:
@@ -436,7 +539,9 @@ def read_exr(path, *, channels=None) -> tuple[np.ndarray, dict]:
     rip-mapped files, level 0.  The header is OpenEXR's, as the ``OpenEXR`` package gives it.
 
     Raises ``FileNotFoundError`` for a missing file and ``ValueError`` for a file that is not
-    OpenEXR, is truncated, or lacks a requested channel.
+    OpenEXR, is truncated, lacks a requested channel, or whose header claims an image larger
+    than the file could hold or than memory can (single-part files; checked before the OpenEXR
+    library allocates it).
     """
     path = _as_path(path)
     _check_readable(path)
@@ -483,15 +588,15 @@ def _compression(value):
 def _tile_size(tiled, tile_size) -> tuple[int, int] | None:
     if not isinstance(tiled, bool):
         raise TypeError(f"tiled must be True or False; got {tiled!r}")
-    if not tiled:
-        return None
-    ts = (tile_size, tile_size) if isinstance(tile_size, int) else tile_size
+    ts = (tile_size, tile_size) if _is_int(tile_size) else tile_size
     if (
         not isinstance(ts, tuple | list)
         or len(ts) != 2
-        or not all(isinstance(t, int) and not isinstance(t, bool) and t >= 1 for t in ts)
+        or not all(_is_int(t) and 1 <= t <= 2**31 - 1 for t in ts)
     ):
         raise ValueError(f"tile_size must be a positive int or (x, y) pair; got {tile_size!r}")
+    if not tiled:
+        return None
     return int(ts[0]), int(ts[1])
 
 
@@ -533,7 +638,11 @@ def write_exr(
             )
         names = list(_DEFAULT_CHANNELS[nch])
     else:
-        if isinstance(channels, str) or not all(isinstance(c, str) and c for c in channels):
+        if (
+            isinstance(channels, str)
+            or not isinstance(channels, Sequence)
+            or not all(isinstance(c, str) and c for c in channels)
+        ):
             raise TypeError(f"channels must be a sequence of non-empty str; got {channels!r}")
         names = list(channels)
         if len(names) != nch or len(set(names)) != nch:
@@ -579,7 +688,35 @@ def write_exr(
 # ---- Radiance .hdr (RGBE) -------------------------------------------------------------------
 
 _HDR_EXTENSIONS = (".hdr", ".pic", ".rgbe")
-_RES_RE = re.compile(rb"^([-+])([XY]) (\d+) ([-+])([XY]) (\d+)$")
+_RES_RE = re.compile(rb"^([-+])([XY]) +(\d{1,10}) +([-+])([XY]) +(\d{1,10})$")
+# Peak memory of read_hdr per pixel: the RGBE bytes (4) and the float32 image (12), plus one more
+# float32 image where the orientation needs a copy (12); the conversion goes in bounded chunks.
+_HDR_BYTES_PER_PIXEL = 28
+_HDR_CHUNK_PIXELS = 1 << 20
+
+
+def _hdr_min_scanline_bytes(n: int) -> int:
+    """The fewest bytes a scanline of ``n`` pixels can take in a valid file (the best case of
+    every encoding a reader accepts for it), to check a header's size claim against the file."""
+    # Flat, with old-style runs: one pixel, then run markers of 255 << 8k pixels each.
+    flat = 4 if n == 1 else 4 + 4 * (((n - 1).bit_length() + 7) // 8)
+    if 8 <= n < 0x8000:  # new-style RLE: a 4-byte head, then runs of <= 127 in each channel
+        return min(flat, 4 + 4 * 2 * -(-n // 127))
+    return flat
+
+
+def _check_hdr_claim(path: Path, n_major: int, n_minor: int, available: int, shape: str) -> None:
+    need = n_major * _hdr_min_scanline_bytes(n_minor)
+    if need > available:
+        raise ValueError(
+            f"{path}: truncated or corrupt Radiance HDR file: the header claims a {shape} image, "
+            f"which needs at least {need} bytes of pixel data, but only {available} follow"
+        )
+    check_memory(
+        n_major * n_minor * _HDR_BYTES_PER_PIXEL,
+        f"{path}: reading its {shape} image",
+        hint="the file's header may be corrupt",
+    )
 
 
 def _rgbe_to_float(rgbe: np.ndarray) -> np.ndarray:
@@ -670,7 +807,8 @@ def read_hdr(path) -> tuple[np.ndarray, dict]:
     Radiance's ``(m + 1/2) 2^(e - 136)``, divided by the product of the header's ``EXPOSURE``
     values (which Radiance defines as a multiplier already applied).  The header dict holds
     ``format``, ``exposure``, ``resolution`` and every other ``NAME=value`` line (names
-    lower-cased).
+    lower-cased).  A resolution line claiming more pixels than the rest of the file could encode,
+    or than memory can hold, is refused (``ValueError`` naming the file) before any allocation.
     """
     path = _as_path(path)
     _check_readable(path)
@@ -720,6 +858,11 @@ def read_hdr(path) -> tuple[np.ndarray, dict]:
     n_major, n_minor = int(m.group(3)), int(m.group(6))
     if n_major < 1 or n_minor < 1:
         raise ValueError(f"{path}: bad Radiance image size {n_minor} x {n_major}")
+    width, height = (n_major, n_minor) if m.group(2) == b"X" else (n_minor, n_major)
+    _check_hdr_claim(path, n_major, n_minor, len(buf) - pos, f"{width} x {height}")
+    f32 = np.finfo(np.float32)
+    if not (math.isfinite(exposure) and float(f32.tiny) <= exposure <= float(f32.max)):
+        raise ValueError(f"{path}: bad EXPOSURE {exposure!r} (must be a positive float32 number)")
     header.update(
         format="32-bit_rle_rgbe", exposure=exposure, resolution=m.group(0).decode("ascii")
     )
@@ -743,7 +886,11 @@ def read_hdr(path) -> tuple[np.ndarray, dict]:
                 data[k, :, c], pos = _decode_rle_channel(buf, pos, n_minor, path)
         else:
             data[k], pos = _decode_flat(buf, pos, n_minor, path)
-    image = _rgbe_to_float(data)
+    image = np.empty((n_major, n_minor, 3), np.float32)
+    rows = max(1, _HDR_CHUNK_PIXELS // n_minor)
+    for k in range(0, n_major, rows):
+        image[k : k + rows] = _rgbe_to_float(data[k : k + rows])
+    del data
     # Radiance's axes: y points up (-Y = top row first), x right; the first pair is the
     # slow (scanline) axis.
     if m.group(2) == b"X":
@@ -757,9 +904,7 @@ def read_hdr(path) -> tuple[np.ndarray, dict]:
         image = image[:, ::-1]
     image = np.ascontiguousarray(image)
     if exposure != 1.0:
-        if not (math.isfinite(exposure) and exposure > 0):
-            raise ValueError(f"{path}: bad EXPOSURE {exposure!r} (must be positive)")
-        image = (image / np.float32(exposure)).astype(np.float32)
+        image /= np.float32(exposure)
     return image, header
 
 
@@ -813,6 +958,8 @@ def write_hdr(path, image, *, rle: bool = True, header: dict | None = None) -> P
         raise ValueError(f"image must have 1 or 3 channels for .hdr; got {a.shape[-1]}")
     if not isinstance(rle, bool):
         raise TypeError(f"rle must be True or False; got {rle!r}")
+    if header is not None and not isinstance(header, dict):
+        raise TypeError(f"header must be a dict of NAME -> value; got {type(header).__name__}")
     lines = []
     for k, v in (header or {}).items():
         if not isinstance(k, str) or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", k):
@@ -820,8 +967,15 @@ def write_hdr(path, image, *, rle: bool = True, header: dict | None = None) -> P
         if k.lower() in ("format", "exposure", "program", "resolution"):
             continue
         v = str(v)
-        if "\n" in v:
+        if "\n" in v or "\r" in v:
             raise ValueError(f"header value of {k!r} must not contain a newline")
+        try:
+            v.encode("latin-1")
+        except UnicodeEncodeError:
+            raise ValueError(
+                f"header value of {k!r} must be Latin-1 text (Radiance headers are 8-bit); got "
+                f"{v!r}"
+            ) from None
         lines.append(f"{k}={v}")
     a = a.astype(np.float64)
     bad = ~np.isfinite(a)
@@ -897,7 +1051,7 @@ def _read_any(path: Path, channels) -> tuple[np.ndarray, dict, dict]:
                 attrs[key] = header[key]
         rot = header.get("fresnelfit_rotation")
         if rot is not None:
-            attrs["fresnelfit_rotation"] = np.asarray(rot, dtype=np.float32).reshape(3, 3)
+            attrs["fresnelfit_rotation"] = _file_rotation(path, rot)
         return image, attrs, header
     if channels is not None:
         raise ValueError(f"{path}: channels=... applies to OpenEXR files only")
@@ -906,12 +1060,25 @@ def _read_any(path: Path, channels) -> tuple[np.ndarray, dict, dict]:
         if key in header:
             attrs[key] = header[key]
     if "fresnelfit_rotation" in header:
-        try:
-            rot = np.array(header["fresnelfit_rotation"].split(), dtype=np.float32)
-            attrs["fresnelfit_rotation"] = rot.reshape(3, 3)
-        except ValueError:
-            raise ValueError(f"{path}: bad fresnelfit_rotation header line") from None
+        attrs["fresnelfit_rotation"] = _file_rotation(path, header["fresnelfit_rotation"].split())
+    if header.get("fresnelfit_channels") == "1":
+        # A one-channel map, stored as grey RGB (equal channels): give back its one channel.
+        image = np.ascontiguousarray(image[..., :1])
     return image, attrs, header
+
+
+def _file_rotation(path: Path, value) -> np.ndarray:
+    """The ``fresnelfit_rotation`` attribute of a file as a checked 3x3 rotation."""
+    try:
+        r = np.asarray(value, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        raise ValueError(f"{path}: bad fresnelfit_rotation attribute {value!r}") from None
+    if r.size != 9:
+        raise ValueError(f"{path}: bad fresnelfit_rotation attribute: {r.size} numbers, not 9")
+    try:
+        return _check_rotation(r.reshape(3, 3), "rotation")
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{path}: bad fresnelfit_rotation attribute: {e}") from None
 
 
 def _write_any(tmp_target: Path, final: Path, image, attrs: dict, opts: dict) -> None:
@@ -930,6 +1097,8 @@ def _write_any(tmp_target: Path, final: Path, image, attrs: dict, opts: dict) ->
                 f"cannot write {final}: .hdr stores 1 or 3 channels; the map has "
                 f"{image.shape[-1]} (use an .exr file)"
             )
+        if image.shape[-1] == 1:
+            hdr["fresnelfit_channels"] = "1"  # read_envmap returns one channel again
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", NegativeRadianceWarning)
             negative = (np.asarray(image) < 0).any()
@@ -982,23 +1151,22 @@ def _interp_axis(x: np.ndarray, pos: np.ndarray, axis: int, *, period: int | Non
     return a * (1 - w) + b * w
 
 
-def _check_latlong_shape(img: np.ndarray, name: str) -> None:
-    if img.ndim != 3:
-        raise ValueError(f"{name} must be [H, W, C]; got shape {img.shape}")
-    h, w = img.shape[:2]
-    if w != 2 * h or h < 2:
-        raise ValueError(f"{name} must be a 2:1 lat-long image (W = 2 H >= 4); got {w} x {h}")
+def _openexr_positions(n: int) -> np.ndarray:
+    """OpenEXR's pixel positions along an axis of ``n`` pixels as fractions of the axis:
+    ``k / (n - 1)``, and ``1/2`` for a single pixel (``ImfEnvmap.cpp``: latitude and longitude
+    0, or the face centre, when the data window is one pixel wide)."""
+    return np.full(1, 0.5) if n == 1 else np.arange(n) / (n - 1)
 
 
 def latlong_from_openexr(image) -> np.ndarray:
     """An OpenEXR lat-long image (``ENVMAP_LATLONG``) -> fresnelfit's ``LatLong`` image.
 
     Same size and orientation; OpenEXR's column ``x`` sits at ``u = x / (W - 1)`` and row ``y``
-    at ``v = y / (H - 1)`` (on the seam and the poles), fresnelfit's at ``(j + 1/2) / W`` and
-    ``(i + 1/2) / H``: resampled by linear interpolation along each axis.
+    at ``v = y / (H - 1)`` (on the seam and the poles; a single row is the equator and a single
+    column ``u = 1/2``), fresnelfit's at ``(j + 1/2) / W`` and ``(i + 1/2) / H``: resampled by
+    linear interpolation along each axis.  Any ``H x W`` (the usual ``2N x N`` included).
     """
     a = _as_float_image(image, "image")
-    _check_latlong_shape(a, "image")
     h, w = a.shape[:2]
     rows = (np.arange(h) + 0.5) / h * (h - 1)
     cols = (np.arange(w) + 0.5) / w * (w - 1)
@@ -1011,17 +1179,19 @@ def latlong_to_openexr(image) -> np.ndarray:
 
     Linear interpolation, wrapping around in longitude; OpenEXR's pole rows (first and last)
     are the mean of fresnelfit's first and last rows, so they are constant, as a pole is one
-    direction.  The first and last columns (both on the seam) are equal.
+    direction.  The first and last columns (both on the seam) are equal.  A one-row image is
+    OpenEXR's equator and a one-column image its ``u = 1/2`` meridian.
     """
     a = _as_float_image(image, "image")
-    _check_latlong_shape(a, "image")
     h, w = a.shape[:2]
-    cols = np.arange(w) / (w - 1) * w - 0.5
-    cols[-1] = cols[0]  # the seam: exactly equal columns
-    rows = np.arange(h) / (h - 1) * h - 0.5
+    cols = _openexr_positions(w) * w - 0.5
+    if w > 1:
+        cols[-1] = cols[0]  # the seam: exactly equal columns
+    rows = _openexr_positions(h) * h - 0.5
     out = _interp_axis(_interp_axis(a, cols, 1, period=w), rows, 0)
-    out[0] = a[0].astype(np.float64).mean(axis=0)
-    out[-1] = a[-1].astype(np.float64).mean(axis=0)
+    if h > 1:
+        out[0] = a[0].astype(np.float64).mean(axis=0)
+        out[-1] = a[-1].astype(np.float64).mean(axis=0)
     return out.astype(np.float32)
 
 
@@ -1048,8 +1218,8 @@ def cube_from_openexr(strip) -> np.ndarray:
     """
     a = _as_float_image(strip, "strip")
     h, w = a.shape[:2]
-    if h != 6 * w or w < 2:
-        raise ValueError(f"strip must be N wide and 6N tall (N >= 2); got {w} x {h}")
+    if h != 6 * w:
+        raise ValueError(f"strip must be N wide and 6N tall; got {w} x {h}")
     n = w
     pos = (np.arange(n) + 0.5) / n * (n - 1)
     out = np.empty((6, n, n, a.shape[-1]), np.float32)
@@ -1073,8 +1243,9 @@ def cube_to_openexr(faces) -> np.ndarray:
     f = _as_float_image(faces, "faces", ndim=(4,))
     _check_cube(f, "faces")
     n = f.shape[1]
-    if n < 2:
-        raise ValueError(f"faces must be at least 2 x 2; got {n} x {n}")
+    if n == 1:
+        # OpenEXR's one pixel per face is at the face centre, as fresnelfit's one texel is.
+        return f.reshape(6, 1, f.shape[-1]).astype(np.float32)
     pos = np.arange(n) / (n - 1) * n - 0.5  # texel index of s = k / (N - 1), clamped at edges
     own = np.stack([_interp_axis(_interp_axis(f[k], pos, 0), pos, 1) for k in range(6)])
     # Points on face edges, keyed by their (unnormalised) direction on the cube's surface,
@@ -1193,13 +1364,24 @@ def _layout_from_aspect(path: Path, shape: tuple[int, ...]) -> str:
     )
 
 
-def _check_aspect(path: Path, layout: str, shape: tuple[int, ...]) -> None:
+def _check_aspect(path: Path, layout: str, shape: tuple[int, ...], declared: bool = False) -> None:
+    """Raise unless a ``W x H`` image can hold ``layout``.
+
+    A lat-long image may have any size when the file's header declares it (fresnelfit writes
+    every LatLong, e.g. the 1 x 3 last level of a chain of a 3 x 6 map, and OpenEXR's envmap
+    attribute allows any size); read without that declaration it must be 2:1, so that another
+    layout is not mistaken for one.
+    """
     h, w = shape[:2]
     ok, want = True, ""
     if layout in ("latlong", "openexr_latlong"):
-        ok, want = (w == 2 * h and h >= 2), "2:1 (W = 2 H)"
+        ok = declared or w == 2 * h
+        want = (
+            "2:1 (W = 2 H; a lat-long file of another size is read when its header declares "
+            "the layout, as fresnelfit's and OpenEXR's do)"
+        )
     elif layout in ("cube_strip", "openexr_cube"):
-        ok, want = (h == 6 * w and (w >= 2 or layout == "cube_strip")), "1:6 (N wide, 6N tall)"
+        ok, want = (h == 6 * w), "1:6 (N wide, 6N tall)"
     elif layout == "cube_vcross":
         ok, want = (w % 3 == 0 and h % 4 == 0 and w // 3 == h // 4), "3:4 (3N x 4N)"
     elif layout == "cube_hcross":
@@ -1331,7 +1513,7 @@ def read_envmap_arrays(
             LayoutWarning,
             stacklevel=3,
         )
-    _check_aspect(path, layout, image.shape)
+    _check_aspect(path, layout, image.shape, declared=layout == declared)
     rotation = attrs.get("fresnelfit_rotation")
     h = image.shape[0]
     if layout in ("cube_vcross", "cube_hcross"):
@@ -1434,6 +1616,8 @@ def write_envmap_arrays(
         raise ValueError(
             f"layers of a {kind} map must have {_LAYERS[kind]} layer(s); got shape {a.shape}"
         )
+    if kind != "latlong" and a.shape[1] != a.shape[2]:
+        raise ValueError(f"layers of a {kind} map must be square; got shape {a.shape}")
     a = a.astype(np.float32)
     bad = ~np.isfinite(a)
     if bad.any():
@@ -1443,11 +1627,62 @@ def write_envmap_arrays(
             f"channel) {idx}); environment-map files must be finite"
         )
     opts = _write_opts(dtype, compression, tiled, tile_size)
+    nch = a.shape[-1]
+    if nch not in _DEFAULT_CHANNELS:
+        # Names that OpenEXR's readers (and read_exr's default order) keep in this order.
+        opts["channels"] = [f"C{k:0{len(str(nch - 1))}d}" for k in range(nch)]
     if rotation is not None:
-        rotation = np.asarray(rotation, dtype=np.float32)
-        if rotation.shape != (3, 3) or not np.all(np.isfinite(rotation)):
-            raise ValueError(f"rotation must be a finite 3x3 matrix; got {rotation!r}")
+        rotation = _check_rotation(rotation)
+    layout, paths = _output_paths(path, kind, layout, channels=nch)
+    base: dict[str, Any] = {}
+    if rotation is not None:
+        base["fresnelfit_rotation"] = rotation
+    files: list[tuple[Path, Any, dict]] = []
+    if layout == "cube_faces":
+        for k, p in enumerate(paths):
+            attrs = dict(base, fresnelfit_layout=layout, fresnelfit_face=_FACE_LABELS[k])
+            files.append((p, a[k], attrs))
+    elif layout == "dual_paraboloid":
+        for k, p in enumerate(paths):
+            attrs = dict(base, fresnelfit_layout=layout, fresnelfit_half=_HALVES[k])
+            files.append((p, a[k], attrs))
+    elif layout == "openexr_latlong":
+        files.append((path, latlong_to_openexr(a[0]), dict(base, envmap="latlong")))
+    elif layout == "openexr_cube":
+        files.append((path, cube_to_openexr(a), dict(base, envmap="cube")))
+    else:
+        if layout == "cube_strip":
+            image = cube_to_strip(a)
+        elif layout in ("cube_vcross", "cube_hcross"):
+            image = cube_to_cross(a, "vertical" if layout == "cube_vcross" else "horizontal")
+        else:
+            image = a[0]
+        files.append((path, image, dict(base, fresnelfit_layout=layout)))
+    # All files go to temporary names first and are renamed only when every one was written
+    # (inside a caller's transaction, when the caller's whole group was).
+    with transaction():
+        for p, image, attrs in files:
+            with atomic_path(p) as tmp:
+                _write_any(tmp, p, image, attrs, opts)
+    return [p for p, _, _ in files]
+
+
+def _output_paths(
+    path, kind: str, layout: str | None = None, *, channels: int | None = None
+) -> tuple[str, list[Path]]:
+    """The layout :func:`write_envmap` uses for a ``kind`` map at ``path``, and the files it
+    writes; raises (writing nothing) for every problem it can see before any pixel is made:
+    a layout of another kind, a missing or misplaced ``{face}``/``{half}``, an unknown file
+    type, OpenEXR's layouts in a ``.hdr`` file, ``channels`` a ``.hdr`` cannot store, a
+    folder that does not exist, an output that may not be replaced (read-only, a folder)."""
+    from ._files import resolve_target
+
+    path = _as_path(path)
+    _check_choice(kind, "kind", _LAYERS)
+    _check_layout(layout)
     face_t, half_t = _template(path, "face"), _template(path, "half")
+    if face_t and half_t:
+        raise ValueError(f"path must not hold both {{face}} and {{half}}; got {path}")
     if layout is None:
         layout = _DEFAULT_LAYOUT[kind]
         if kind == "cube" and face_t:
@@ -1467,44 +1702,38 @@ def write_envmap_arrays(
         )
     if layout not in ("cube_faces", "dual_paraboloid") and (face_t or half_t):
         raise ValueError(f"layout {layout!r} writes one file; path must not hold {{face}}/{{half}}")
-    base: dict[str, Any] = {}
-    if rotation is not None:
-        base["fresnelfit_rotation"] = rotation
-    files: list[tuple[Path, np.ndarray, dict]] = []
     if layout == "cube_faces":
-        for k, nm in enumerate(FACE_FILE_NAMES):
-            attrs = dict(base, fresnelfit_layout=layout, fresnelfit_face=_FACE_LABELS[k])
-            files.append((_expand(face_t, "face", nm), a[k], attrs))
+        paths = [_expand(face_t, "face", nm) for nm in FACE_FILE_NAMES]
     elif layout == "dual_paraboloid":
-        for k, nm in enumerate(_HALVES):
-            attrs = dict(base, fresnelfit_layout=layout, fresnelfit_half=nm)
-            files.append((_expand(half_t, "half", nm), a[k], attrs))
-    elif layout == "openexr_latlong":
-        files.append((path, latlong_to_openexr(a[0]), dict(base, envmap="latlong")))
-    elif layout == "openexr_cube":
-        files.append((path, cube_to_openexr(a), dict(base, envmap="cube")))
+        paths = [_expand(half_t, "half", nm) for nm in _HALVES]
     else:
-        if layout == "latlong":
-            _check_latlong_shape(a[0], "the lat-long image")
-            image = a[0]
-        elif layout == "cube_strip":
-            image = cube_to_strip(a)
-        elif layout in ("cube_vcross", "cube_hcross"):
-            image = cube_to_cross(a, "vertical" if layout == "cube_vcross" else "horizontal")
-        else:
-            image = a[0]
-        files.append((path, image, dict(base, fresnelfit_layout=layout)))
-    for p, _, _ in files:
-        if p.suffix.lower() not in (".exr", *_HDR_EXTENSIONS):
+        paths = [path]
+    for p in paths:
+        resolve_target(p)  # a folder, a device, a read-only file: said as such
+        suffix = p.suffix.lower()
+        if suffix not in (".exr", *_HDR_EXTENSIONS):
             raise ValueError(f"cannot write {p}: unknown file type {p.suffix!r} (use .exr or .hdr)")
-        if not p.parent.is_dir():
-            raise FileNotFoundError(f"cannot write {p}: folder {p.parent} does not exist")
-    # All files go to temporary names first and are renamed only when every one was written.
-    with contextlib.ExitStack() as stack:
-        for p, image, attrs in files:
-            tmp = stack.enter_context(atomic_path(p))
-            _write_any(tmp, p, image, attrs, opts)
-    return [p for p, _, _ in files]
+        if suffix in _HDR_EXTENSIONS and layout.startswith("openexr_"):
+            raise ValueError(f"cannot write {p}: OpenEXR's envmap layouts need an .exr file")
+        if suffix in _HDR_EXTENSIONS and channels is not None and channels not in (1, 3):
+            raise ValueError(
+                f"cannot write {p}: .hdr stores 1 or 3 channels; the map has {channels} (use an "
+                ".exr file)"
+            )
+    return layout, paths
+
+
+def _input_paths(path, layout: str | None = None) -> list[Path]:
+    """The files :func:`read_envmap` reads for ``path`` and ``layout`` (six for ``{face}``,
+    two for ``{half}``, else ``path``)."""
+    path = _as_path(path)
+    _check_layout(layout)
+    face_t, half_t = _template(path, "face"), _template(path, "half")
+    if face_t and layout in (None, "cube_faces"):
+        return [_expand(face_t, "face", nm) for nm in FACE_FILE_NAMES]
+    if half_t and layout in (None, "dual_paraboloid"):
+        return [_expand(half_t, "half", nm) for nm in _HALVES]
+    return [path]
 
 
 def write_envmap(
@@ -1567,20 +1796,21 @@ def write_preview(path, envmap, *, exposure: float = 0.0, gamma="srgb") -> Path:
     1 for linear).  1 channel is written grey, 3 or 4 as RGB (alpha is dropped).
     """
     path = _as_path(path)
-    if isinstance(exposure, bool) or not isinstance(exposure, int | float):
+    if isinstance(exposure, bool | np.bool_) or not isinstance(exposure, numbers.Real):
         raise TypeError(f"exposure must be a number of stops; got {exposure!r}")
-    if not math.isfinite(exposure):
-        raise ValueError(f"exposure must be finite; got {exposure!r}")
+    exposure = _check_real(exposure, "exposure")
     if not (
-        gamma == "srgb"
+        (isinstance(gamma, str) and gamma == "srgb")
         or (
-            isinstance(gamma, int | float)
-            and not isinstance(gamma, bool)
+            isinstance(gamma, numbers.Real)
+            and not isinstance(gamma, bool | np.bool_)
             and math.isfinite(gamma)
             and gamma > 0
         )
     ):
         raise ValueError(f"gamma must be 'srgb' or a positive number; got {gamma!r}")
+    if path.suffix.lower() != ".png":
+        raise ValueError(f"cannot write {path}: a preview is a .png file; got {path.suffix!r}")
     kind, layers, _ = _map_arrays(envmap)
     image = _preview_image(kind, layers).astype(np.float64)
     c = image.shape[-1]

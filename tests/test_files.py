@@ -1,4 +1,5 @@
-"""Atomic file output: nothing half-written, and ordinary permissions."""
+"""Atomic file output: nothing half-written, links written through, permissions kept, read-only
+files left alone, and groups of files written all or nothing."""
 
 from __future__ import annotations
 
@@ -7,14 +8,29 @@ import stat
 
 import pytest
 
-from fresnelfit._files import atomic_path, write_text_atomic
+from fresnelfit import _files
+from fresnelfit._files import (
+    OutputIsInputError,
+    atomic_path,
+    check_not_inputs,
+    transaction,
+    write_text_atomic,
+)
+
+
+def _umask() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return umask
+
+
+def _listing(folder):
+    return sorted(p.name for p in folder.iterdir())
 
 
 def test_atomic_write_has_umask_permissions(tmp_path):
     path = write_text_atomic(tmp_path / "a.txt", "hello")
-    umask = os.umask(0)
-    os.umask(umask)
-    assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~umask
+    assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~_umask()
     assert path.read_text() == "hello"
 
 
@@ -25,4 +41,128 @@ def test_failed_write_leaves_nothing_and_keeps_the_old_file(tmp_path):
         tmp.write_text("half")
         raise RuntimeError("writer failed")
     assert target.read_text() == "old"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.txt"]
+    assert _listing(tmp_path) == ["b.txt"]
+
+
+def test_replacing_a_file_keeps_its_permission_bits(tmp_path):
+    target = tmp_path / "c.txt"
+    target.write_text("old")
+    os.chmod(target, 0o640)  # differs from what any usual umask gives a new file
+    write_text_atomic(target, "new")
+    assert target.read_text() == "new"
+    assert stat.S_IMODE(target.stat().st_mode) == 0o640
+
+
+def test_writes_through_a_symlink_and_keeps_the_link(tmp_path):
+    real_dir = tmp_path / "real"
+    real_dir.mkdir()
+    target = real_dir / "data.txt"
+    target.write_text("old")
+    os.chmod(target, 0o600)
+    link = tmp_path / "link.txt"
+    link.symlink_to(target)
+    write_text_atomic(link, "new")
+    assert link.is_symlink() and os.readlink(link) == str(target)
+    assert target.read_text() == "new"
+    assert stat.S_IMODE(target.stat().st_mode) == 0o600
+    # The temporary went beside the target and is gone; nothing new beside the link.
+    assert _listing(real_dir) == ["data.txt"]
+    assert _listing(tmp_path) == ["link.txt", "real"]
+
+
+def test_a_dangling_symlink_creates_its_target(tmp_path):
+    link = tmp_path / "link.txt"
+    link.symlink_to(tmp_path / "new.txt")
+    write_text_atomic(link, "x")
+    assert link.is_symlink() and (tmp_path / "new.txt").read_text() == "x"
+
+
+def test_refuses_read_only_files_folders_and_non_regular_files(tmp_path):
+    ro = tmp_path / "ro.txt"
+    ro.write_text("keep")
+    os.chmod(ro, 0o444)
+    # Refused even for root (who could write it): a file without write bits is read-only.
+    with pytest.raises(PermissionError, match=r"ro\.txt: the file is read-only \(mode 0444\)"):
+        write_text_atomic(ro, "new")
+    assert ro.read_text() == "keep" and stat.S_IMODE(ro.stat().st_mode) == 0o444
+    link = tmp_path / "to_ro.txt"
+    link.symlink_to(ro)
+    with pytest.raises(PermissionError, match=r"to_ro\.txt \(a link to .*ro\.txt\)"):
+        write_text_atomic(link, "new")
+    (tmp_path / "folder").mkdir()
+    with pytest.raises(IsADirectoryError, match="it is a folder"):
+        write_text_atomic(tmp_path / "folder", "x")
+    os.mkfifo(tmp_path / "fifo")
+    with pytest.raises(ValueError, match="not a regular file"):
+        write_text_atomic(tmp_path / "fifo", "x")
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        write_text_atomic(tmp_path / "missing" / "x.txt", "x")
+    assert _listing(tmp_path) == ["fifo", "folder", "ro.txt", "to_ro.txt"]
+    assert ro.read_text() == "keep"
+
+
+def test_transaction_writes_all_or_nothing(tmp_path):
+    old = tmp_path / "old.txt"
+    old.write_text("old")
+    with pytest.raises(RuntimeError, match="third"), transaction():
+        write_text_atomic(tmp_path / "one.txt", "1")
+        write_text_atomic(old, "2")
+        # Nothing is in place until the whole group succeeded.
+        assert not (tmp_path / "one.txt").exists() and old.read_text() == "old"
+        raise RuntimeError("third file failed")
+    assert _listing(tmp_path) == ["old.txt"] and old.read_text() == "old"
+    with transaction():
+        write_text_atomic(tmp_path / "one.txt", "1")
+        write_text_atomic(old, "2")
+    assert (tmp_path / "one.txt").read_text() == "1" and old.read_text() == "2"
+    assert _listing(tmp_path) == ["old.txt", "one.txt"]
+
+
+def test_a_failed_rename_half_way_through_the_commit_is_rolled_back(tmp_path, monkeypatch):
+    a, b, c = (tmp_path / f"{n}.txt" for n in "abc")
+    a.write_text("old a")
+    b.write_text("old b")
+    real_replace = os.replace
+    calls = []
+
+    def replace(src, dst):
+        calls.append(dst)
+        if len(calls) == 3:  # the third rename of the commit fails (c.txt, a new file)
+            raise OSError("rename failed")
+        return real_replace(src, dst)
+
+    with pytest.raises(OSError, match="rename failed"), transaction():
+        for p in (a, b, c):
+            write_text_atomic(p, f"new {p.stem}")
+        monkeypatch.setattr(_files.os, "replace", replace)
+    monkeypatch.undo()
+    assert len(calls) >= 3
+    assert a.read_text() == "old a" and b.read_text() == "old b" and not c.exists()
+    assert _listing(tmp_path) == ["a.txt", "b.txt"]  # no temporaries or backups left
+
+
+def test_transaction_refuses_the_same_file_twice_and_protected_inputs(tmp_path):
+    with pytest.raises(ValueError, match="written twice"), transaction():
+        write_text_atomic(tmp_path / "x.txt", "1")
+        write_text_atomic(tmp_path / "sub" / ".." / "x.txt", "2")
+    assert _listing(tmp_path) == []
+    src = tmp_path / "in.txt"
+    src.write_text("input")
+    os.link(src, tmp_path / "hard.txt")
+    (tmp_path / "soft.txt").symlink_to(src)
+    for name in ("in.txt", "hard.txt", "soft.txt"):
+        with pytest.raises(OutputIsInputError, match="would overwrite the input"):
+            with transaction(protect=[src]):
+                write_text_atomic(tmp_path / "fine.txt", "ok")
+                write_text_atomic(tmp_path / name, "clobbered")
+        assert src.read_text() == "input"
+    assert _listing(tmp_path) == ["hard.txt", "in.txt", "soft.txt"]
+
+
+def test_check_not_inputs_compares_files_not_names(tmp_path):
+    src = tmp_path / "in.txt"
+    src.write_text("x")
+    (tmp_path / "sub").mkdir()
+    check_not_inputs([tmp_path / "other.txt"], [src])  # a new file is not the input
+    with pytest.raises(OutputIsInputError):
+        check_not_inputs([tmp_path / "sub" / ".." / "in.txt"], [src])

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from .._validate import check_memory, format_bytes, is_traced
 from ._base import AbstractEnvMap
 from .cube import CubeMap
 from .dual_paraboloid import DualParaboloid
@@ -34,15 +37,20 @@ def map_class(kind) -> type[AbstractEnvMap]:
     raise ValueError(f"kind must be one of {sorted(KINDS)} or a map class; got {kind!r}")
 
 
+def _is_int(x) -> bool:
+    return isinstance(x, int | np.integer) and not isinstance(x, bool | np.bool_)
+
+
 def _shape(cls, resolution) -> tuple[int, int]:
     """``(H, W)`` of a layer: an int N (lat-long: N x 2N) or, for lat-long, ``(H, W)``."""
-    if isinstance(resolution, int) and not isinstance(resolution, bool) and resolution >= 1:
-        return (resolution, 2 * resolution) if cls is LatLong else (resolution, resolution)
+    if _is_int(resolution) and resolution >= 1:
+        n = int(resolution)
+        return (n, 2 * n) if cls is LatLong else (n, n)
     if (
         cls is LatLong
         and isinstance(resolution, tuple | list)
         and len(resolution) == 2
-        and all(isinstance(r, int) and not isinstance(r, bool) and r >= 1 for r in resolution)
+        and all(_is_int(r) and r >= 1 for r in resolution)
     ):
         return int(resolution[0]), int(resolution[1])
     what = "an int N (N x 2N) or (H, W)" if cls is LatLong else "a positive int N"
@@ -58,15 +66,36 @@ def _build(cls, layers, rotation) -> AbstractEnvMap:
 
 
 def _check_supersample(k) -> int:
-    if not isinstance(k, int) or isinstance(k, bool) or k < 1:
+    if not _is_int(k) or k < 1:
         raise ValueError(f"supersample must be a positive integer; got {k!r}")
-    return k
+    return int(k)
 
 
-def _tabulate(cls, fn, resolution, supersample, rotation):
+def _check_memory(cls, shape, k: int, channels: int, what: str) -> None:
+    """Refuse a tabulation whose working set cannot fit, before anything is allocated.
+
+    A lower bound: the lookup directions of every sample point (float32 x 3) and the values
+    ``fn`` returns for them (float32 x C) are held at once, then the new map (float32 x C per
+    texel); what ``fn`` needs inside each chunk comes on top.
+    """
+    h, w = shape
+    layers = _LAYERS.get(cls, 1)
+    texels = layers * h * w
+    points = texels * k * k
+    nbytes = points * (3 + channels) * 4 + texels * channels * 4
+    check_memory(
+        nbytes,
+        f"{what} into a {cls.kind} map of {layers} x {h} x {w} texels with {k} x {k} samples "
+        f"each ({points:.3g} lookups)",
+        hint="lower the resolution or the supersampling",
+    )
+
+
+def _tabulate(cls, fn, resolution, supersample, rotation, *, channels: int = 1, what: str = ""):
     """Average ``fn`` over ``k x k`` stratified points of every texel of a new map."""
     k = _check_supersample(supersample)
     shape = _shape(cls, resolution)
+    _check_memory(cls, shape, k, channels, what or "tabulating a function")
     # Validate the frame here (concretely); the tabulation itself is compiled once per
     # (kind, shape, k, fn) and cached: fn is a pytree (e.g. a map's bound ``sample``) or a
     # function, which is then static.
@@ -111,8 +140,15 @@ def from_function(
     footprint (its centre for 1).  Texels outside a disk map's domain are filled with ``fn``
     continued past the rim (see each class).  ``resolution`` is ``N`` (lat-long: ``N x 2N``, or
     ``(H, W)``).  ``fn`` receives unit world directions, evaluated in chunks.
+
+    A request whose memory (at least the lookup directions and values of every sample point)
+    exceeds the machine's is refused with :class:`fresnelfit._validate.RequestTooLargeError`
+    (a ``ValueError``) before anything is allocated.
     """
-    return _tabulate(map_class(kind), fn, resolution, supersample, rotation)
+    cls = map_class(kind)
+    if not callable(fn):
+        raise TypeError(f"fn must be a function of directions [..., 3]; got {type(fn).__name__}")
+    return _tabulate(cls, fn, resolution, supersample, rotation)
 
 
 def resample(
@@ -130,8 +166,35 @@ def resample(
     stratified points of its footprint (pass ``lod`` to read from ``src``'s mip chain instead,
     e.g. when shrinking a lot).  The new map's frame is ``rotation`` (world-aligned by default);
     ``src``'s own rotation is honoured, so both describe the same radiance in world space.
+    ``lod`` is one level of detail (clamped to ``src``'s levels, as :meth:`~AbstractEnvMap.sample`
+    does).  Requests too large for the machine are refused as in :func:`from_function`.
     """
     if not isinstance(src, AbstractEnvMap):
         raise TypeError(f"src must be an environment map; got {type(src).__name__}")
+    cls = map_class(kind)
+    if lod is not None:
+        lod = _check_lod(src, lod)
     fn = src.sample if lod is None else jax.tree_util.Partial(src.sample, lod=lod)
-    return _tabulate(map_class(kind), fn, resolution, supersample, rotation)
+    what = f"resampling a {src.kind} map ({format_bytes(_nbytes(src))})"
+    return _tabulate(cls, fn, resolution, supersample, rotation, channels=src.channels, what=what)
+
+
+def _nbytes(m: AbstractEnvMap) -> int:
+    return sum(math.prod(level.shape) * 4 for level in m.levels)
+
+
+def _check_lod(src: AbstractEnvMap, lod):
+    """``lod`` for :func:`resample`: one finite real number."""
+    if is_traced(lod):
+        return lod
+    if isinstance(lod, bool | np.bool_) or np.ndim(lod) != 0:
+        raise ValueError(f"lod must be one real number (a level of detail); got {lod!r}")
+    try:
+        value = float(lod)
+    except (TypeError, ValueError):
+        raise TypeError(f"lod must be a real number; got {lod!r}") from None
+    if not math.isfinite(value):
+        raise ValueError(f"lod must be finite; got {lod!r}")
+    if value > 0 and src.num_levels == 1:
+        raise ValueError("lod > 0 needs a mip chain: call src.with_mipmaps() first")
+    return lod
