@@ -21,6 +21,7 @@ from . import raster as raster
 from . import render as render
 from . import sh as sh
 from . import study as study
+from ._validate import RequestTooLargeError as RequestTooLargeError
 
 try:
     __version__ = version("fresnelfit")
@@ -28,6 +29,7 @@ except PackageNotFoundError:  # running from a source tree that was not installe
     __version__ = "0.0.0+unknown"
 
 __all__ = [
+    "RequestTooLargeError",
     "__version__",
     "camera",
     "envmap",

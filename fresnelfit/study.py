@@ -39,6 +39,7 @@ import jax
 import numpy as np
 
 from . import fresnel
+from ._validate import check_memory
 
 __all__ = [
     "DIELECTRIC_MODELS",
@@ -154,9 +155,16 @@ def simpson(y: np.ndarray, a: float, b: float) -> float:
 
 
 def _check_n_samples(n_samples: int) -> int:
-    if not isinstance(n_samples, int) or isinstance(n_samples, bool) or n_samples < 3:
+    if not isinstance(n_samples, int | np.integer) or isinstance(n_samples, bool) or n_samples < 3:
         raise ValueError(f"n_samples must be an integer >= 3; got {n_samples!r}")
-    return n_samples + (1 - n_samples % 2)  # Simpson needs an odd count
+    # Up to three smooth pieces, each holding about 16 float64 arrays of n_samples values at
+    # once (angles, cosines, both curves, errors, weights and their JAX copies).
+    check_memory(
+        3 * 16 * 8 * int(n_samples),
+        f"an accuracy study with n_samples={n_samples}",
+        hint="lower n_samples (20001, the default, resolves the table to ~1e-7)",
+    )
+    return int(n_samples) + (1 - int(n_samples) % 2)  # Simpson needs an odd count
 
 
 def _pieces(breaks: Sequence[float], n: int) -> list[np.ndarray]:

@@ -469,11 +469,44 @@ def test_rotation_turns_the_field():
             ValueError,
             "layer",
         ),
+        (lambda: E.LatLong(np.zeros((4, 8, 1))).from_texcoords(np.nan, 0.5), ValueError, "s "),
+        (lambda: E.LatLong(np.zeros((4, 8, 1))).from_texcoords(0.5, np.inf), ValueError, "t "),
+        (
+            lambda: E.LatLong(np.full((4, 8, 1), np.nan)),
+            ValueError,
+            r"finite radiance; got NaN or Inf in 32 of 32 values \(first at index \(0, 0, 0\)\)",
+        ),
+        (
+            lambda: E.CubeMap(
+                np.ones((6, 4, 4, 1)) * np.array([1, 1, 1, 1, np.inf, 1])[:, None, None, None]
+            ),
+            ValueError,
+            r"first at index \(4, 0, 0, 0\)",
+        ),
+        (
+            lambda: E.LatLong(np.ones((4, 8, 1))).with_mipmaps().sample(np.ones(3), lod=np.nan),
+            ValueError,
+            "lod",
+        ),
+        (lambda: E.paraboloid_matrices((0, 0, 0)), ValueError, "non-zero"),
+        (lambda: E.paraboloid_matrices((0, 0, 2)), ValueError, "unit vectors"),
+        (lambda: E.paraboloid_matrices(np.eye(3)), ValueError, "one 3-vector"),
     ],
 )
 def test_invalid_input(call, exc, match):
     with pytest.raises(exc, match=match):
         call()
+
+
+def test_lod_is_clamped_as_gl_clamps_it():
+    """lod below 0 reads the base level and above the last reads the last, as GL's clamp to
+    GL_TEXTURE_BASE_LEVEL / MAX_LEVEL does; the values come from the levels themselves."""
+    m = E.LatLong(np.random.default_rng(3).random((8, 16, 2)).astype(np.float32)).with_mipmaps()
+    d = np.array([[0.3, 0.5, -0.8], [0.0, -1.0, 0.0]], np.float32)
+    top, last = m.num_levels - 1, m.num_levels - 1
+    np.testing.assert_array_equal(m.sample(d, lod=-3.0), m.sample(d, lod=0.0))
+    np.testing.assert_array_equal(m.sample(d, lod=top + 5.0), m.sample(d, lod=float(last)))
+    assert not np.array_equal(m.sample(d, lod=0.0), m.sample(d, lod=float(last)))
 
 
 def test_sphere_map_near_its_singular_point():

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+import fresnelfit
 from fresnelfit import envmap as E
 from fresnelfit import prefilter as P
 
@@ -177,6 +178,11 @@ def test_tiny_light_lands_in_one_texel():
         (lambda: E.RectLight((0, 0, 1), (0, 0, 2), 0.1, 0.1, 1.0), ValueError, "right"),
         (lambda: E.RectLight((0, 0, 1), (1, 0, 0), 2.0, 0.1, 1.0), ValueError, "half_width"),
         (lambda: E.draw_lights("cube", 8, []), ValueError, "at least one"),
+        (  # ~7 PiB of sub-samples: refused from an estimate, before allocating
+            lambda: E.draw_lights("cube", 10**6, [E.DiskLight((0, 0, 1), 0.1, 1.0)]),
+            fresnelfit.RequestTooLargeError,
+            "needs about",
+        ),
         (lambda: E.draw_lights("cube", 8, ["sun"]), TypeError, "DiskLight"),
         (
             lambda: E.draw_lights(

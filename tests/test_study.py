@@ -202,6 +202,8 @@ def test_formats_round_trip(dielectric_study):
         ({"sides": ["above"]}, "sides must be drawn from"),
         ({"models": ["blinn"]}, "models must be drawn from"),
         ({"n_samples": 2}, "n_samples must be an integer >= 3"),
+        # Refused from an estimate before allocating (it would need ~360 GiB).
+        ({"n_samples": 10**9}, "needs about .* more than the"),
         ({"relative_cut_deg": 95}, "relative_cut_deg"),
     ],
 )

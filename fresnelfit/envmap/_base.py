@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
-from .._validate import check_directions, is_traced
+from .._validate import check_directions, check_range, is_traced
 from . import _sampling
 
 __all__ = ["AbstractEnvMap", "TexCoords"]
@@ -63,6 +63,15 @@ def _as_image(x, name: str, ndim: int) -> jax.Array:
         raise TypeError(f"{name} must hold real numbers; got dtype {dt}")
     if min(x.shape) < 1:
         raise ValueError(f"{name} must not be empty; got shape {tuple(x.shape)}")
+    if not is_traced(x):
+        bad = ~np.isfinite(np.asarray(x))
+        if bad.any():
+            first = tuple(int(i) for i in np.argwhere(bad)[0])
+            raise ValueError(
+                f"{name} must hold finite radiance; got NaN or Inf in {int(bad.sum())} of "
+                f"{bad.size} values (first at index {first}); replace them first (for files, "
+                "read_envmap(..., nonfinite='clean'))"
+            )
     return jnp.asarray(x, dtype=jnp.float32)
 
 
@@ -175,6 +184,8 @@ class AbstractEnvMap(eqx.Module):
 
     def from_texcoords(self, s, t, layer=None) -> Float[Array, "*batch 3"]:
         """Unit world directions at texture coordinates (``layer`` defaults to 0)."""
+        for name, x in (("s", s), ("t", t)):
+            check_range(x, name, meaning="a texture coordinate")  # finite (any value extends)
         s = jnp.asarray(s, dtype=jnp.float32)
         t = jnp.asarray(t, dtype=jnp.float32)
         if layer is None:
@@ -252,12 +263,15 @@ class AbstractEnvMap(eqx.Module):
         (GL_NEAREST) within a level.  With ``lod`` (a level of detail, scalar or per
         direction; needs :meth:`with_mipmaps`), the two levels around ``lod`` are each
         filtered and blended linearly (trilinear filtering, GL_LINEAR_MIPMAP_LINEAR), which is
-        differentiable in ``lod``; ``lod`` is clamped to ``[0, num_levels - 1]``.
+        differentiable in ``lod``; ``lod`` is clamped to ``[0, num_levels - 1]`` (as GL clamps
+        to the base and maximum levels).  A concrete NaN or infinite ``lod`` raises
+        ``ValueError``; under ``jit`` a NaN ``lod`` gives NaN.
         """
         if filter not in _FILTERS:
             raise ValueError(f"filter must be one of {_FILTERS}; got {filter!r}")
         d = self._check_directions(directions)
         if lod is not None:
+            check_range(lod, "lod", meaning="a level of detail")
             if self.num_levels == 1 and not is_traced(lod):
                 if np.any(np.asarray(lod) > 0):
                     raise ValueError("lod > 0 needs a mip chain: call with_mipmaps() first")

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
+from .._validate import check_directions
 from . import _solid_angle
 from ._base import AbstractEnvMap, TexCoords, _as_image, _as_rotation
 
@@ -17,6 +18,8 @@ __all__ = ["DualParaboloid", "paraboloid_matrices"]
 def paraboloid_matrices(d) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     r"""The lecture's ``(A, P, S)`` for view direction ``d`` = (0, 0, 1) (front) or (0, 0, -1).
 
+    ``d`` must be a unit 3-vector (``ValueError`` otherwise); the maps use the two above.
+
     ``(s, t, 1, 1)^T = A P S M_n^T r^T`` after the homogeneous divide, for the world direction
     ``r`` (as ``(r, 1)``) toward the environment and ``M_n`` the map's rotation:
 
@@ -24,7 +27,10 @@ def paraboloid_matrices(d) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ``P = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 1, 0]]`` and
     ``S = [[-1, 0, 0, dx], [0, -1, 0, dy], [0, 0, 1, dz], [0, 0, 0, 1]]``.
     """
+    check_directions(d, "d", unit_tol=1e-6)
     d = np.asarray(d, dtype=np.float64)
+    if d.shape != (3,):
+        raise ValueError(f"d must be one 3-vector; got shape {d.shape}")
     a = np.array([[0.5, 0, 0, 0.5], [0, 0.5, 0, 0.5], [0, 0, 1, 0], [0, 0, 0, 1]])
     p = np.array([[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 1, 0]])
     s = np.array([[-1.0, 0, 0, d[0]], [0, -1, 0, d[1]], [0, 0, 1, d[2]], [0, 0, 0, 1]])

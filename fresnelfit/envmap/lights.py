@@ -16,6 +16,7 @@ from collections.abc import Sequence
 import jax.numpy as jnp
 import numpy as np
 
+from .._validate import check_memory
 from ._base import AbstractEnvMap
 from .convert import _LAYERS, _build, _shape, map_class
 
@@ -154,6 +155,14 @@ def draw_lights(
     (c,) = channels
     h, w = _shape(cls, resolution)
     n_layers, k = _LAYERS.get(cls, 1), supersample
+    # Held at once: the sub-texel directions (float32 and float64 copies, 3 each) and, per
+    # light, its coverage test on them (a few float64 temporaries of the same count), then the
+    # float64 map of C channels.
+    check_memory(
+        n_layers * h * w * (k * k * 8 * (3 + 3 + 4) + 8 * (c + 4)),
+        f"drawing lights into a {kind!s} map of resolution {resolution!r} (supersample {k})",
+        hint="lower the resolution or supersample",
+    )
     template = _build(cls, jnp.zeros((n_layers, h, w, 1), jnp.float32), None)
     s, t, layer = template._grid(0, k)
     sub = np.asarray(template.from_texcoords(s, t, layer), np.float64).reshape(
