@@ -57,8 +57,8 @@ def test_chain_writes_every_level_down_to_1x2_and_the_index(probe, tmp_path, suf
 
 
 def _fail_on(monkeypatch, name: str, *, call: int | None = None, target: str | None = None):
-    """Make ``fresnelfit.io._write_any`` raise on its ``call``-th call, or for ``target``."""
-    real = ffio._write_any
+    """Make ``fresnelfit.io.maps._write_any`` raise on its ``call``-th call, or for ``target``."""
+    real = ffio.maps._write_any
     calls: list[str] = []
 
     def failing(tmp, final, *args, **kwargs):
@@ -67,7 +67,7 @@ def _fail_on(monkeypatch, name: str, *, call: int | None = None, target: str | N
             raise OSError(f"No space left on device ({name})")
         return real(tmp, final, *args, **kwargs)
 
-    monkeypatch.setattr(ffio, "_write_any", failing)
+    monkeypatch.setattr(ffio.maps, "_write_any", failing)
     return calls
 
 
@@ -135,7 +135,7 @@ def test_demo_failing_half_way_leaves_nothing(tmp_path, monkeypatch, capsys):
     def failing():
         raise MemoryError("Unable to allocate 35.5 PiB")
 
-    monkeypatch.setattr(cli, "_demo_probe", failing)  # after the tables and plots are made
+    monkeypatch.setattr(cli.demo, "_demo_probe", failing)  # after the tables and plots are made
     out = tmp_path / "new" / "demo"
     assert cli.main(["demo", "--out", str(out), "--samples", "101"]) == 1
     assert "out of memory: Unable to allocate 35.5 PiB" in _error(capsys)

@@ -673,7 +673,7 @@ def test_failed_writes_leave_nothing_and_keep_existing_files(tmp_path, rng, monk
 
     # A six-file cube that fails on its fourth face writes none of them and keeps old ones.
     shutil.copy(tmp_path / "keep.exr", tmp_path / "c_px.exr")
-    real_write = io._write_any
+    real_write = io.maps._write_any
     calls = []
 
     def failing(*args, **kwargs):
@@ -682,7 +682,7 @@ def test_failed_writes_leave_nothing_and_keep_existing_files(tmp_path, rng, monk
             raise OSError("disk full")
         return real_write(*args, **kwargs)
 
-    monkeypatch.setattr(io, "_write_any", failing)
+    monkeypatch.setattr(io.maps, "_write_any", failing)
     with pytest.raises(OSError, match="disk full"):
         io.write_envmap(tmp_path / "c_{face}.exr", _maps(rng)["cube"])
     assert len(calls) == 4

@@ -1,0 +1,539 @@
+"""Reading and writing environment maps: :func:`read_envmap` / :func:`write_envmap` (and their
+plain-array forms), in any layout of :data:`~fresnelfit.io.LAYOUTS`, one file or a set of them,
+OpenEXR or Radiance ``.hdr``."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from .._files import atomic_path, transaction
+from ._common import (
+    LayoutWarning,
+    NegativeRadianceWarning,
+    NonFinitePixelsWarning,
+    _as_float_image,
+    _as_path,
+    _check_choice,
+    _check_readable,
+    _check_rotation,
+)
+from .layouts import (
+    _CROSS_GRID,
+    _DEFAULT_LAYOUT,
+    _FACE_LABELS,
+    _HALVES,
+    _LAYERS,
+    FACE_FILE_NAMES,
+    LAYOUTS,
+    _check_aspect,
+    _check_layout,
+    _cross_mask,
+    _declared,
+    _expand,
+    _layout_from_aspect,
+    _template,
+    cube_from_cross,
+    cube_from_openexr,
+    cube_from_strip,
+    cube_to_cross,
+    cube_to_openexr,
+    cube_to_strip,
+    latlong_from_openexr,
+    latlong_to_openexr,
+)
+from .openexr import (
+    _DEFAULT_CHANNELS,
+    _EXR_MAGIC,
+    _compression,
+    _float_dtype,
+    _openexr,
+    _tile_size,
+    read_exr,
+    write_exr,
+)
+from .radiance import _HDR_EXTENSIONS, read_hdr, write_hdr
+
+
+class EnvmapArrays(NamedTuple):
+    """An environment map as plain arrays, in fresnelfit's conventions.
+
+    ``kind``: a map kind ("latlong", "cube", "dual_paraboloid", "sphere", "hemisphere");
+    ``layers``: float32 ``[L, H, W, C]`` (1 layer, 6 cube faces in GL order, or the front and
+    back paraboloid halves); ``rotation``: the map-to-world 3x3 rotation stored in the file, or
+    ``None``; ``layout``: the file layout it was read from.
+    """
+
+    kind: str
+    layers: np.ndarray
+    rotation: np.ndarray | None
+    layout: str
+
+
+# ---- any image file -------------------------------------------------------------------------
+
+
+def _file_kind(path: Path) -> str:
+    with open(path, "rb") as f:
+        magic = f.read(4)
+    if magic == _EXR_MAGIC:
+        return "exr"
+    if magic[:2] == b"#?":
+        return "hdr"
+    raise ValueError(
+        f"{path}: not an OpenEXR or Radiance HDR file (unrecognised first bytes {magic!r})"
+    )
+
+
+def _read_any(path: Path, channels) -> tuple[np.ndarray, dict, dict]:
+    """``(image, attrs, raw header)``; attrs: fresnelfit/OpenEXR envmap attributes found."""
+    _check_readable(path)
+    kind = _file_kind(path)
+    attrs: dict[str, Any] = {}
+    if kind == "exr":
+        image, header = read_exr(path, channels=channels)
+        exr = _openexr()
+        env = header.get("envmap")
+        if env is not None:
+            attrs["envmap"] = (
+                "latlong"
+                if env == exr.ENVMAP_LATLONG
+                else "cube"
+                if env == exr.ENVMAP_CUBE
+                else str(env)
+            )
+        for key in ("fresnelfit_layout", "fresnelfit_face", "fresnelfit_half"):
+            if isinstance(header.get(key), str):
+                attrs[key] = header[key]
+        rot = header.get("fresnelfit_rotation")
+        if rot is not None:
+            attrs["fresnelfit_rotation"] = _file_rotation(path, rot)
+        return image, attrs, header
+    if channels is not None:
+        raise ValueError(f"{path}: channels=... applies to OpenEXR files only")
+    image, header = read_hdr(path)
+    for key in ("fresnelfit_layout", "fresnelfit_face", "fresnelfit_half"):
+        if key in header:
+            attrs[key] = header[key]
+    if "fresnelfit_rotation" in header:
+        attrs["fresnelfit_rotation"] = _file_rotation(path, header["fresnelfit_rotation"].split())
+    if header.get("fresnelfit_channels") == "1":
+        # A one-channel map, stored as grey RGB (equal channels): give back its one channel.
+        image = np.ascontiguousarray(image[..., :1])
+    return image, attrs, header
+
+
+def _file_rotation(path: Path, value) -> np.ndarray:
+    """The ``fresnelfit_rotation`` attribute of a file as a checked 3x3 rotation."""
+    try:
+        r = np.asarray(value, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        raise ValueError(f"{path}: bad fresnelfit_rotation attribute {value!r}") from None
+    if r.size != 9:
+        raise ValueError(f"{path}: bad fresnelfit_rotation attribute: {r.size} numbers, not 9")
+    try:
+        return _check_rotation(r.reshape(3, 3), "rotation")
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{path}: bad fresnelfit_rotation attribute: {e}") from None
+
+
+def _write_any(tmp_target: Path, final: Path, image, attrs: dict, opts: dict) -> None:
+    """Write one image file (to ``tmp_target``; ``final`` names it in messages)."""
+    suffix = final.suffix.lower()
+    if suffix in _HDR_EXTENSIONS:
+        if "envmap" in attrs:
+            raise ValueError(f"cannot write {final}: OpenEXR's envmap layouts need an .exr file")
+        hdr = {k: v for k, v in attrs.items() if k != "fresnelfit_rotation"}
+        if "fresnelfit_rotation" in attrs:
+            hdr["fresnelfit_rotation"] = " ".join(
+                f"{v:.9g}" for v in np.asarray(attrs["fresnelfit_rotation"]).ravel()
+            )
+        if image.shape[-1] not in (1, 3):
+            raise ValueError(
+                f"cannot write {final}: .hdr stores 1 or 3 channels; the map has "
+                f"{image.shape[-1]} (use an .exr file)"
+            )
+        if image.shape[-1] == 1:
+            hdr["fresnelfit_channels"] = "1"  # read_envmap returns one channel again
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NegativeRadianceWarning)
+            negative = (np.asarray(image) < 0).any()
+            write_hdr(tmp_target, image, header=hdr)
+        if negative:
+            warnings.warn(
+                f"{final}: negative values clamped to 0 (RGBE cannot store them)",
+                NegativeRadianceWarning,
+                stacklevel=4,
+            )
+        return
+    if suffix != ".exr":
+        raise ValueError(
+            f"cannot write {final}: unknown file type {final.suffix!r} (use .exr or .hdr)"
+        )
+    exr = _openexr()
+    header = {k: v for k, v in attrs.items() if k != "envmap"}
+    if "fresnelfit_rotation" in header:
+        header["fresnelfit_rotation"] = np.asarray(header["fresnelfit_rotation"], np.float32)
+    if "envmap" in attrs:
+        header["envmap"] = exr.ENVMAP_LATLONG if attrs["envmap"] == "latlong" else exr.ENVMAP_CUBE
+    write_exr(tmp_target, image, header=header, **opts)
+
+
+# ---- reading and writing environment maps ---------------------------------------------------
+
+
+def _handle_pixels(path: Path, image: np.ndarray, nonfinite: str, mask=None) -> np.ndarray:
+    """Reject or clean NaN/Inf pixels; warn about negative values."""
+    region = image if mask is None else image[mask]
+    bad = ~np.isfinite(region)
+    if bad.any():
+        full = ~np.isfinite(image) if mask is None else (~np.isfinite(image)) & mask[..., None]
+        idx = tuple(int(i) for i in np.argwhere(full)[0])
+        where = f"first at (row {idx[0]}, column {idx[1]}, channel {idx[2]}): {image[idx]}"
+        if nonfinite == "raise":
+            raise ValueError(
+                f"{path}: {int(bad.sum())} NaN or Inf pixel values, {where}; pass "
+                "nonfinite='clean' to replace them with 0"
+            )
+        warnings.warn(
+            f"{path}: replaced {int(bad.sum())} NaN or Inf pixel values with 0, {where}",
+            NonFinitePixelsWarning,
+            stacklevel=4,
+        )
+        image = np.where(full, np.float32(0), image)
+        region = image if mask is None else image[mask]
+    neg = region < 0
+    if neg.any():
+        warnings.warn(
+            f"{path}: {int(neg.sum())} negative pixel values (minimum {float(region.min()):.6g});"
+            " kept as they are",
+            NegativeRadianceWarning,
+            stacklevel=4,
+        )
+    return image
+
+
+def read_envmap_arrays(
+    path, layout: str | None = None, *, nonfinite: str = "raise", channels=None
+) -> EnvmapArrays:
+    """Read an environment map into plain arrays in fresnelfit's conventions.
+
+    See :func:`read_envmap` for the arguments; returns :class:`EnvmapArrays`.
+    """
+    path = _as_path(path)
+    _check_layout(layout)
+    _check_choice(nonfinite, "nonfinite", ("raise", "clean"))
+    face_t, half_t = _template(path, "face"), _template(path, "half")
+    if face_t and half_t:
+        raise ValueError(f"path must not hold both {{face}} and {{half}}; got {path}")
+    if layout is None:
+        layout = "cube_faces" if face_t else "dual_paraboloid" if half_t else None
+    if layout == "cube_faces" and not face_t:
+        raise ValueError(
+            f"layout 'cube_faces' needs a path with {{face}} (px, nx, ...); got {path}"
+        )
+    if layout == "dual_paraboloid" and not half_t:
+        raise ValueError(
+            f"layout 'dual_paraboloid' needs a path with {{half}} (front, back); got {path}"
+        )
+    if layout in ("cube_faces", "dual_paraboloid"):
+        key, names, template = (
+            ("face", FACE_FILE_NAMES, face_t)
+            if layout == "cube_faces"
+            else ("half", _HALVES, half_t)
+        )
+        files = [_expand(template, key, nm) for nm in names]
+        missing = [str(p) for p in files if not p.exists()]
+        if missing:
+            raise FileNotFoundError(
+                f"layout {layout!r} needs {len(files)} files; missing: {', '.join(missing)}"
+            )
+        layers, rotation = [], None
+        for p in files:
+            image, attrs, _ = _read_any(p, channels)
+            _check_aspect(p, layout, image.shape)
+            layers.append(_handle_pixels(p, image, nonfinite))
+            if rotation is None:
+                rotation = attrs.get("fresnelfit_rotation")
+        shapes = {a.shape for a in layers}
+        if len(shapes) != 1:
+            raise ValueError(
+                f"the {len(files)} files of {template} differ in shape: "
+                + ", ".join(f"{p.name} {a.shape}" for p, a in zip(files, layers, strict=True))
+            )
+        return EnvmapArrays(LAYOUTS[layout], np.stack(layers), rotation, layout)
+
+    image, attrs, _ = _read_any(path, channels)
+    declared = _declared(attrs)
+    if layout is None:
+        layout = declared or _layout_from_aspect(path, image.shape)
+        if layout in ("cube_faces", "dual_paraboloid"):
+            raise ValueError(
+                f"{path}: the file is one {'face' if layout == 'cube_faces' else 'half'} of a "
+                f"{layout!r} map; read it with a path holding "
+                f"{{{'face' if layout == 'cube_faces' else 'half'}}}"
+            )
+    elif declared is not None and declared != layout:
+        warnings.warn(
+            f"{path}: the header declares layout {declared!r} but layout={layout!r} was "
+            "asked for; reading it as asked",
+            LayoutWarning,
+            stacklevel=3,
+        )
+    _check_aspect(path, layout, image.shape, declared=layout == declared)
+    rotation = attrs.get("fresnelfit_rotation")
+    h = image.shape[0]
+    if layout in ("cube_vcross", "cube_hcross"):
+        kind = "vertical" if layout == "cube_vcross" else "horizontal"
+        mask = _cross_mask(kind, h // _CROSS_GRID[kind][0])
+        image = _handle_pixels(path, image, nonfinite, mask)
+        layers = cube_from_cross(image, kind)
+    else:
+        image = _handle_pixels(path, image, nonfinite)
+        if layout == "openexr_latlong":
+            layers = latlong_from_openexr(image)[None]
+        elif layout == "openexr_cube":
+            layers = cube_from_openexr(image)
+        elif layout == "cube_strip":
+            layers = cube_from_strip(image)
+        else:
+            layers = image[None]
+    return EnvmapArrays(LAYOUTS[layout], np.ascontiguousarray(layers), rotation, layout)
+
+
+def _envmap():
+    try:
+        from .. import envmap
+    except ImportError as e:  # pragma: no cover - only while fresnelfit.envmap is missing
+        raise ImportError("reading and writing map objects needs fresnelfit.envmap") from e
+    return envmap
+
+
+def read_envmap(path, layout: str | None = None, *, nonfinite: str = "raise", channels=None):
+    """Read an environment map from an OpenEXR or Radiance ``.hdr`` file (or several).
+
+    ``layout``: one of :data:`LAYOUTS` (see :mod:`fresnelfit.io`), or ``None`` to take it from
+    the header (``fresnelfit_layout``, or OpenEXR's ``envmap`` attribute, read in OpenEXR's
+    conventions), a ``{face}``/``{half}`` placeholder in ``path``, or the aspect ratio
+    (2:1 latlong, 1:6 cube_strip, 3:4 cube_vcross, 4:3 cube_hcross).  An explicit layout that
+    contradicts the header is followed, with a :class:`LayoutWarning`.
+
+    ``nonfinite``: "raise" (default) rejects NaN or Inf pixels with a ``ValueError`` naming
+    the count and the first; "clean" replaces them with 0 and warns
+    (:class:`NonFinitePixelsWarning`).  Negative values are kept and reported with a
+    :class:`NegativeRadianceWarning` (count and minimum).  ``channels``: OpenEXR channels to
+    read (see :func:`read_exr`).  A rotation stored by :func:`write_envmap` is restored.
+
+    Returns a :mod:`fresnelfit.envmap` map (``LatLong``, ``CubeMap``, ``DualParaboloid``,
+    ``SphereMap`` or ``Hemisphere``).
+    """
+    data = read_envmap_arrays(path, layout, nonfinite=nonfinite, channels=channels)
+    return _build_map(data.kind, data.layers, data.rotation)
+
+
+def _build_map(kind: str, layers: np.ndarray, rotation):
+    envmap = _envmap()
+    cls = envmap.map_class(kind)
+    if kind == "cube":
+        return cls(layers, rotation=rotation)
+    if kind == "dual_paraboloid":
+        return cls(layers[0], layers[1], rotation=rotation)
+    return cls(layers[0], rotation=rotation)
+
+
+def _map_arrays(m) -> tuple[str, np.ndarray, np.ndarray | None]:
+    envmap = _envmap()
+    if not isinstance(m, envmap.AbstractEnvMap):
+        raise TypeError(
+            f"envmap must be a fresnelfit.envmap map (LatLong, CubeMap, ...); got "
+            f"{type(m).__name__}"
+        )
+    layers = np.asarray(m.levels[0], dtype=np.float32)
+    rotation = np.asarray(m.rotation, dtype=np.float32)
+    if np.array_equal(rotation, np.eye(3, dtype=np.float32)):
+        rotation = None
+    return type(m).kind, layers, rotation
+
+
+def _write_opts(dtype, compression, tiled, tile_size) -> dict:
+    _float_dtype(dtype)
+    _compression(compression)
+    _tile_size(tiled, tile_size)
+    return {"dtype": dtype, "compression": compression, "tiled": tiled, "tile_size": tile_size}
+
+
+def write_envmap_arrays(
+    path,
+    kind: str,
+    layers,
+    layout: str | None = None,
+    *,
+    rotation=None,
+    dtype="float32",
+    compression="zip",
+    tiled: bool = False,
+    tile_size: int | tuple[int, int] = 64,
+) -> list[Path]:
+    """Write a map given as arrays (``kind``, ``layers [L, H, W, C]``); see :func:`write_envmap`."""
+    path = _as_path(path)
+    _check_choice(kind, "kind", _LAYERS)
+    _check_layout(layout)
+    a = _as_float_image(layers, "layers", ndim=(4,))
+    if a.shape[0] != _LAYERS[kind]:
+        raise ValueError(
+            f"layers of a {kind} map must have {_LAYERS[kind]} layer(s); got shape {a.shape}"
+        )
+    if kind != "latlong" and a.shape[1] != a.shape[2]:
+        raise ValueError(f"layers of a {kind} map must be square; got shape {a.shape}")
+    a = a.astype(np.float32)
+    bad = ~np.isfinite(a)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise ValueError(
+            f"the map has {int(bad.sum())} NaN or Inf values (first at (layer, row, column, "
+            f"channel) {idx}); environment-map files must be finite"
+        )
+    opts = _write_opts(dtype, compression, tiled, tile_size)
+    nch = a.shape[-1]
+    if nch not in _DEFAULT_CHANNELS:
+        # Names that OpenEXR's readers (and read_exr's default order) keep in this order.
+        opts["channels"] = [f"C{k:0{len(str(nch - 1))}d}" for k in range(nch)]
+    if rotation is not None:
+        rotation = _check_rotation(rotation)
+    layout, paths = _output_paths(path, kind, layout, channels=nch)
+    base: dict[str, Any] = {}
+    if rotation is not None:
+        base["fresnelfit_rotation"] = rotation
+    files: list[tuple[Path, Any, dict]] = []
+    if layout == "cube_faces":
+        for k, p in enumerate(paths):
+            attrs = dict(base, fresnelfit_layout=layout, fresnelfit_face=_FACE_LABELS[k])
+            files.append((p, a[k], attrs))
+    elif layout == "dual_paraboloid":
+        for k, p in enumerate(paths):
+            attrs = dict(base, fresnelfit_layout=layout, fresnelfit_half=_HALVES[k])
+            files.append((p, a[k], attrs))
+    elif layout == "openexr_latlong":
+        files.append((path, latlong_to_openexr(a[0]), dict(base, envmap="latlong")))
+    elif layout == "openexr_cube":
+        files.append((path, cube_to_openexr(a), dict(base, envmap="cube")))
+    else:
+        if layout == "cube_strip":
+            image = cube_to_strip(a)
+        elif layout in ("cube_vcross", "cube_hcross"):
+            image = cube_to_cross(a, "vertical" if layout == "cube_vcross" else "horizontal")
+        else:
+            image = a[0]
+        files.append((path, image, dict(base, fresnelfit_layout=layout)))
+    # All files go to temporary names first and are renamed only when every one was written
+    # (inside a caller's transaction, when the caller's whole group was).
+    with transaction():
+        for p, image, attrs in files:
+            with atomic_path(p) as tmp:
+                _write_any(tmp, p, image, attrs, opts)
+    return [p for p, _, _ in files]
+
+
+def _output_paths(
+    path, kind: str, layout: str | None = None, *, channels: int | None = None
+) -> tuple[str, list[Path]]:
+    """The layout :func:`write_envmap` uses for a ``kind`` map at ``path``, and the files it
+    writes; raises (writing nothing) for every problem it can see before any pixel is made:
+    a layout of another kind, a missing or misplaced ``{face}``/``{half}``, an unknown file
+    type, OpenEXR's layouts in a ``.hdr`` file, ``channels`` a ``.hdr`` cannot store, a
+    folder that does not exist, an output that may not be replaced (read-only, a folder)."""
+    from .._files import resolve_target
+
+    path = _as_path(path)
+    _check_choice(kind, "kind", _LAYERS)
+    _check_layout(layout)
+    face_t, half_t = _template(path, "face"), _template(path, "half")
+    if face_t and half_t:
+        raise ValueError(f"path must not hold both {{face}} and {{half}}; got {path}")
+    if layout is None:
+        layout = _DEFAULT_LAYOUT[kind]
+        if kind == "cube" and face_t:
+            layout = "cube_faces"
+    if LAYOUTS[layout] != kind:
+        raise ValueError(
+            f"layout {layout!r} stores a {LAYOUTS[layout]} map; got a {kind} map (convert it "
+            f"with fresnelfit.envmap.resample(map, {LAYOUTS[layout]!r}, resolution) first)"
+        )
+    if layout == "cube_faces" and not face_t:
+        raise ValueError(
+            f"layout 'cube_faces' needs a path with {{face}} (px, nx, ...); got {path}"
+        )
+    if layout == "dual_paraboloid" and not half_t:
+        raise ValueError(
+            f"layout 'dual_paraboloid' needs a path with {{half}} (front, back); got {path}"
+        )
+    if layout not in ("cube_faces", "dual_paraboloid") and (face_t or half_t):
+        raise ValueError(f"layout {layout!r} writes one file; path must not hold {{face}}/{{half}}")
+    if layout == "cube_faces":
+        paths = [_expand(face_t, "face", nm) for nm in FACE_FILE_NAMES]
+    elif layout == "dual_paraboloid":
+        paths = [_expand(half_t, "half", nm) for nm in _HALVES]
+    else:
+        paths = [path]
+    for p in paths:
+        resolve_target(p)  # a folder, a device, a read-only file: said as such
+        suffix = p.suffix.lower()
+        if suffix not in (".exr", *_HDR_EXTENSIONS):
+            raise ValueError(f"cannot write {p}: unknown file type {p.suffix!r} (use .exr or .hdr)")
+        if suffix in _HDR_EXTENSIONS and layout.startswith("openexr_"):
+            raise ValueError(f"cannot write {p}: OpenEXR's envmap layouts need an .exr file")
+        if suffix in _HDR_EXTENSIONS and channels is not None and channels not in (1, 3):
+            raise ValueError(
+                f"cannot write {p}: .hdr stores 1 or 3 channels; the map has {channels} (use an "
+                ".exr file)"
+            )
+    return layout, paths
+
+
+def _input_paths(path, layout: str | None = None) -> list[Path]:
+    """The files :func:`read_envmap` reads for ``path`` and ``layout`` (six for ``{face}``,
+    two for ``{half}``, else ``path``)."""
+    path = _as_path(path)
+    _check_layout(layout)
+    face_t, half_t = _template(path, "face"), _template(path, "half")
+    if face_t and layout in (None, "cube_faces"):
+        return [_expand(face_t, "face", nm) for nm in FACE_FILE_NAMES]
+    if half_t and layout in (None, "dual_paraboloid"):
+        return [_expand(half_t, "half", nm) for nm in _HALVES]
+    return [path]
+
+
+def write_envmap(
+    path,
+    envmap,
+    layout: str | None = None,
+    *,
+    dtype="float32",
+    compression="zip",
+    tiled: bool = False,
+    tile_size: int | tuple[int, int] = 64,
+) -> list[Path]:
+    """Write a :mod:`fresnelfit.envmap` map to ``path`` (.exr, or .hdr for 1 or 3 channels).
+
+    ``layout``: one of :data:`LAYOUTS` that stores the map's kind (see :mod:`fresnelfit.io`);
+    by default ``latlong``, ``cube_strip`` (``cube_faces`` for a path with ``{face}``),
+    ``dual_paraboloid`` (the path needs ``{half}``), ``sphere`` or ``hemisphere``.  Level 0 is
+    written; a rotation other than the identity is stored in a ``fresnelfit_rotation``
+    attribute.  ``dtype``, ``compression``, ``tiled``, ``tile_size``: as :func:`write_exr`.
+    Multi-file layouts are written all or nothing.  Returns the paths written.
+    """
+    kind, layers, rotation = _map_arrays(envmap)
+    return write_envmap_arrays(
+        path,
+        kind,
+        layers,
+        layout,
+        rotation=rotation,
+        dtype=dtype,
+        compression=compression,
+        tiled=tiled,
+        tile_size=tile_size,
+    )
