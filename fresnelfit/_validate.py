@@ -15,6 +15,7 @@ import numpy as np
 __all__ = [
     "RequestTooLargeError",
     "check_directions",
+    "check_finite_array",
     "check_memory",
     "check_range",
     "check_resolution",
@@ -123,6 +124,23 @@ def check_directions(x, name: str = "directions", *, unit_tol: float | None = No
                 f"{name} must be unit vectors (|d| = 1 within {unit_tol:g}); got "
                 f"|d| = {float(norms[bad].flat[0]):.9g}{_where(bad)}"
             )
+
+
+def check_finite_array(a, message: str, *, index: str = "index") -> None:
+    """Raise ``ValueError`` if the concrete array ``a`` holds NaN or Inf.
+
+    The message is ``message`` followed by how many values are bad and where the first one is
+    (``index`` names the axes, e.g. ``"(row, column, channel)"``).  Skipped under a trace.
+    """
+    if is_traced(a):
+        return
+    bad = ~np.isfinite(np.asarray(a))
+    if bad.any():
+        first = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise ValueError(
+            f"{message}; got NaN or Inf in {int(bad.sum())} of {bad.size} values (first at "
+            f"{index} {first})"
+        )
 
 
 def _where(bad: np.ndarray) -> str:

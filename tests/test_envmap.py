@@ -474,7 +474,7 @@ def test_rotation_turns_the_field():
         (
             lambda: E.LatLong(np.full((4, 8, 1), np.nan)),
             ValueError,
-            r"finite radiance; got NaN or Inf in 32 of 32 values \(first at index \(0, 0, 0\)\)",
+            r"finite radiance .*; got NaN or Inf in 32 of 32 values \(first at index \(0, 0, 0\)\)",
         ),
         (
             lambda: E.CubeMap(

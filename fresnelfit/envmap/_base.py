@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
-from .._validate import check_directions, check_range, is_traced
+from .._validate import check_directions, check_finite_array, check_range, is_traced
 from . import _sampling
 
 __all__ = ["AbstractEnvMap", "TexCoords"]
@@ -63,15 +63,9 @@ def _as_image(x, name: str, ndim: int) -> jax.Array:
         raise TypeError(f"{name} must hold real numbers; got dtype {dt}")
     if min(x.shape) < 1:
         raise ValueError(f"{name} must not be empty; got shape {tuple(x.shape)}")
-    if not is_traced(x):
-        bad = ~np.isfinite(np.asarray(x))
-        if bad.any():
-            first = tuple(int(i) for i in np.argwhere(bad)[0])
-            raise ValueError(
-                f"{name} must hold finite radiance; got NaN or Inf in {int(bad.sum())} of "
-                f"{bad.size} values (first at index {first}); replace them first (for files, "
-                "read_envmap(..., nonfinite='clean'))"
-            )
+    check_finite_array(
+        x, f"{name} must hold finite radiance (for files, read_envmap(..., nonfinite='clean'))"
+    )
     return jnp.asarray(x, dtype=jnp.float32)
 
 

@@ -11,6 +11,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from .._files import atomic_path, transaction
+from .._validate import check_finite_array
 from ._common import (
     LayoutWarning,
     NegativeRadianceWarning,
@@ -216,6 +217,18 @@ def _handle_pixels(path: Path, image: np.ndarray, nonfinite: str, mask=None) -> 
     return image
 
 
+def _check_templates(layout, path, face_t, half_t) -> None:
+    """The multi-file layouts need their placeholder in the path."""
+    if layout == "cube_faces" and not face_t:
+        raise ValueError(
+            f"layout 'cube_faces' needs a path with {{face}} (px, nx, ...); got {path}"
+        )
+    if layout == "dual_paraboloid" and not half_t:
+        raise ValueError(
+            f"layout 'dual_paraboloid' needs a path with {{half}} (front, back); got {path}"
+        )
+
+
 def read_envmap_arrays(
     path, layout: str | None = None, *, nonfinite: str = "raise", channels=None
 ) -> EnvmapArrays:
@@ -231,14 +244,7 @@ def read_envmap_arrays(
         raise ValueError(f"path must not hold both {{face}} and {{half}}; got {path}")
     if layout is None:
         layout = "cube_faces" if face_t else "dual_paraboloid" if half_t else None
-    if layout == "cube_faces" and not face_t:
-        raise ValueError(
-            f"layout 'cube_faces' needs a path with {{face}} (px, nx, ...); got {path}"
-        )
-    if layout == "dual_paraboloid" and not half_t:
-        raise ValueError(
-            f"layout 'dual_paraboloid' needs a path with {{half}} (front, back); got {path}"
-        )
+    _check_templates(layout, path, face_t, half_t)
     if layout in ("cube_faces", "dual_paraboloid"):
         key, names, template = (
             ("face", FACE_FILE_NAMES, face_t)
@@ -389,13 +395,9 @@ def write_envmap_arrays(
     if kind != "latlong" and a.shape[1] != a.shape[2]:
         raise ValueError(f"layers of a {kind} map must be square; got shape {a.shape}")
     a = a.astype(np.float32)
-    bad = ~np.isfinite(a)
-    if bad.any():
-        idx = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise ValueError(
-            f"the map has {int(bad.sum())} NaN or Inf values (first at (layer, row, column, "
-            f"channel) {idx}); environment-map files must be finite"
-        )
+    check_finite_array(
+        a, "environment-map files must be finite", index="(layer, row, column, channel)"
+    )
     opts = _write_opts(dtype, compression, tiled, tile_size)
     nch = a.shape[-1]
     if nch not in _DEFAULT_CHANNELS:
@@ -462,14 +464,7 @@ def _output_paths(
             f"layout {layout!r} stores a {LAYOUTS[layout]} map; got a {kind} map (convert it "
             f"with fresnelfit.envmap.resample(map, {LAYOUTS[layout]!r}, resolution) first)"
         )
-    if layout == "cube_faces" and not face_t:
-        raise ValueError(
-            f"layout 'cube_faces' needs a path with {{face}} (px, nx, ...); got {path}"
-        )
-    if layout == "dual_paraboloid" and not half_t:
-        raise ValueError(
-            f"layout 'dual_paraboloid' needs a path with {{half}} (front, back); got {path}"
-        )
+    _check_templates(layout, path, face_t, half_t)
     if layout not in ("cube_faces", "dual_paraboloid") and (face_t or half_t):
         raise ValueError(f"layout {layout!r} writes one file; path must not hold {{face}}/{{half}}")
     if layout == "cube_faces":

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from .._files import atomic_path
-from .._validate import check_memory
+from .._validate import check_finite_array, check_memory
 from ._common import NegativeRadianceWarning, _as_float_image, _as_path, _check_readable
 
 # ---- Radiance .hdr (RGBE) -------------------------------------------------------------------
@@ -308,13 +308,9 @@ def write_hdr(path, image, *, rle: bool = True, header: dict | None = None) -> P
             ) from None
         lines.append(f"{k}={v}")
     a = a.astype(np.float64)
-    bad = ~np.isfinite(a)
-    if bad.any():
-        idx = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise ValueError(
-            f"image has {int(bad.sum())} NaN or Inf values (first at (row, column, channel) "
-            f"{idx}); Radiance HDR cannot store them"
-        )
+    check_finite_array(
+        a, "Radiance HDR cannot store NaN or Inf pixels", index="(row, column, channel)"
+    )
     if (a < 0).any():
         warnings.warn(
             f"{path}: {int((a < 0).sum())} negative values (minimum {a.min():.6g}) clamped to 0 "
