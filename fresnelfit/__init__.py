@@ -20,6 +20,7 @@ from . import prefilter as prefilter
 from . import raster as raster
 from . import render as render
 from . import sh as sh
+from . import shading as shading
 from . import study as study
 from ._validate import RequestTooLargeError as RequestTooLargeError
 
@@ -40,5 +41,6 @@ __all__ = [
     "raster",
     "render",
     "sh",
+    "shading",
     "study",
 ]

@@ -14,6 +14,7 @@ MODULES = [
     "envmap",
     "io",
     "sh",
+    "shading",
     "prefilter",
     "camera",
     "mesh",
