@@ -28,9 +28,15 @@ with the y axis flipped (``y = H - y_window``).  Note the order: ``(x, y)`` is
 
 **Precision and checks.** Every function computes in float32 unless given float64 arrays with
 ``jax_enable_x64`` on (Python scalars never promote).  Invalid concrete arguments raise
-``ValueError``/``TypeError`` naming the argument; under ``jit``/``vmap``/``grad`` values cannot be
-checked (shapes still are), and degenerate inputs then give zero rows or non-finite matrices as
-each function documents.  Every function is differentiable in its floating arguments.
+``ValueError``/``TypeError`` naming the argument: wrong shapes, non-real or non-finite values,
+values the dtype computed in cannot hold (a float64 ``1e39`` would become inf in float32, a
+positive ``1e-50`` zero), and degenerate cameras, judged on the values computed with (``eye``
+and ``target`` distinct in float64 but equal in float32 are refused);
+:meth:`Camera.ray_directions` refuses an image too large for the machine's memory
+(:class:`~fresnelfit._validate.RequestTooLargeError`).  Under ``jit``/``vmap``/``grad`` values
+cannot be checked (shapes still are), and degenerate inputs then give zero rows or non-finite
+matrices as each function documents.  Every function is differentiable in its floating
+arguments.
 """
 
 from __future__ import annotations
@@ -44,7 +50,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._numerics import as_float, float_dtype, tiny
-from ._validate import check_range, check_resolution, is_traced
+from ._validate import check_memory, check_range, check_resolution, is_traced
 
 __all__ = [
     "Camera",
@@ -85,6 +91,31 @@ def _concrete(*xs) -> bool:
     return not any(is_traced(x) for x in xs)
 
 
+def _stored(x, dtype) -> np.ndarray:
+    """A concrete ``x`` as the ``dtype`` values computed with, in float64 NumPy (NumPy: it stays
+    concrete inside a caller's ``jit``, where converting with JAX would give a tracer)."""
+    with np.errstate(over="ignore", under="ignore"):
+        return np.asarray(np.asarray(x, np.float64).astype(dtype), np.float64)
+
+
+def _as(x, name: str, dtype, *, positive: bool = False) -> jax.Array:
+    """``x`` as a ``dtype`` array, checked first (concrete values) to survive the conversion:
+    a float64 value beyond float32's range would become inf, and with ``positive`` one below
+    its smallest subnormal would become 0."""
+    if _concrete(x):
+        orig, got = np.asarray(x, np.float64), _stored(x, dtype)
+        bad = ~np.isfinite(got) | (positive & (got == 0) & (orig != 0))
+        if bad.any():
+            fi = np.finfo(dtype)
+            low = f", positive values from {float(fi.smallest_subnormal):.3g}" if positive else ""
+            raise ValueError(
+                f"{name} must be representable in {np.dtype(dtype).name} (the dtype computed in: "
+                f"magnitudes up to {float(fi.max):.3g}{low}); got {float(orig[bad].flat[0]):.6g}; "
+                "rescale or enable jax_enable_x64"
+            )
+    return as_float(x, dtype)
+
+
 # ---- matrices ------------------------------------------------------------------------------
 
 
@@ -110,11 +141,12 @@ def look_at(
     inputs give zero rows in place of the undefined axes.
     """
     dtype = float_dtype(eye, target, up)
-    e = as_float(_shaped(eye, "eye", (3,), "a point"), dtype)
-    t = as_float(_shaped(target, "target", (3,), "a point"), dtype)
-    u0 = as_float(_shaped(up, "up", (3,), "a vector"), dtype)
+    e = _as(_shaped(eye, "eye", (3,), "a point"), "eye", dtype)
+    t = _as(_shaped(target, "target", (3,), "a point"), "target", dtype)
+    u0 = _as(_shaped(up, "up", (3,), "a vector"), "up", dtype)
     if _concrete(eye, target, up):
-        e64, t64, u64 = (np.asarray(a, np.float64) for a in (eye, target, up))
+        # On the values computed with (in float32 two distinct float64 points may coincide).
+        e64, t64, u64 = (_stored(a, dtype) for a in (eye, target, up))
         d = t64 - e64
         if not np.any(d):
             raise ValueError(f"eye and target must differ; both are {e64.tolist()}")
@@ -164,9 +196,17 @@ def perspective(fov_y, aspect, near, far) -> Float[Array, "4 4"]:
     check_range(fov_y, "fov_y", lo=0.0, hi=math.pi, lo_open=True, hi_open=True, meaning="radians")
     check_range(aspect, "aspect", lo=0.0, lo_open=True, meaning="width / height")
     check_range(near, "near", lo=0.0, lo_open=True, meaning="distance to the near plane")
-    if _concrete(near, far) and not float(far) > float(near):
-        raise ValueError(f"far must be greater than near; got near = {near!r}, far = {far!r}")
-    return _perspective(*(as_float(x, dtype) for x in (fov_y, aspect, near, far)))
+    args = [
+        _as(x, name, dtype, positive=True)
+        for x, name in ((fov_y, "fov_y"), (aspect, "aspect"), (near, "near"), (far, "far"))
+    ]
+    # On the values computed with (distinct in float64 may be equal in float32).
+    if _concrete(near, far) and not _stored(far, dtype) > _stored(near, dtype):
+        raise ValueError(
+            f"far must be greater than near (in {np.dtype(dtype).name}); got near = {near!r}, "
+            f"far = {far!r}"
+        )
+    return _perspective(*args)
 
 
 @jax.jit
@@ -201,11 +241,15 @@ def orthographic(left, right, bottom, top, near, far) -> Float[Array, "4 4"]:
     args = {"left": left, "right": right, "bottom": bottom, "top": top, "near": near, "far": far}
     for name, x in args.items():
         _scalar(x, name)
-    for lo, hi in (("left", "right"), ("bottom", "top"), ("near", "far")):
-        if _concrete(args[lo], args[hi]) and float(args[lo]) == float(args[hi]):
-            raise ValueError(f"{lo} and {hi} must differ; both are {args[lo]!r}")
     dtype = float_dtype(*args.values())
-    return _orthographic(*(as_float(x, dtype) for x in args.values()))
+    conv = {name: _as(x, name, dtype) for name, x in args.items()}
+    for lo, hi in (("left", "right"), ("bottom", "top"), ("near", "far")):
+        if _concrete(args[lo], args[hi]) and _stored(args[lo], dtype) == _stored(args[hi], dtype):
+            raise ValueError(
+                f"{lo} and {hi} must differ (in {np.dtype(dtype).name}); got {args[lo]!r} and "
+                f"{args[hi]!r}"
+            )
+    return _orthographic(*conv.values())
 
 
 @jax.jit
@@ -226,7 +270,7 @@ def _orthographic(l, r, b, t, n, f):  # noqa: E741
 
 def _xy(x, name: str) -> jax.Array:
     check_range(x, name)
-    a = as_float(x, float_dtype(x))
+    a = _as(x, name, float_dtype(x))
     if a.ndim < 1 or a.shape[-1] != 2:
         raise ValueError(f"{name} must have shape [..., 2]; got {list(a.shape)}")
     return a
@@ -263,7 +307,7 @@ def pixel_to_ndc(
 def ndc_to_depth(z_ndc: Float[ArrayLike, "*batch"]) -> Float[Array, "*batch"]:
     """Window depth ``(z_ndc + 1) / 2`` (``glDepthRange(0, 1)``): 0 at the near plane, 1 at far."""
     check_range(z_ndc, "z_ndc")
-    z = as_float(z_ndc, float_dtype(z_ndc))
+    z = _as(z_ndc, "z_ndc", float_dtype(z_ndc))
     return (z + 1) / 2
 
 
@@ -300,10 +344,15 @@ class Camera(eqx.Module):
 
     def __init__(self, view: Float[ArrayLike, "4 4"], projection: Float[ArrayLike, "4 4"]):
         view, projection = _matrix(view, "view"), _matrix(projection, "projection")
+        dtype = float_dtype(view, projection)
+        stored = {
+            "view": _as(view, "view", dtype),
+            "projection": _as(projection, "projection", dtype),
+        }
         for m, name in ((view, "view"), (projection, "projection")):
             if is_traced(m):
                 continue
-            a = np.asarray(m, np.float64)
+            a = _stored(m, dtype)  # the values stored (and computed with)
             if name == "view" and not np.array_equal(a[3], [0.0, 0.0, 0.0, 1.0]):
                 raise ValueError(
                     f"view must be an affine world-to-eye transform with last row (0, 0, 0, 1); "
@@ -311,9 +360,8 @@ class Camera(eqx.Module):
                 )
             if np.linalg.cond(a) > 1e12:
                 raise ValueError(f"{name} must be invertible; got a singular matrix")
-        dtype = float_dtype(view, projection)
-        self.view = as_float(view, dtype)
-        self.projection = as_float(projection, dtype)
+        self.view = stored["view"]
+        self.projection = stored["projection"]
 
     @classmethod
     def look_at(
@@ -356,7 +404,7 @@ class Camera(eqx.Module):
         """
         check_range(points, "points")
         dtype = float_dtype(points, self.view)
-        p = as_float(points, dtype)
+        p = _as(points, "points", dtype)
         if p.ndim < 1 or p.shape[-1] != 3:
             raise ValueError(f"points must have shape [..., 3]; got {list(p.shape)}")
         m = self.world_to_clip.astype(dtype)
@@ -375,6 +423,12 @@ class Camera(eqx.Module):
         linear part, so they stay accurate however far the camera is from the origin.
         """
         h, w = check_resolution(resolution)
+        # [H, W, 3] results and a few [H, W, 4] temporaries (unprojections, normalization).
+        check_memory(
+            64 * jnp.dtype(self.view.dtype).itemsize * h * w,
+            f"ray directions for {h} x {w} pixels",
+            hint="lower the resolution",
+        )
         return _ray_directions(self, h, w)
 
 

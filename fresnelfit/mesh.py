@@ -12,10 +12,13 @@ files (and trimesh, which converts glTF to the OBJ convention) measure ``v`` fro
 instead, so :func:`load` stores ``t = 1 - v``.
 
 Vertices are float32 (float64 only when given float64 arrays with ``jax_enable_x64`` on; files
-and generators give float32), faces int32.  A :class:`Mesh` is a pytree of arrays: it passes
-through ``jit`` and ``vmap``, and :func:`vertex_normals` and :meth:`Mesh.transform` are
-differentiable in the vertex positions (and the matrix) with finite gradients everywhere,
-degenerate triangles and unreferenced vertices included.
+and generators give float32), faces int32; values the stored dtype cannot hold (a float64
+``1e39`` in a float32 mesh) are refused, not stored as inf.  Generators estimate their memory
+before allocating and refuse a mesh that cannot fit (``icosphere(12)``: 335 million triangles)
+with :class:`~fresnelfit._validate.RequestTooLargeError`, a ``ValueError``.  A :class:`Mesh` is
+a pytree of arrays: it passes through ``jit`` and ``vmap``, and :func:`vertex_normals` and
+:meth:`Mesh.transform` are differentiable in the vertex positions (and the matrix) with finite
+gradients everywhere, degenerate triangles and unreferenced vertices included.
 """
 
 from __future__ import annotations
@@ -31,7 +34,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
 from ._numerics import float_dtype, tiny
-from ._validate import check_range, is_traced
+from ._validate import check_memory, check_range, is_traced
 
 __all__ = [
     "LOAD_FORMATS",
@@ -69,8 +72,10 @@ def _as_array(x):
     return x if hasattr(x, "shape") and hasattr(x, "dtype") else np.asarray(x)
 
 
-def _check_points(x, name: str, width: int, count: int | None = None):
-    """A real ``[N, width]`` array (``N == count`` if given, else ``N >= 1``), checked finite."""
+def _check_points(x, name: str, width: int, count: int | None = None, dtype=None):
+    """A real ``[N, width]`` array (``N == count`` if given, else ``N >= 1``), checked finite
+    (and, with ``dtype``, representable in it: a float64 value beyond float32's range would
+    become inf when stored as float32)."""
     x = _as_array(x)
     dt = np.dtype(x.dtype)
     if dt == np.bool_ or not (np.issubdtype(dt, np.floating) or np.issubdtype(dt, np.integer)):
@@ -85,12 +90,22 @@ def _check_points(x, name: str, width: int, count: int | None = None):
             f"{name} must have one row per vertex, shape [{count}, {width}]; got {list(x.shape)}"
         )
     if not is_traced(x):
-        bad = ~np.all(np.isfinite(np.asarray(x, np.float64)), axis=1)
+        a = np.asarray(x, np.float64)
+        bad = ~np.all(np.isfinite(a), axis=1)
         if bad.any():
             raise ValueError(
                 f"{name} must be finite; {int(bad.sum())} of {len(bad)} rows hold NaN or Inf "
                 f"(first: row {int(np.argmax(bad))})"
             )
+        if dtype is not None:
+            big = float(np.finfo(dtype).max)
+            bad = ~np.all(np.abs(a) <= big, axis=1)
+            if bad.any():
+                raise ValueError(
+                    f"{name} must lie within {np.dtype(dtype).name}'s range (+-{big:.3g}), the "
+                    f"dtype they are stored in; {int(bad.sum())} of {len(bad)} rows do not "
+                    f"(first: row {int(np.argmax(bad))}); rescale them or enable jax_enable_x64"
+                )
     return x
 
 
@@ -148,8 +163,27 @@ def _check_positive(x, name: str, size: int | None = None) -> np.ndarray:
     if a.shape != want:
         what = "a number" if size is None else f"{size} numbers"
         raise ValueError(f"{name} must be {what}; got {x!r}")
-    check_range(a, name, lo=0.0, lo_open=True)
+    # At most 1/4 of the largest value of the dtype the mesh is stored in (float32 unless x64
+    # and a float64 argument), so that no vertex position overflows to inf.
+    dtype = float_dtype(x)
+    meaning = f"a size, at most 1/4 of {np.dtype(dtype).name}'s largest value"
+    check_range(a, name, lo=0.0, lo_open=True, hi=float(np.finfo(dtype).max) / 4, meaning=meaning)
     return a.astype(np.float64)
+
+
+# Peak memory of a generator (NumPy float64 / int64 working arrays, then the Mesh's checks and
+# its JAX arrays), measured with VmHWM for 1 to 2 million triangles: 98 to 133 bytes per
+# triangle with about two triangles per vertex.
+_BYTES_PER_FACE, _BYTES_PER_VERTEX = 64, 128
+
+
+def _check_size(what: str, n_vertices: int, n_faces: int, hint: str) -> None:
+    """Refuse a generator call whose mesh cannot fit in memory, before building it."""
+    check_memory(
+        _BYTES_PER_FACE * n_faces + _BYTES_PER_VERTEX * n_vertices,
+        f"{what} ({n_vertices:,} vertices, {n_faces:,} triangles)",
+        hint=hint,
+    )
 
 
 # ---- the mesh --------------------------------------------------------------------------------
@@ -184,7 +218,7 @@ class Mesh(eqx.Module):
         uvs: Float[ArrayLike, "V 2"] | None = None,
     ):
         dtype = float_dtype(vertices)  # of the argument: a list of floats stays float32
-        vertices = _check_points(vertices, "vertices", 3)
+        vertices = _check_points(vertices, "vertices", 3, dtype=dtype)
         v = vertices.shape[0]
         faces = _check_faces(faces, v)
         self.vertices = jnp.asarray(vertices, dtype=dtype)
@@ -192,9 +226,11 @@ class Mesh(eqx.Module):
         self.normals = (
             None
             if normals is None
-            else jnp.asarray(_check_points(normals, "normals", 3, v), dtype=dtype)
+            else jnp.asarray(_check_points(normals, "normals", 3, v, dtype), dtype=dtype)
         )
-        self.uvs = None if uvs is None else jnp.asarray(_check_points(uvs, "uvs", 2, v), dtype)
+        self.uvs = (
+            None if uvs is None else jnp.asarray(_check_points(uvs, "uvs", 2, v, dtype), dtype)
+        )
 
     @property
     def num_vertices(self) -> int:
@@ -267,7 +303,7 @@ def vertex_normals(
     Counter-clockwise faces give outward normals.  Differentiable in ``vertices``.
     """
     dtype = float_dtype(vertices)
-    vertices = _check_points(vertices, "vertices", 3)
+    vertices = _check_points(vertices, "vertices", 3, dtype=dtype)
     faces = jnp.asarray(_check_faces(faces, vertices.shape[0]), jnp.int32)
     return _vertex_normals(jnp.asarray(vertices, dtype), faces)
 
@@ -346,6 +382,12 @@ def uv_sphere(n_lat: int, n_lon: int, radius=1.0, *, seam: bool = False) -> Mesh
     """
     n_lat, n_lon = _check_int(n_lat, "n_lat", 2), _check_int(n_lon, "n_lon", 3)
     r_ = _check_positive(radius, "radius")
+    _check_size(
+        f"uv_sphere({n_lat}, {n_lon})",
+        (n_lat + 1) * (n_lon + 1),
+        2 * n_lon * (n_lat - 1),
+        "use fewer latitude bands or longitude segments",
+    )
     dtype = float_dtype(radius)
     rings = np.arange(1, n_lat)
     cols = np.arange(n_lon + 1 if seam else n_lon)
@@ -438,6 +480,7 @@ def icosphere(subdivisions: int, radius=1.0) -> Mesh:
     """
     k = _check_int(subdivisions, "subdivisions", 0)
     r = _check_positive(radius, "radius")
+    _check_size(f"icosphere({k})", 10 * 4**k + 2, 20 * 4**k, "use fewer subdivisions")
     v, f = _icosahedron()
     for _ in range(k):
         v, f = _subdivide(v, f)
@@ -461,6 +504,12 @@ def torus(major, minor, n_major: int, n_minor: int) -> Mesh:
             f"minor must be smaller than major (a ring torus); got {minor!r} >= {major!r}"
         )
     n_major, n_minor = _check_int(n_major, "n_major", 3), _check_int(n_minor, "n_minor", 3)
+    _check_size(
+        f"torus(n_major={n_major}, n_minor={n_minor})",
+        n_major * n_minor,
+        2 * n_major * n_minor,
+        "use fewer segments",
+    )
     phi = 2 * math.pi * np.arange(n_major)[:, None] / n_major
     theta = 2 * math.pi * np.arange(n_minor)[None, :] / n_minor
     normal = np.stack(
@@ -530,6 +579,7 @@ def plane(size=(1.0, 1.0), n=(1, 1)) -> Mesh:
     if not (isinstance(n, tuple | list) and len(n) == 2):
         raise ValueError(f"n must be (n_x, n_z), two integers >= 1; got {n!r}")
     nx, nz = _check_int(n[0], "n[0]", 1), _check_int(n[1], "n[1]", 1)
+    _check_size(f"plane(n=({nx}, {nz}))", (nx + 1) * (nz + 1), 2 * nx * nz, "use fewer cells")
     s = np.arange(nx + 1) / nx
     t = np.arange(nz + 1) / nz
     ss, tt = np.meshgrid(s, t)  # [nz + 1, nx + 1]: row i along z, column j along x

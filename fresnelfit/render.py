@@ -39,6 +39,7 @@ from jaxtyping import Array, ArrayLike, Float
 
 from . import camera as _camera
 from . import raster
+from ._validate import check_range, check_resolution, is_traced
 from .envmap import CubeMap, DualParaboloid
 from .envmap._sampling import CUBE_MA, CUBE_SC, CUBE_TC
 from .mesh import Mesh
@@ -60,7 +61,14 @@ def _default_shader(inputs: ShadingInputs) -> jax.Array:
 
 
 class Scene(eqx.Module):
-    """A mesh with per-vertex ``attributes`` ``[V, K]`` and a ``shader`` (static)."""
+    """A mesh with per-vertex ``attributes`` ``[V, K]`` (stored as float32) and a ``shader``
+    (static; default: the attributes themselves, so ``K >= 1`` then).
+
+    **Raises** ``TypeError`` for a mesh that is not a :class:`~fresnelfit.mesh.Mesh`,
+    attributes that are not real numbers (complex, bool, text) or a shader that is not
+    callable; ``ValueError`` for attributes not of shape ``[V, K]`` or (concrete) holding NaN,
+    Inf or values beyond float32's range.
+    """
 
     mesh: Mesh
     attributes: Float[Array, "V K"]
@@ -69,23 +77,97 @@ class Scene(eqx.Module):
     def __init__(self, mesh: Mesh, attributes: Float[ArrayLike, "V K"], shader=None):
         if not isinstance(mesh, Mesh):
             raise TypeError(f"mesh must be a fresnelfit.mesh.Mesh; got {type(mesh).__name__}")
-        a = jnp.asarray(attributes, jnp.float32)
+        a = _real(attributes, "attributes")
         if a.ndim != 2 or a.shape[0] != mesh.vertices.shape[0]:
             raise ValueError(
-                f"attributes must have shape [V, K] with V = {mesh.vertices.shape[0]}; "
-                f"got {tuple(a.shape)}"
+                f"attributes must have shape [V, K] with V = {mesh.vertices.shape[0]} (one row "
+                f"per vertex); got {tuple(a.shape)}"
             )
+        a = _finite_float32(a, attributes, "attributes")
         if shader is not None and not callable(shader):
-            raise TypeError("shader must be callable (ShadingInputs -> [..., C])")
+            raise TypeError(
+                f"shader must be callable (ShadingInputs -> [H, W, C]); got {type(shader).__name__}"
+            )
         self.mesh = mesh
         self.attributes = a
         self.shader = _default_shader if shader is None else shader
+
+
+def _real(x, name: str):
+    """``x`` as an array of real numbers (not bool, complex or text): a JAX array as given,
+    anything else as NumPy (not yet converted); else ``TypeError``."""
+    try:
+        a = x if isinstance(x, jax.Array) else np.asarray(x)
+    except (TypeError, ValueError) as err:
+        raise TypeError(f"{name} must be real numbers; got {x!r:.80}") from err
+    if a.dtype == np.bool_ or not (
+        np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)
+    ):
+        raise TypeError(f"{name} must be real numbers; got dtype {a.dtype}")
+    return a
+
+
+def _finite_float32(a, original, name: str) -> jax.Array:
+    """``a`` as float32, checked first (concrete values) finite and within float32's range."""
+    if not (is_traced(a) or is_traced(original)):
+        v = np.asarray(a, np.float64)  # NumPy: concrete even inside a caller's jit
+        bad = ~(np.abs(v) <= float(np.finfo(np.float32).max))  # NaN, inf, too large
+        if bad.any():
+            raise ValueError(
+                f"{name} must be finite (and within float32's range); got NaN, Inf or values "
+                f"beyond +-3.4e38 at {int(bad.sum())} of {bad.size} values"
+            )
+    return jnp.asarray(a, jnp.float32)
 
 
 def _check_scene(scene) -> Scene:
     if not isinstance(scene, Scene):
         raise TypeError(f"scene must be a fresnelfit.render.Scene; got {type(scene).__name__}")
     return scene
+
+
+def _shader_name(shader) -> str:
+    if shader is _default_shader:
+        return "the default shader (the scene's attributes)"
+    name = getattr(shader, "__qualname__", None) or type(shader).__name__
+    return f"shader {name!r}"
+
+
+def _check_colour(scene: Scene, colour, shape: tuple[int, int]) -> jax.Array:
+    """The shader's output, checked: a floating ``[H, W, C]`` array with ``C >= 1``."""
+    h, w = shape
+    name = _shader_name(scene.shader)
+    try:
+        out = colour if isinstance(colour, jax.Array) else jnp.asarray(colour)
+    except (TypeError, ValueError) as err:
+        raise TypeError(
+            f"{name} must return an array of shape [H, W, C] = [{h}, {w}, C]; got "
+            f"{type(colour).__name__}"
+        ) from err
+    if out.ndim != 3 or out.shape[:2] != (h, w) or out.shape[2] < 1:
+        raise ValueError(
+            f"{name} must return shape [H, W, C] = [{h}, {w}, C] with C >= 1 channels (the "
+            f"inputs are [H, W, ...] per-pixel arrays); got {list(out.shape)}"
+        )
+    if not jnp.issubdtype(out.dtype, jnp.floating):
+        raise TypeError(f"{name} must return floating-point colours; got dtype {out.dtype}")
+    return out
+
+
+def _check_background(background, colour: jax.Array) -> jax.Array:
+    bg = _real(background, "background")
+    try:
+        ok = np.broadcast_shapes(np.shape(bg), colour.shape) == colour.shape
+    except ValueError:
+        ok = False
+    if not ok:
+        h, w, c = colour.shape
+        raise ValueError(
+            f"background must be a scalar, [C] = [{c}] or [H, W, C] = [{h}, {w}, {c}] (it "
+            f"fills pixels no triangle covers); got shape {list(bg.shape)}"
+        )
+    check_range(bg, "background")
+    return jnp.broadcast_to(jnp.asarray(bg, colour.dtype), colour.shape)
 
 
 def _shade(scene: Scene, fragments, background) -> jax.Array:
@@ -97,10 +179,9 @@ def _shade(scene: Scene, fragments, background) -> jax.Array:
         n2 = jnp.sum(n * n, -1, keepdims=True)
         normal = jnp.where(n2 > 0, n * jax.lax.rsqrt(jnp.where(n2 > 0, n2, 1.0)), 0.0)
     attributes = raster.interpolate(scene.attributes, fragments, faces)
-    colour = jnp.asarray(scene.shader(ShadingInputs(position, normal, attributes)))
-    if colour.shape[:2] != fragments.triangle_id.shape:
-        raise ValueError(f"shader must return [H, W, C]; got {tuple(colour.shape)}")
-    bg = jnp.broadcast_to(jnp.asarray(background, colour.dtype), colour.shape)
+    colour = scene.shader(ShadingInputs(position, normal, attributes))
+    colour = _check_colour(scene, colour, fragments.triangle_id.shape)
+    bg = _check_background(background, colour)
     return jnp.where(fragments.mask[..., None], colour, bg)
 
 
@@ -108,8 +189,27 @@ def render(
     scene: Scene, camera: _camera.Camera, resolution: tuple[int, int], *, background=0.0, **kw
 ) -> Float[Array, "H W C"]:
     """The scene seen by ``camera``: ``[H, W, C]`` radiance, row 0 at the top (keyword
-    arguments go to :func:`fresnelfit.raster.rasterize`)."""
+    arguments go to :func:`fresnelfit.raster.rasterize`).
+
+    ``background`` (a scalar, ``[C]`` or ``[H, W, C]``, finite) fills the pixels no triangle
+    covers.  The shader must return a floating ``[H, W, C]`` array (``C >= 1``) for its
+    ``[H, W, ...]`` inputs.
+
+    **Raises** ``TypeError`` for a scene that is not a :class:`Scene`, a camera that is not a
+    :class:`~fresnelfit.camera.Camera`, or a shader output that is not a floating array;
+    ``ValueError`` (naming the shader and the expected shape) for a shader output of another
+    shape, a bad resolution or background; and what :func:`fresnelfit.raster.rasterize`
+    raises, including :class:`~fresnelfit._validate.RequestTooLargeError` for an image too
+    large for the machine's memory.  Under ``jit`` the shapes are still checked; values
+    (a NaN background) are not.
+    """
     _check_scene(scene)
+    if not isinstance(camera, _camera.Camera):
+        raise TypeError(
+            f"camera must be a fresnelfit.camera.Camera; got {type(camera).__name__} (build one "
+            "with Camera.look_at or Camera(view, projection))"
+        )
+    resolution = check_resolution(resolution)
     fragments = raster.rasterize(
         camera.project(scene.mesh.vertices), scene.mesh.faces, resolution, **kw
     )
@@ -127,15 +227,32 @@ def _cube_face_view(face: int, center) -> np.ndarray:
 
 
 def _check_center(center) -> np.ndarray:
-    c = np.asarray(center, np.float64)
+    if is_traced(center):
+        raise TypeError("center must be concrete (the views are built in NumPy); got a tracer")
+    c = np.asarray(_real(center, "center"), np.float64)
     if c.shape != (3,) or not np.all(np.isfinite(c)):
         raise ValueError(f"center must be a finite 3-vector; got {center!r}")
     return c
 
 
 def _check_near_far(near, far):
-    if not (0 < near < far < np.inf):
+    for x, name in ((near, "near"), (far, "far")):
+        if np.shape(x) != ():
+            raise ValueError(f"{name} must be a number; got shape {list(np.shape(x))}")
+    check_range(near, "near", lo=0.0, lo_open=True, meaning="distance to the near plane")
+    check_range(far, "far", lo=0.0, lo_open=True, meaning="distance to the far plane")
+    if not float(near) < float(far):
         raise ValueError(f"need 0 < near < far; got near={near!r}, far={far!r}")
+
+
+def _check_size(resolution) -> int:
+    if (
+        isinstance(resolution, bool)
+        or not isinstance(resolution, int | np.integer)
+        or resolution < 1
+    ):
+        raise ValueError(f"resolution must be a positive int (texels per side); got {resolution!r}")
+    return check_resolution((int(resolution), int(resolution)))[0]
 
 
 def render_cube(
@@ -154,8 +271,7 @@ def render_cube(
     _check_scene(scene)
     c = _check_center(center)
     _check_near_far(near, far)
-    if not isinstance(resolution, int) or resolution < 1:
-        raise ValueError(f"resolution must be a positive int; got {resolution!r}")
+    resolution = _check_size(resolution)
     proj = np.asarray(_camera.perspective(np.pi / 2, 1.0, near, far), np.float64)
     faces = []
     for k in range(6):
@@ -204,8 +320,7 @@ def render_dual_paraboloid(
     _check_scene(scene)
     c = _check_center(center)
     _check_near_far(near, far)
-    if not isinstance(resolution, int) or resolution < 1:
-        raise ValueError(f"resolution must be a positive int; got {resolution!r}")
+    resolution = _check_size(resolution)
     halves = []
     for half in (0, 1):
         clip, rim = _paraboloid_clip(scene.mesh.vertices, c, half, near, far)

@@ -106,11 +106,26 @@ def test_perspective_is_glu_perspective(fov_y, aspect, near, far):
     assert m.dtype == jnp.float32 and m.shape == (4, 4)
     ref = glu_perspective(fov_y, aspect, near, far)
     np.testing.assert_allclose(m, ref, rtol=2e-6, atol=1e-7)
+    # Without x64, float64 arguments are computed in float32 too (JAX's default).
+    m64 = camera.perspective(*(np.float64(x) for x in (fov_y, aspect, near, far)))
+    assert m64.dtype == jnp.float32
+    np.testing.assert_allclose(m64, ref, rtol=2e-6, atol=1e-7)
+
+
+@pytest.mark.x64  # float64 arguments keep float64 only with x64 on
+@pytest.mark.parametrize(
+    "fov_y, aspect, near, far",
+    [(math.pi / 3, 1.0, 0.1, 100.0), (0.3, 16 / 9, 1.0, 2.0), (2.5, 0.5, 1e-3, 1e5)],
+)
+def test_perspective_in_float64_is_glu_perspective(fov_y, aspect, near, far):
     m64 = camera.perspective(*(np.float64(x) for x in (fov_y, aspect, near, far)))
     assert m64.dtype == jnp.float64
-    np.testing.assert_allclose(m64, ref, rtol=1e-14, atol=0)
+    np.testing.assert_allclose(m64, glu_perspective(fov_y, aspect, near, far), rtol=1e-14, atol=0)
+    # Python scalars never promote, even with x64 on.
+    assert camera.perspective(fov_y, aspect, near, far).dtype == jnp.float32
 
 
+@pytest.mark.x64  # checks to 1e-12: float64 computation
 def test_perspective_depth_range_and_centre():
     near, far = 0.5, 20.0
     m = np.asarray(camera.perspective(np.float64(1.1), np.float64(1.7), np.float64(near), far))
@@ -175,6 +190,7 @@ def test_orthographic_rejects_empty_boxes(equal):
 # ---- look_at ---------------------------------------------------------------------------------
 
 
+@pytest.mark.x64  # checks to 1e-12: float64 computation
 @given(cameras())
 def test_look_at_matches_glu_and_maps_eye_and_target(cam):
     eye, target, up = cam[:3]
@@ -194,7 +210,15 @@ def test_look_at_float32_default_and_python_scalars_do_not_promote():
     v = camera.look_at((1.0, 2.0, 3.0), (0.0, 0.0, 0.0))
     assert v.dtype == jnp.float32
     np.testing.assert_allclose(v, glu_look_at((1, 2, 3), (0, 0, 0), (0, 1, 0)), atol=1e-6)
+    # Without x64 a float64 argument is computed in float32 (JAX's default) ...
+    assert camera.look_at(f64([1, 2, 3]), (0.0, 0.0, 0.0)).dtype == jnp.float32
+
+
+@pytest.mark.x64
+def test_look_at_keeps_float64_with_x64():
+    # ... and with x64 on it keeps float64; Python scalars still do not promote.
     assert camera.look_at(f64([1, 2, 3]), (0.0, 0.0, 0.0)).dtype == jnp.float64
+    assert camera.look_at((1.0, 2.0, 3.0), (0.0, 0.0, 0.0)).dtype == jnp.float32
 
 
 @pytest.mark.parametrize(
@@ -225,6 +249,7 @@ def make_camera(cam):
     return Camera.look_at(*(f64(x) for x in cam))
 
 
+@pytest.mark.x64  # checks to 1e-10: float64 computation
 @given(cameras())
 def test_camera_round_trips_and_eye(cam):
     c = make_camera(cam)
@@ -288,6 +313,7 @@ def test_ray_directions_row_0_is_the_top_and_column_0_the_left():
     np.testing.assert_allclose(d[0, 0], ref / np.linalg.norm(ref), atol=1e-6)
 
 
+@pytest.mark.x64  # checks to 1e-14: float64 computation
 @pytest.mark.parametrize("resolution", [(5, 7), (1, 1), (9, 3)])
 def test_centre_pixel_ray_is_the_view_direction(resolution):
     eye, target = f64([1.0, -2.0, 0.5]), f64([-3.0, 4.0, 2.0])
@@ -298,6 +324,7 @@ def test_centre_pixel_ray_is_the_view_direction(resolution):
     np.testing.assert_allclose(d[h // 2, w // 2], forward, atol=1e-14)
 
 
+@pytest.mark.x64  # checks to 1e-8 in NDC for far / near up to 1000: float64 computation
 @given(cameras(), st.integers(0, 6), st.integers(0, 10), st.floats(0.05, 20.0))
 def test_points_along_a_ray_project_onto_its_pixel_centre(cam, i, j, t):
     h, w = 7, 11
@@ -331,6 +358,7 @@ def test_orthographic_rays_are_all_the_view_direction():
     np.testing.assert_allclose(d, np.broadcast_to([0, -1, 0], (4, 5, 3)), atol=1e-6)
 
 
+@pytest.mark.x64  # float64 conversions checked to 1e-15
 def test_pixel_and_ndc_conversions_are_inverse_and_follow_the_convention():
     h, w = 4, 6
     i, j = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
@@ -382,3 +410,56 @@ def test_traced_degenerate_look_at_gives_zero_rows_and_finite_gradients():
     np.testing.assert_array_equal(v[0, :3], 0)
     g = jax.grad(lambda e: jnp.sum(fn(e)))(jnp.array([0.0, 3.0, 0.0]))
     assert np.all(np.isfinite(g))
+
+
+# ---- arguments that float32 cannot hold, degenerate in float32, too large ------------------
+
+
+@pytest.mark.parametrize(
+    "call, message",
+    [
+        (lambda: camera.perspective(1.0, 1.0, 0.1, 1e39), "far must be representable in float32"),
+        (lambda: camera.perspective(1.0, 1.0, 1e-50, 1.0), "near must be representable"),
+        (lambda: camera.look_at((1e39, 0.0, 0.0), (0.0, 0.0, 0.0)), "eye must be representable"),
+        (lambda: Camera(np.diag([1e39, 1, 1, 1]), np.eye(4)), "view must be representable"),
+        (
+            lambda: Camera.look_at((0.0, 0.0, 1.0), (0.0, 0.0, 0.0)).project([[1e39, 0.0, 0.0]]),
+            "points must be representable",
+        ),
+        # Distinct in float64, equal in float32 (the dtype computed in without x64).
+        (lambda: camera.look_at(f64([1, 0, 0]), f64([1 + 1e-12, 0, 0])), "eye and target"),
+        (lambda: camera.perspective(1.0, 1.0, 1.0, f64(1 + 1e-12)), "far must be greater"),
+        (lambda: camera.orthographic(-1.0, 1.0, -1.0, 1.0, 0.1, f64(0.1 + 1e-12)), "near and far"),
+        (lambda: camera.perspective(60.0, 1.0, 0.1, 10.0), r"fov_y \(radians\)"),  # degrees
+        (lambda: camera.perspective(1.0, 1.0, True, 10.0), "near must be a real number"),
+    ],
+)
+def test_arguments_float32_cannot_represent_are_refused(call, message):
+    # Before: 1e39 became inf and 1e-50 became 0 silently (NaN or singular matrices), and two
+    # points equal in float32 gave a view matrix with zero rows.
+    with pytest.raises((ValueError, TypeError), match=message):
+        call()
+
+
+def test_ray_directions_refuse_images_too_large_for_memory(monkeypatch):
+    from fresnelfit._validate import RequestTooLargeError
+
+    c = Camera.look_at((0.0, 0.0, 1.0), (0.0, 0.0, 0.0))
+    with pytest.raises(RequestTooLargeError, match=r"ray directions for 1000000 x 1000000"):
+        c.ray_directions((10**6, 10**6))
+    monkeypatch.setenv("FRESNELFIT_MEMORY_LIMIT", str(2**20))  # 1 MiB
+    with pytest.raises(RequestTooLargeError, match="lower the resolution"):
+        c.ray_directions((1000, 1000))
+    assert c.ray_directions((8, 8)).shape == (8, 8, 3)  # 16 KiB: fits
+
+
+def test_pixel_and_ndc_conversions_in_float32():
+    # The float32 counterpart of the x64 test above (float32 rounding: 2^-23 of the values).
+    h, w = 4, 6
+    i, j = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
+    centres = np.stack([j + 0.5, i + 0.5], -1)
+    ndc = np.asarray(camera.pixel_to_ndc(centres, (h, w)))
+    assert ndc.dtype == np.float32
+    np.testing.assert_allclose(ndc[..., 0], -1 + (2 * j + 1) / w, atol=2e-7)
+    np.testing.assert_allclose(ndc[..., 1], 1 - (2 * i + 1) / h, atol=2e-7)
+    np.testing.assert_allclose(camera.ndc_to_pixel(ndc, (h, w)), centres, atol=1e-6)

@@ -10,11 +10,14 @@ view, at 128 x 128 and 96 x 160:
 
 * coverage: identical (IoU 1.0; the issue's bound is 0.999), and the covering triangle is the
   same at every covered pixel;
-* normals (both normalized): at most 1.4e-5 rad (8e-4 degrees) apart, float32 rounding of the
+* normals (both normalized): at most 1.1e-5 rad (6e-4 degrees) apart, float32 rounding of the
   perspective-correct barycentrics (see ``test_sphere_matches_fresnelfit_raster``);
 * depth: GL's is within 1.3e-7 (2 ulps) of a float64 evaluation of the triangle's depth plane
-  at the pixel centre and fresnelfit's within 7.2e-8 (its plane is evaluated about a corner of
-  the triangle), so they agree to a few 1e-7.
+  at the pixel centre and fresnelfit's within 1.4e-7 (``(b . z) / (b . w)`` from its
+  homogeneous barycentrics), so they agree to a few 1e-7.
+
+Corners at or behind ``w = 0``, triangles outside the view volume and the clip distance are
+compared with GL and a float64 reference in ``tests/test_raster_clip.py``.
 
 The fresnelfit side is compiled once per resolution (about 7 s each on 2 cores): every scene
 at 128 x 128 is padded with degenerate triangles (dropped by both rasterizers) to the sphere's
@@ -46,7 +49,7 @@ FOV = math.radians(40)
 
 # Normals where both rasterizers chose the same triangle: both blend the same float32 vertex
 # normals with perspective-correct barycentrics computed in float32, which differ by a few
-# ulps; measured at most 1.4e-5 rad (8e-4 degrees) with both normalized.  1e-4 rad leaves a
+# ulps; measured at most 1.1e-5 rad (6e-4 degrees) with both normalized.  1e-4 rad leaves a
 # factor of 7 for other drivers' rounding.
 NORMAL_ANGLE_SAME = 1e-4
 # Where the triangles differ (none on llvmpipe) they are neighbours sharing the edge the pixel
@@ -167,7 +170,7 @@ def test_sphere_matches_fresnelfit_raster(ctx, resolution):
 
     # Depth: both against a float64 evaluation of each triangle's depth plane at the pixel
     # centre.  GL's depth buffer is float32 (measured within 1.3e-7, 2 ulps); fresnelfit
-    # evaluates the plane about a corner of its triangle (measured within 7.2e-8, silhouette
+    # divides its interpolated z by its interpolated w (measured within 1.4e-7, silhouette
     # included).  1e-6 bounds both with a wide margin, and so their difference by 2e-6.
     ref = plane_depth64(clip, f, ids_g, resolution)
     assert np.abs(dep_g - ref)[cov_g].max() <= 1e-6
@@ -335,9 +338,10 @@ def test_ground_plane_crossing_the_near_plane(ctx):
     assert ((cov_g != inside) & sure).sum() == 0
     assert ((cov_j != inside) & sure).sum() == 0
     # Perspective-correct interpolation of the world position, on triangles clipped at the
-    # near plane: within float32 rounding of the hit, relative to the distance (measured
-    # 3.4e-6 for GL, 6.8e-6 for fresnelfit; coverage identical to the hit test and to each
-    # other at every pixel on llvmpipe).
+    # near plane (and, far to the sides, at the guard planes): within float32 rounding of the
+    # hit, relative to the distance (measured 3.4e-6 for GL, 7.2e-7 for fresnelfit, whose
+    # barycentrics come from the unclipped triangle; coverage identical to the hit test and to
+    # each other at every pixel on llvmpipe).
     both = cov_g & cov_j & inside
     err_g = np.linalg.norm(pos_g - hit, axis=-1)[both] / t[both]
     err_j = np.linalg.norm(pos_j - hit, axis=-1)[both] / t[both]

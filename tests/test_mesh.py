@@ -105,7 +105,35 @@ def test_mesh_stores_float32_and_int32():
     assert m.vertices.dtype == jnp.float32 and m.faces.dtype == jnp.int32
     assert m.normals is None and m.uvs is None
     assert (m.num_vertices, m.num_faces) == (4, 2)
-    assert Mesh(TRI, np.array([[0, 1, 2]], np.int64)).vertices.dtype == jnp.float64  # x64 on
+    # Without x64 a float64 array is stored as float32 (JAX's default), int64 faces as int32.
+    m64 = Mesh(TRI, np.array([[0, 1, 2]], np.int64), normals=TRI, uvs=TRI[:, :2])
+    assert m64.vertices.dtype == m64.normals.dtype == m64.uvs.dtype == jnp.float32
+    assert m64.faces.dtype == jnp.int32
+
+
+@pytest.mark.x64
+def test_mesh_keeps_float64_with_x64():
+    m = Mesh(TRI, np.array([[0, 1, 2]], np.int64), normals=TRI, uvs=TRI[:, :2])
+    assert m.vertices.dtype == m.normals.dtype == m.uvs.dtype == jnp.float64
+    assert m.faces.dtype == jnp.int32
+    assert Mesh(TRI.tolist(), [[0, 1, 2]]).vertices.dtype == jnp.float32  # lists stay float32
+    assert mesh.icosphere(1, radius=np.float64(2.0)).vertices.dtype == jnp.float64
+    assert mesh.icosphere(1).vertices.dtype == jnp.float32
+
+
+def test_values_beyond_float32_are_refused_not_stored_as_inf():
+    # Before: a finite float64 1e39 became inf in the float32 mesh (silently).
+    big = TRI * np.array([1e39, 1, 1])
+    with pytest.raises(ValueError, match=r"vertices must lie within float32's range.*row 1"):
+        Mesh(big, [[0, 1, 2]])
+    with pytest.raises(ValueError, match="normals must lie within float32's range"):
+        Mesh(TRI, [[0, 1, 2]], normals=big)
+    with pytest.raises(ValueError, match="vertices must lie within float32's range"):
+        mesh.vertex_normals(big, [[0, 1, 2]])
+    with pytest.raises(ValueError, match=r"radius \(a size, at most 1/4 of float32's largest"):
+        mesh.icosphere(1, radius=1e39)
+    with pytest.raises(ValueError, match="size"):
+        mesh.box((1e39, 1.0, 1.0))
 
 
 @pytest.mark.parametrize(
@@ -358,6 +386,38 @@ def test_generators_reject_invalid_arguments(call, message):
         call()
 
 
+@pytest.mark.parametrize(
+    "call, message",
+    [
+        (lambda: mesh.icosphere(12), r"icosphere\(12\) \(167,772,162 vertices, 335,544,320"),
+        (lambda: mesh.icosphere(40), r"icosphere\(40\)"),
+        (lambda: mesh.uv_sphere(10**6, 10**6), r"uv_sphere\(1000000, 1000000\)"),
+        (lambda: mesh.torus(2.0, 1.0, 10**6, 10**6), r"torus\(n_major=1000000"),
+        (lambda: mesh.plane(n=(10**6, 10**6)), r"plane\(n=\(1000000, 1000000\)\)"),
+    ],
+)
+def test_generators_refuse_meshes_too_large_for_memory(call, message):
+    # Before: MemoryError or minutes of swapping half-way through.  The estimate is checked
+    # before any array is allocated, so these return at once.
+    from fresnelfit._validate import RequestTooLargeError
+
+    with pytest.raises(RequestTooLargeError, match=message + ".*needs about"):
+        call()
+
+
+def test_generator_memory_estimate_follows_the_limit(monkeypatch):
+    from fresnelfit._validate import RequestTooLargeError
+
+    # About 64 B per triangle + 128 B per vertex (measured peaks: 98 to 133 B per triangle).
+    monkeypatch.setenv("FRESNELFIT_MEMORY_LIMIT", str(2**20))  # 1 MiB
+    assert mesh.icosphere(2).num_faces == 320  # ~41 KB
+    with pytest.raises(RequestTooLargeError, match=r"icosphere\(5\).*1\.0 MiB"):
+        mesh.icosphere(5)  # 20,480 triangles: ~2.6 MB
+    with pytest.raises(RequestTooLargeError, match="uv_sphere"):
+        mesh.uv_sphere(64, 128)  # 16,128 triangles: ~2.1 MB
+    assert mesh.box().num_faces == 12  # no size parameter: always small
+
+
 # ---- vertex normals and their gradients --------------------------------------------------------
 
 
@@ -372,6 +432,7 @@ def test_vertex_normals_are_area_weighted():
     assert mesh.vertex_normals(v.tolist(), f).dtype == jnp.float32
 
 
+@pytest.mark.x64  # float64 vertices and float64 central differences (rel 1e-6)
 def test_vertex_normal_gradients_are_finite_at_degenerate_triangles_and_isolated_vertices():
     v = jnp.array(
         [

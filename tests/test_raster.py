@@ -217,9 +217,48 @@ def test_interpolation_is_perspective_correct():
     np.testing.assert_allclose(
         np.asarray(fr.depth)[m], (clip_want[..., 2] / clip_want[..., 3] + 1)[m] / 2, atol=1e-6
     )
-    # Screen-linear interpolation would be visibly wrong here (the test can fail).
-    lam_lin = np.asarray(fr.barycentrics)  # perspective-correct ones, for contrast
-    assert np.all(np.abs(lam_lin.sum(-1)[m] - 1) < 1e-5)
+    # The barycentrics themselves, against an independent float64 reference: those of the
+    # ray-plane hit point in the world-space triangle that covers the pixel.
+    ids = np.asarray(fr.triangle_id)[m]
+    ref = world_barycentrics(world[faces[ids]], want[m])
+    got_b = np.asarray(fr.barycentrics)[m]
+    # Measured 3.1e-7: float32 clip coordinates (relative rounding 6e-8) through the 2 x 2
+    # homogeneous solve of well-shaped triangles; 2e-6 leaves a factor of 6.
+    np.testing.assert_allclose(got_b, ref, rtol=0, atol=2e-6)
+    # The test can fail: screen-space (affine) barycentrics, computed here in float64 from the
+    # projected corners, miss the reference by up to ~0.1 on this slanted plane (median over
+    # pixels ~0.04), four orders of magnitude beyond the tolerance.
+    affine = screen_barycentrics(clip.astype(np.float64)[faces[ids]], np.nonzero(m), res)
+    assert np.abs(affine - ref).max() > 5e3 * 2e-6
+    assert np.median(np.abs(affine - ref).max(-1)) > 1e3 * 2e-6
+
+
+def world_barycentrics(tri, p):
+    """Barycentrics (float64) of points ``p [N, 3]`` on the planes of triangles ``[N, 3, 3]``:
+    ``p = b0 v0 + b1 v1 + b2 v2`` solved through the 2 x 2 Gram system of the edges."""
+    e1, e2, d = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0], p - tri[:, 0]
+    g11, g12, g22 = (np.einsum("ij,ij->i", a, b) for a, b in ((e1, e1), (e1, e2), (e2, e2)))
+    r1, r2 = np.einsum("ij,ij->i", d, e1), np.einsum("ij,ij->i", d, e2)
+    det = g11 * g22 - g12**2
+    b1, b2 = (r1 * g22 - r2 * g12) / det, (r2 * g11 - r1 * g12) / det
+    return np.stack([1 - b1 - b2, b1, b2], -1)
+
+
+def screen_barycentrics(clip, pixels, res):
+    """Affine (screen-space, not perspective-correct) barycentrics of pixel centres ``(i, j)``
+    in the projections of clip-space triangles ``[N, 3, 4]`` (float64)."""
+    h, w = res
+    sx = (clip[..., 0] / clip[..., 3] + 1) * w / 2
+    sy = (1 - clip[..., 1] / clip[..., 3]) * h / 2
+    py, px = pixels[0] + 0.5, pixels[1] + 0.5
+
+    def cross(ax, ay, bx, by, cx, cy):
+        return (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+
+    area = cross(sx[:, 0], sy[:, 0], sx[:, 1], sy[:, 1], sx[:, 2], sy[:, 2])
+    l0 = cross(px, py, sx[:, 1], sy[:, 1], sx[:, 2], sy[:, 2]) / area
+    l1 = cross(sx[:, 0], sy[:, 0], px, py, sx[:, 2], sy[:, 2]) / area
+    return np.stack([l0, l1, 1 - l0 - l1], -1)
 
 
 def test_near_plane_clipping_matches_ray_casting():
@@ -250,6 +289,7 @@ def test_backface_culling():
     assert np.asarray(back.mask).sum() == 0
 
 
+@pytest.mark.x64  # float64 positions and central differences: JAX must compute in float64
 def test_gradients_match_float64_finite_differences():
     # One big triangle covering the whole image: coverage cannot change under small moves, so
     # the loss is smooth in the positions and attributes.
@@ -316,7 +356,7 @@ def test_jit_and_vmap_over_cameras():
         ((np.zeros((3, 4)), [[0, 1, 2]], (8, 0)), {}, ValueError, r"resolution"),
         ((np.zeros((3, 4)), [[0, 1, 2]], (8, 8)), {"max_tile_pairs": 0}, ValueError, "positive"),
     ],
-)
+)  # (more cases: tests/test_raster_inputs.py)
 def test_invalid_input(args, kwargs, exc, match):
     with pytest.raises(exc, match=match):
         raster.rasterize(*args, **kwargs)

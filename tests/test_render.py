@@ -130,3 +130,123 @@ def test_render_view_and_validation(room_scene):
         render.render_dual_paraboloid(room_scene, CENTER, 8, near=0.0)
     with pytest.raises(ValueError, match="attributes"):
         render.Scene(room_scene.mesh, np.zeros((3, 1)))
+
+
+# ---- malformed inputs (issue 10) ---------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def small_scene():
+    """A unit box seen from +z: small, so the 8 x 8 and 8 x 12 renders compile quickly."""
+    from fresnelfit import camera
+
+    box = mesh.box()
+    colours = np.asarray(box.vertices) + 0.5  # in [0, 1]
+    cam8 = camera.Camera.look_at((0.3, 0.4, 3.0), (0.0, 0.0, 0.0), fov_y=0.8)
+    cam12 = camera.Camera.look_at((0.3, 0.4, 3.0), (0.0, 0.0, 0.0), fov_y=0.8, aspect=1.5)
+    return box, colours, cam8, cam12
+
+
+def scalar_shader(inputs):  # returns [H, W]: one channel without its axis
+    return inputs.attributes[..., 0]
+
+
+def int_shader(inputs):
+    return (inputs.attributes * 255).astype(jnp.int32)
+
+
+@pytest.mark.parametrize("resolution", [(8, 8), (8, 12)])
+def test_shader_output_of_wrong_shape_names_the_shader(small_scene, resolution):
+    # Before: an (8, 8, 8) image at 8 x 8 (broadcast silently) and a bare broadcasting error
+    # at 8 x 12.
+    box, colours, cam8, cam12 = small_scene
+    cam = cam8 if resolution == (8, 8) else cam12
+    scene = render.Scene(box, colours, scalar_shader)
+    h, w = resolution
+    with pytest.raises(
+        ValueError,
+        match=rf"shader 'scalar_shader' must return shape \[H, W, C\] = \[{h}, {w}, C\].*"
+        rf"got \[{h}, {w}\]",
+    ):
+        render.render(scene, cam, resolution)
+
+
+def test_shader_output_must_be_a_floating_array(small_scene):
+    box, colours, cam8, _ = small_scene
+    # Before: an int32 image whose background 0.5 was truncated to 0.
+    with pytest.raises(TypeError, match="shader 'int_shader' must return floating-point"):
+        render.render(render.Scene(box, colours, int_shader), cam8, (8, 8), background=0.5)
+    with pytest.raises(TypeError, match=r"must return an array of shape \[H, W, C\]"):
+        render.render(render.Scene(box, colours, lambda inputs: None), cam8, (8, 8))
+    # The default shader returns the attributes: K = 0 columns are no image.
+    with pytest.raises(ValueError, match=r"the default shader.*C >= 1"):
+        render.render(render.Scene(box, np.zeros((box.num_vertices, 0))), cam8, (8, 8))
+
+
+def test_render_checks_camera_background_and_resolution(small_scene):
+    box, colours, cam8, _ = small_scene
+    scene = render.Scene(box, colours)
+    img = render.render(scene, cam8, (8, 8), background=(0.0, 0.25, 1.0))
+    assert img.shape == (8, 8, 3) and img.dtype == jnp.float32
+    corner = np.asarray(img[0, 0])  # the box does not reach the corner
+    np.testing.assert_array_equal(corner, [0.0, 0.25, 1.0])
+    with pytest.raises(TypeError, match=r"camera must be a fresnelfit\.camera\.Camera; got nd"):
+        render.render(scene, np.eye(4), (8, 8))
+    with pytest.raises(ValueError, match=r"background must be a scalar, \[C\] = \[3\]"):
+        render.render(scene, cam8, (8, 8), background=[0.0, 1.0])
+    with pytest.raises(ValueError, match="background must be finite"):
+        render.render(scene, cam8, (8, 8), background=np.nan)
+    with pytest.raises(TypeError, match="background must be real numbers"):
+        render.render(scene, cam8, (8, 8), background="black")
+    with pytest.raises(ValueError, match="resolution must be"):
+        render.render(scene, cam8, (8, 0))
+    with pytest.raises(TypeError, match="unexpected keyword argument 'cull'"):
+        render.render(scene, cam8, (8, 8), cull=True)
+
+
+def test_scene_attributes_must_be_finite_real_numbers(small_scene):
+    box = small_scene[0]
+    v = box.num_vertices
+    with pytest.raises(ValueError, match="attributes must be finite"):
+        render.Scene(box, np.full((v, 3), np.nan))
+    with pytest.raises(ValueError, match=r"attributes must be finite.*float32's range"):
+        render.Scene(box, np.full((v, 3), 1e39))  # inf once stored as float32
+    with pytest.raises(TypeError, match="attributes must be real numbers; got dtype complex"):
+        render.Scene(box, np.ones((v, 3), complex))  # before: imaginary parts dropped
+    with pytest.raises(TypeError, match="attributes must be real numbers"):
+        render.Scene(box, np.ones((v, 3), bool))
+    with pytest.raises(TypeError, match="shader must be callable"):
+        render.Scene(box, np.ones((v, 3)), shader="phong")
+    assert render.Scene(box, np.ones((v, 2), np.int64)).attributes.dtype == jnp.float32
+
+
+def test_reflection_map_arguments(small_scene):
+    scene = render.Scene(small_scene[0], small_scene[1])
+    for bad in (True, 0, 4.0, "8"):
+        with pytest.raises(ValueError, match="resolution must be a positive int"):
+            render.render_cube(scene, (0.0, 0.0, 0.0), bad)
+    with pytest.raises(TypeError, match="near must be a real number"):
+        render.render_cube(scene, (0.0, 0.0, 0.0), 4, near="a")
+    with pytest.raises(ValueError, match=r"far .* must be finite"):
+        render.render_dual_paraboloid(scene, (0.0, 0.0, 0.0), 4, far=np.nan)
+    with pytest.raises(ValueError, match="need 0 < near < far"):
+        render.render_cube(scene, (0.0, 0.0, 0.0), 4, near=2.0, far=1.0)
+    with pytest.raises(TypeError, match="center must be real numbers"):
+        render.render_cube(scene, ("a", "b", "c"), 4)
+
+
+def test_huge_images_are_refused_before_allocating(small_scene, monkeypatch):
+    from fresnelfit._validate import RequestTooLargeError
+
+    box, colours, cam8, _ = small_scene
+    scene = render.Scene(box, colours)
+    # Before: an OverflowError from inside a jitted function (int32 sizes), or an XLA
+    # RESOURCE_EXHAUSTED after minutes.
+    with pytest.raises(RequestTooLargeError, match=r"at 1000000 x 1000000 pixels needs about"):
+        render.render(scene, cam8, (10**6, 10**6))
+    with pytest.raises(RequestTooLargeError):
+        render.render_cube(scene, (0.0, 0.0, 0.0), 10**6)
+    monkeypatch.setenv("FRESNELFIT_MEMORY_LIMIT", str(2**20))  # 1 MiB: 8 x 8 still fits
+    assert render.render(scene, cam8, (8, 8)).shape == (8, 8, 3)
+    with pytest.raises(RequestTooLargeError, match="lower the resolution"):
+        render.render(scene, cam8, (512, 512))

@@ -34,9 +34,11 @@ GL's window rows start at the bottom; the images read back with ``glReadPixels``
 vertically, so that **row 0 is the top of the image (NDC y = +1)**, fresnelfit's convention
 (:mod:`fresnelfit.camera`).
 
-**Agreement with fresnelfit.raster.** Both sample at pixel centres, clip at the near plane
-(``z >= -w``; GL clips at the far plane and fresnelfit drops fragments beyond it, which is the
-same set of samples) and snap vertices to 1/256 pixel (llvmpipe has 8 subpixel bits), but GL
+**Agreement with fresnelfit.raster.** Both sample at pixel centres, clip to GL's view volume
+(fresnelfit clips triangles at the near plane ``z >= -w``, an optional clip distance and guard
+planes that leave only ``w > 0``, then tests the viewport and the far plane per pixel, which
+is the same set of samples; nothing with ``w <= 0`` is drawn by either) and snap vertices to
+1/256 pixel (llvmpipe has 8 subpixel bits), but GL
 uses its own fill rule for samples exactly on an edge (top-left on llvmpipe; fresnelfit gives
 such a sample to the triangle whose inward edge normal is lexicographically positive) and its
 own rounding of the snapped positions and of the edge functions, so tiny differences along

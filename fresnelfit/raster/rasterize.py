@@ -2,8 +2,22 @@ r"""Visibility: which triangle covers each pixel, and where (the discrete half o
 
 Pipeline (all static shapes, one ``jit``):
 
-1. **Clip** each triangle against the near plane ``z = -w`` in clip space (a triangle becomes at
-   most two; each keeps the barycentric coordinates of its corners in the original triangle).
+1. **Clip** each triangle in clip space, as GL does, to the half-spaces that bound what can be
+   seen: the near plane ``z >= -w``, the user's ``clip_distance >= 0`` if given, and three
+   *guard planes* ``beta w - c_k x - s_k y - z >= 0`` (directions ``(c_k, s_k)`` 120 degrees
+   apart, ``beta >= 3``).  The guard planes contain GL's whole view volume
+   ``-w <= x, y, z <= w`` (so they never cut a visible point) and, with the near plane, leave
+   only points with ``w > 0`` and ``|x / w|, |y / w| <= 2 (beta + 1)``: after clipping every
+   vertex projects to a finite screen point, and the rest of GL's volume (``x``, ``y`` within
+   the viewport, ``z <= w``) is tested per pixel, which is exact once ``w > 0``.  Points with
+   ``w <= 0`` (at or behind the eye) are thus never drawn, and a triangle reaching ``w = 0`` is
+   drawn where GL draws it, up to the screen edge.  A triangle cut by one plane becomes at most
+   two (two *slots* per triangle); the rare triangle cut by several planes is clipped as a
+   polygon (Sutherland-Hodgman, up to ``3 + P`` corners for ``P`` planes, then a fan) into a
+   compacted list of ``max_clipped_triangles`` entries.  A vertex made on an edge is computed
+   with the edge's endpoints in a canonical order, so the triangles sharing that edge make
+   bitwise the same vertex.  Clipping only decides coverage: barycentrics and depth (step 5)
+   come from the original triangle.
 2. **Set up** in screen space: pixel ``(i, j)`` has its centre at ``x = j + 1/2``,
    ``y = i + 1/2`` with ``x = (x_ndc + 1) W / 2`` and ``y = (1 - y_ndc) H / 2``: **row 0 is the
    top of the image (NDC y = +1)**, as in an image file.  Edge functions are evaluated from
@@ -19,7 +33,8 @@ Pipeline (all static shapes, one ``jit``):
    pixels, not with their product.
 4. **Resolve** with a z-buffer (nearest depth wins; equal depths: the higher triangle id).
 5. **Barycentrics** of the winning triangle at each pixel centre, perspective-correct, recomputed
-   *differentiably* from the clip positions (the triangle id itself is piecewise constant).
+   *differentiably* from its clip positions in homogeneous form (exact for corners at any
+   ``w``; the triangle id itself is piecewise constant).
 
 Depth is ``(z_ndc + 1) / 2`` in [0, 1] (``glDepthRange(0, 1)``); fragments beyond the far
 plane are dropped.
@@ -36,11 +51,15 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
-from .._validate import check_resolution, is_traced
+from .._validate import check_memory, check_resolution, is_traced
 
 __all__ = ["Fragments", "rasterize"]
 
 TILE = 4
+SUBPIXEL = 256.0  # vertex positions snap to 1/256 pixel, as GL rasterizers' 8 subpixel bits
+_KEY = 8  # > the most slots of one triangle (2 + a fan of up to 6)
+# Under a trace the number of triangles that several planes cut is unknown: this many (or F).
+TRACED_MAX_CLIPPED = 1024
 
 
 class Fragments(eqx.Module):
@@ -62,41 +81,169 @@ class Fragments(eqx.Module):
         return self.triangle_id >= 0
 
 
-def _check_inputs(clip_positions, faces, resolution):
-    check_resolution(resolution)
-    pos = jnp.asarray(clip_positions)
-    if pos.ndim != 2 or pos.shape[1] != 4:
-        raise ValueError(f"clip_positions must have shape [V, 4]; got {tuple(pos.shape)}")
-    if not jnp.issubdtype(pos.dtype, jnp.floating):
-        raise TypeError(f"clip_positions must be floating point; got {pos.dtype}")
-    f = jnp.asarray(faces)
+# ---- argument checks -------------------------------------------------------------------------
+
+
+def _real_array(x, name: str):
+    """``x`` as an array of real numbers (a JAX array as given, anything else as NumPy, not yet
+    converted to JAX's dtype), or ``TypeError`` naming ``name``."""
+    if isinstance(x, jax.Array):
+        a = x
+    else:
+        try:
+            a = np.asarray(x)
+        except (TypeError, ValueError) as err:  # ragged lists
+            raise TypeError(f"{name} must be an array of real numbers; got {x!r:.80}") from err
+    if a.dtype == np.bool_ or not (
+        np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)
+    ):
+        raise TypeError(f"{name} must be an array of real numbers; got {x!r:.80}")
+    return a
+
+
+def _first_bad_row(bad: np.ndarray) -> str:
+    rows = np.nonzero(bad)[0]
+    return f"{len(rows)} of {len(bad)} rows (first: row {int(rows[0])})"
+
+
+def _check_finite_rows(a, name: str) -> None:
+    """A concrete ``a`` ``[N, ...]`` finite, and within the range of the dtype JAX stores it in
+    (a float64 value beyond float32's range would become inf).  NumPy throughout: it stays
+    concrete inside a caller's ``jit``."""
+    if is_traced(a):
+        return
+    v = np.asarray(a)
+    if np.issubdtype(v.dtype, np.integer):
+        return
+    stored = jax.dtypes.canonicalize_dtype(v.dtype)
+    with np.errstate(invalid="ignore"):
+        bad = ~np.all(np.isfinite(v).reshape(len(v), -1), axis=1)
+        if bad.any():
+            raise ValueError(f"{name} must be finite; {_first_bad_row(bad)} hold NaN or Inf")
+        big = float(np.finfo(stored).max)
+        bad = ~np.all((np.abs(v) <= big).reshape(len(v), -1), axis=1)
+    if bad.any():
+        raise ValueError(
+            f"{name} must lie within {np.dtype(stored).name}'s range (+-{big:.3g}), the dtype "
+            f"computed in; {_first_bad_row(bad)} do not: rescale or enable jax_enable_x64"
+        )
+
+
+def _check_capacity(value, name: str, lo: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < lo:
+        what = "a positive int" if lo == 1 else f"an int >= {lo}"
+        raise ValueError(f"{name} must be {what}; got {value!r}")
+    return int(value)
+
+
+def _check_faces(faces, n: int, what: str) -> jax.Array:
+    """Integer faces ``[F, 3]``, ``F >= 1``, indices (concrete) in ``[0, n)``, as int32."""
+    if isinstance(faces, jax.Array):
+        f = faces
+    else:
+        try:
+            f = np.asarray(faces)
+        except (TypeError, ValueError) as err:  # ragged lists
+            raise TypeError(f"faces must be an integer array [F, 3]; got {faces!r:.80}") from err
+    if f.dtype == np.bool_ or not np.issubdtype(f.dtype, np.integer):
+        raise TypeError(f"faces must hold integers (vertex indices); got {f.dtype}")
     if f.ndim != 2 or f.shape[1] != 3:
         raise ValueError(f"faces must have shape [F, 3] (triangles); got {tuple(f.shape)}")
-    if not jnp.issubdtype(f.dtype, jnp.integer):
-        raise TypeError(f"faces must hold integers; got {f.dtype}")
-    if f.shape[0] == 0 or pos.shape[0] == 0:
-        raise ValueError("clip_positions and faces must not be empty")
-    if not is_traced(faces):
-        fa = np.asarray(faces)
-        if fa.min() < 0 or fa.max() >= pos.shape[0]:
-            bad = fa[(fa < 0) | (fa >= pos.shape[0])][0]
-            raise ValueError(f"faces must index vertices in [0, {pos.shape[0] - 1}]; got {bad}")
-    if not is_traced(clip_positions) and not np.all(np.isfinite(np.asarray(clip_positions))):
-        raise ValueError("clip_positions must be finite")
-    return pos, f.astype(jnp.int32)
+    if f.shape[0] == 0:
+        raise ValueError("faces must not be empty; got shape (0, 3)")
+    if not is_traced(f):
+        fa = np.asarray(f)  # NumPy: concrete even inside a caller's jit
+        if fa.min() < 0 or fa.max() >= n:
+            i, k = (int(a) for a in np.argwhere((fa < 0) | (fa >= n))[0])
+            raise ValueError(
+                f"faces must index {what}, in [0, {n - 1}]; got faces[{i}, {k}] = {int(fa[i, k])}"
+            )
+    return jnp.asarray(f, jnp.int32)
 
 
-def _clip_near(tri, d):
-    """Clip triangles ``[F, 3, 4]`` to ``d >= 0`` (``d [F, 3]``: ``z + w`` for the near plane).
+def _check_inputs(clip_positions, faces, resolution, clip_distance):
+    resolution = check_resolution(resolution)
+    pos = _real_array(clip_positions, "clip_positions")
+    if pos.ndim != 2 or pos.shape[1] != 4:
+        raise ValueError(f"clip_positions must have shape [V, 4]; got {tuple(pos.shape)}")
+    if not np.issubdtype(pos.dtype, np.floating):
+        raise TypeError(f"clip_positions must be floating point; got {pos.dtype}")
+    n = pos.shape[0]
+    if n == 0:
+        raise ValueError("clip_positions must not be empty; got 0 vertices")
+    f = _check_faces(faces, n, "the vertices of clip_positions")
+    _check_finite_rows(pos, "clip_positions")
+    if clip_distance is not None:
+        cd = _real_array(clip_distance, "clip_distance")
+        if cd.shape != (n,):
+            raise ValueError(
+                f"clip_distance must have shape [V] = [{n}] (one value per vertex); got "
+                f"{tuple(cd.shape)}"
+            )
+        _check_finite_rows(cd, "clip_distance")
+        clip_distance = jnp.asarray(cd)
+    return jnp.asarray(pos), f, resolution, clip_distance
 
-    Returns two slots per triangle: vertices ``[F, 2, 3, 4]``, their barycentric coordinates in
-    the original triangle ``[F, 2, 3, 3]`` and validity ``[F, 2]``.  A new vertex on edge
-    ``(a, b)`` is computed with its endpoints in a canonical order, so triangles sharing that
-    edge create bitwise the same vertex; the corner order (orientation) is kept.
+
+# ---- clipping --------------------------------------------------------------------------------
+
+_SQRT3_2 = math.sqrt(3.0) / 2
+_GUARD_DIRECTIONS = ((0.0, 1.0), (-_SQRT3_2, -0.5), (_SQRT3_2, -0.5))
+
+
+def _guard_beta(resolution) -> float:
+    """The guard planes' ``beta``: 64, less for large images so that clipped vertices stay
+    within about 2^14 pixels of the image (where 1/256-pixel snapping is exact in float32),
+    and at least 3 (the planes must contain GL's view volume, which needs beta >= 2.37)."""
+    return float(min(64.0, max(3.0, 2.0**14 / max(resolution) - 1.5)))
+
+
+def _planes(resolution, user: bool) -> tuple[tuple[float, ...], ...]:
+    """Clip planes as coefficients of ``(x, y, z, w[, u])`` (``u``: the user clip distance);
+    a point is kept where every plane's value is >= 0."""
+    beta = _guard_beta(resolution)
+    tail = (0.0,) if user else ()
+    planes = [(0.0, 0.0, 1.0, 1.0, *tail)]  # near: z + w >= 0
+    if user:
+        planes.append((0.0, 0.0, 0.0, 0.0, 1.0))
+    planes += [(-c, -s, -1.0, beta, *tail) for c, s in _GUARD_DIRECTIONS]
+    return tuple(planes)
+
+
+def _plane_values(v, planes):
+    """Each plane's value at points ``v [..., D]`` -> ``[..., P]``: the non-zero terms summed
+    in a fixed order, so a vertex gets bitwise the same values wherever it is evaluated."""
+    out = []
+    for coef in planes:
+        acc = None
+        for k, a in enumerate(coef):
+            if a == 0:
+                continue
+            term = v[..., k] if a == 1 else a * v[..., k]
+            acc = term if acc is None else acc + term
+        out.append(acc)
+    return jnp.stack(out, -1)
+
+
+def _cut(pa, pb, da, db):
+    """Where segment ``(a, b)`` crosses ``d = 0``; the endpoints are put in a canonical
+    (lexicographic) order first, so both triangles of an edge make bitwise the same point."""
+    swap = _lex_less(pb, pa)
+    p0, p1 = jnp.where(swap[..., None], pb, pa), jnp.where(swap[..., None], pa, pb)
+    d0, d1 = jnp.where(swap, db, da), jnp.where(swap, da, db)
+    denom = d0 - d1
+    t = d0 / jnp.where(denom != 0, denom, 1.0)
+    return p0 + t[..., None] * (p1 - p0)
+
+
+def _clip_one(tri, d):
+    """Clip triangles ``[F, 3, D]`` to ``d >= 0`` (``d [F, 3]``: one plane's values).
+
+    Returns two slots per triangle: vertices ``[F, 2, 3, D]`` and validity ``[F, 2]``; the
+    corner order (orientation) is kept.
     """
     inside = d >= 0
     n_in = jnp.sum(inside, axis=-1)
-    eye = jnp.eye(3, dtype=tri.dtype)
     # Rotate each triangle so that its odd vertex (the only one inside, or the only one
     # outside) comes first; a rotation keeps the orientation.
     lone_in = n_in == 1
@@ -104,23 +251,9 @@ def _clip_near(tri, d):
     order = (lone[:, None] + jnp.arange(3)[None, :]) % 3
     rt = jnp.take_along_axis(tri, order[:, :, None], axis=1)
     rd = jnp.take_along_axis(d, order, axis=1)
-    rb = eye[order]  # the rotated corners' barycentrics
-
-    def cut(i, j):
-        """Where edge (i, j) of the rotated triangle crosses d = 0, and its barycentrics."""
-        pa, pb, da, db, ba, bb = rt[:, i], rt[:, j], rd[:, i], rd[:, j], rb[:, i], rb[:, j]
-        swap = _lex_less(pb, pa)
-        p0, p1 = jnp.where(swap[:, None], pb, pa), jnp.where(swap[:, None], pa, pb)
-        d0, d1 = jnp.where(swap, db, da), jnp.where(swap, da, db)
-        b0, b1 = jnp.where(swap[:, None], bb, ba), jnp.where(swap[:, None], ba, bb)
-        denom = d0 - d1
-        t = d0 / jnp.where(denom != 0, denom, 1.0)
-        return p0 + t[:, None] * (p1 - p0), b0 + t[:, None] * (b1 - b0)
-
-    q01, c01 = cut(0, 1)
-    q02, c02 = cut(0, 2)
+    q01 = _cut(rt[:, 0], rt[:, 1], rd[:, 0], rd[:, 1])
+    q02 = _cut(rt[:, 0], rt[:, 2], rd[:, 0], rd[:, 2])
     v0, v1, v2 = rt[:, 0], rt[:, 1], rt[:, 2]
-    b0, b1, b2 = rb[:, 0], rb[:, 1], rb[:, 2]
     # One vertex inside: (v0, q01, q02).  Two inside (v0 outside): the quad (q01, v1, v2, q02)
     # as (q01, v1, v2) and (q01, v2, q02).
     lone3 = lone_in[:, None, None]
@@ -128,15 +261,40 @@ def _clip_near(tri, d):
     first_v = jnp.where(
         full, tri, jnp.where(lone3, jnp.stack([v0, q01, q02], 1), jnp.stack([q01, v1, v2], 1))
     )
-    first_b = jnp.where(
-        full,
-        eye[None],
-        jnp.where(lone3, jnp.stack([b0, c01, c02], 1), jnp.stack([c01, b1, b2], 1)),
-    )
     verts = jnp.stack([first_v, jnp.stack([q01, v2, q02], 1)], 1)
-    barys = jnp.stack([first_b, jnp.stack([c01, b2, c02], 1)], 1)
     valid = jnp.stack([n_in > 0, n_in == 2], 1)
-    return verts, barys, valid
+    return verts, valid
+
+
+def _clip_polygon(tri, planes):
+    """Clip triangles ``[C, 3, D]`` to every plane in turn (Sutherland-Hodgman) and fan the
+    convex polygons that remain: vertices ``[C, N - 2, 3, D]`` and validity ``[C, N - 2]``
+    with ``N = 3 + len(planes)`` (each plane adds at most one corner to a convex polygon)."""
+    c, _, dim = tri.shape
+    n_max = 3 + len(planes)
+    verts = jnp.zeros((c, n_max, dim), tri.dtype).at[:, :3].set(tri)
+    count = jnp.full((c,), 3, jnp.int32)
+    idx = jnp.arange(n_max, dtype=jnp.int32)[None, :]
+    rows = jnp.arange(c, dtype=jnp.int32)[:, None]
+    for plane in planes:
+        d = _plane_values(verts, (plane,))[..., 0]  # [C, N]
+        valid = idx < count[:, None]
+        nxt = jnp.where(idx + 1 < count[:, None], idx + 1, 0)
+        vn = jnp.take_along_axis(verts, nxt[..., None], axis=1)
+        dn = jnp.take_along_axis(d, nxt, axis=1)
+        inside, inside_n = d >= 0, dn >= 0
+        q = _cut(verts, vn, d, dn)
+        # Per edge (corner i to corner i + 1): corner i if inside, then the crossing if any.
+        keep = jnp.stack([valid & inside, valid & (inside != inside_n)], 2).reshape(c, 2 * n_max)
+        cand_v = jnp.stack([verts, q], 2).reshape(c, 2 * n_max, dim)
+        at = jnp.where(keep, jnp.cumsum(keep, axis=1) - 1, n_max)  # n_max: dropped
+        verts = jnp.zeros_like(verts).at[rows, at].set(cand_v, mode="drop")
+        count = jnp.minimum(jnp.sum(keep, axis=1), n_max).astype(jnp.int32)
+    k = jnp.arange(1, n_max - 1)
+    fan_v = jnp.stack(
+        [jnp.broadcast_to(verts[:, :1], (c, n_max - 2, dim)), verts[:, 1:-1], verts[:, 2:]], 2
+    )
+    return fan_v, k[None, :] + 1 < count[:, None]
 
 
 def _lex_less(a, b):
@@ -150,7 +308,8 @@ def _lex_less(a, b):
 
 
 def _screen(v, h, w):
-    """Clip ``[..., 4]`` -> screen ``x, y`` (pixels, row 0 at the top), ``z_ndc``, ``w``."""
+    """Clip ``[..., 4+]`` -> screen ``x, y`` (pixels, row 0 at the top), ``z_ndc``, ``w``
+    (finite only where ``w != 0``; the set-up drops slots with a corner at ``w <= 0``)."""
     wc = v[..., 3]
     inv = 1.0 / jnp.where(wc != 0, wc, 1.0)
     x = (v[..., 0] * inv + 1) * (0.5 * w)
@@ -176,25 +335,65 @@ def _edges(x, y):
     return out
 
 
-SUBPIXEL = 256.0  # vertex positions snap to 1/256 pixel, as GL rasterizers' 8 subpixel bits
+def _classify(pos, faces, resolution, clip_distance, checked_faces=True):
+    """Each triangle's corners ``[F, 3, D]`` (clip position, then the user clip distance if
+    any; no gradient), the clip planes' values there ``[F, 3, P]``, and which triangles are
+    drawn whole or cut by one plane (``simple``) or cut by several (``multi``)."""
+    n_v = pos.shape[0]
+    planes = _planes(resolution, clip_distance is not None)
+    vdata = pos
+    if clip_distance is not None:
+        vdata = jnp.concatenate([pos, clip_distance.astype(pos.dtype)[:, None]], axis=1)
+    tri = jax.lax.stop_gradient(vdata[faces])
+    d = _plane_values(tri, planes)
+    inside = d >= 0
+    cut = ~jnp.all(inside, axis=1)  # [F, P]: the plane has a corner outside
+    # Not drawn: a plane with every corner outside, or (under a trace, where indices are not
+    # checked) an index out of range.  (Not computed for checked faces: were they a constant
+    # of a caller's jit, XLA would spend seconds folding it.)
+    gone = jnp.any(jnp.all(~inside, axis=1), -1)
+    if not checked_faces:
+        gone = gone | ~jnp.all((faces >= 0) & (faces < n_v), -1)
+    n_cut = jnp.sum(cut, -1)
+    return tri, d, planes, ~gone & (n_cut <= 1), ~gone & (n_cut >= 2), cut
 
 
-def _setup(pos, faces, resolution, cull_backfaces, clip_distance=None):
+def _setup(pos, faces, resolution, cull_backfaces, clip_distance, max_clipped, checked_faces):
     """Clipping, screen set-up, bounding boxes and tile counts of every triangle slot."""
     h, w = resolution
     f = faces.shape[0]
-    tri = jax.lax.stop_gradient(pos[faces])  # [F, 3, 4]
-    if clip_distance is None:
-        d = tri[..., 2] + tri[..., 3]  # the near plane, z >= -w
-    else:
-        d = jax.lax.stop_gradient(clip_distance[faces]).astype(tri.dtype)
-    sub_v, sub_b, sub_ok = _clip_near(tri, d)
-    sub_v = sub_v.reshape(2 * f, 3, 4)
-    sub_b = sub_b.reshape(2 * f, 3, 3)
-    sub_ok = sub_ok.reshape(2 * f)
+    tri, d, planes, simple, multi, cut = _classify(
+        pos, faces, resolution, clip_distance, checked_faces
+    )
+    # Cut by at most one plane: that plane (or, uncut, the near plane: the whole triangle).
+    k_sel = jnp.argmax(cut, axis=-1)
+    d_sel = jnp.take_along_axis(d, k_sel[:, None, None], axis=2)[..., 0]
+    sub_v, sub_ok = _clip_one(tri, d_sel)
+    dim = tri.shape[-1]
+    sub_v = sub_v.reshape(2 * f, 3, dim)
+    sub_ok = (sub_ok & simple[:, None]).reshape(2 * f)
     owner = jnp.repeat(jnp.arange(f, dtype=jnp.int32), 2)
+    # Each slot's key: its triangle, then its place among that triangle's slots (0 and 1 for
+    # the two slots of a triangle cut by at most one plane, 2, 3, ... for a fan).
+    slot_key = owner * _KEY + jnp.tile(jnp.arange(2, dtype=jnp.int32), f)
+    n_multi = jnp.sum(multi)
+    multi_slot = jnp.zeros((f,), jnp.int32)  # a polygon-clipped triangle's first fan slot
+    if max_clipped > 0:
+        # Cut by several planes: compacted, clipped as polygons, fanned.
+        idx = jnp.nonzero(multi, size=max_clipped, fill_value=0)[0].astype(jnp.int32)
+        fan_v, fan_ok = _clip_polygon(tri[idx], planes)
+        per = fan_v.shape[1]
+        live = jnp.arange(max_clipped) < n_multi
+        fan_ok = fan_ok & live[:, None]
+        first = 2 * f + per * jnp.arange(max_clipped, dtype=jnp.int32)
+        multi_slot = multi_slot.at[jnp.where(live, idx, f)].set(first, mode="drop")
+        sub_v = jnp.concatenate([sub_v, fan_v.reshape(-1, 3, dim)])
+        sub_ok = jnp.concatenate([sub_ok, fan_ok.reshape(-1)])
+        owner = jnp.concatenate([owner, jnp.repeat(idx, per)])
+        local = 2 + jnp.tile(jnp.arange(per, dtype=jnp.int32), max_clipped)
+        slot_key = jnp.concatenate([slot_key, jnp.repeat(idx, per) * _KEY + local])
 
-    x, y, z, _ = _screen(sub_v, h, w)
+    x, y, z, wc = _screen(sub_v, h, w)
     x = jnp.round(x * SUBPIXEL) / SUBPIXEL
     y = jnp.round(y * SUBPIXEL) / SUBPIXEL
     edges = _edges(x, y)
@@ -204,7 +403,10 @@ def _setup(pos, faces, resolution, cull_backfaces, clip_distance=None):
     a0, b0, ex0, ey0, s0 = edges[0]
     area = s0 * (a0 * (x[:, 0] - ex0) + b0 * (y[:, 0] - ey0))
     orient = jnp.where(area < 0, -1.0, 1.0)
-    ok = sub_ok & (area != 0) & jnp.all(jnp.isfinite(x) & jnp.isfinite(y), -1)
+    # Every corner in front of the eye (w > 0; clipping guarantees it except for a triangle
+    # through the clip-space origin, which has no area on screen) and finite on screen.
+    ok = sub_ok & jnp.all(wc > 0, -1) & (area != 0)
+    ok = ok & jnp.all(jnp.isfinite(x) & jnp.isfinite(y), -1) & jnp.isfinite(area)
     if cull_backfaces:
         ok = ok & (area < 0)
 
@@ -221,8 +423,6 @@ def _setup(pos, faces, resolution, cull_backfaces, clip_distance=None):
     counts = ntx * nty
     total = jnp.sum(counts)
     return dict(
-        sub_v=sub_v,
-        sub_b=sub_b,
         owner=owner,
         x=x,
         y=y,
@@ -235,26 +435,54 @@ def _setup(pos, faces, resolution, cull_backfaces, clip_distance=None):
         ntx=ntx,
         counts=counts,
         total=total,
+        clip_overflow=n_multi > max_clipped,
+        slot_key=slot_key,
+        multi_slot=multi_slot,
     )
 
 
-@functools.partial(jax.jit, static_argnames=("resolution", "cull_backfaces"))
-def _pair_total(pos, faces, resolution, cull_backfaces, clip_distance=None):
-    return _setup(pos, faces, resolution, cull_backfaces, clip_distance)["total"]
+@functools.partial(jax.jit, static_argnames=("resolution",))
+def _multi_count(pos, faces, resolution, clip_distance=None):
+    return jnp.sum(_classify(pos, faces, resolution, clip_distance)[4])
 
 
-@functools.partial(jax.jit, static_argnames=("resolution", "cull_backfaces", "max_tile_pairs"))
-def _rasterize(pos, faces, resolution, cull_backfaces, max_tile_pairs, clip_distance=None):
+@functools.partial(jax.jit, static_argnames=("resolution", "cull_backfaces", "max_clipped"))
+def _pair_total(pos, faces, resolution, cull_backfaces, clip_distance, max_clipped):
+    st = _setup(pos, faces, resolution, cull_backfaces, clip_distance, max_clipped, True)
+    return st["total"]
+
+
+@functools.partial(
+    jax.jit,
+    static_argnames=(
+        "resolution",
+        "cull_backfaces",
+        "max_tile_pairs",
+        "max_clipped",
+        "checked_faces",
+    ),
+)
+def _rasterize(
+    pos,
+    faces,
+    resolution,
+    cull_backfaces,
+    max_tile_pairs,
+    clip_distance,
+    max_clipped,
+    checked_faces=True,
+):
     h, w = resolution
-    f = faces.shape[0]
-    st = _setup(pos, faces, resolution, cull_backfaces, clip_distance)
-    sub_v, sub_b, owner = st["sub_v"], st["sub_b"], st["owner"]
+    st = _setup(pos, faces, resolution, cull_backfaces, clip_distance, max_clipped, checked_faces)
+    owner = st["owner"]
     x, y, z, edges, area, orient = st["x"], st["y"], st["z"], st["edges"], st["area"], st["orient"]
     tx0, ty0, ntx, counts, total = st["tx0"], st["ty0"], st["ntx"], st["counts"], st["total"]
+    n_slots = counts.shape[0]
+    slot_key, multi_slot = st["slot_key"], st["multi_slot"]
 
     # (triangle, tile) pairs: a static-capacity expansion.
     slot = jnp.repeat(
-        jnp.arange(2 * f, dtype=jnp.int32), counts, total_repeat_length=max_tile_pairs
+        jnp.arange(n_slots, dtype=jnp.int32), counts, total_repeat_length=max_tile_pairs
     )
     start = jnp.cumsum(counts) - counts
     k = jnp.arange(max_tile_pairs, dtype=jnp.int32) - start[slot]
@@ -301,13 +529,39 @@ def _rasterize(pos, faces, resolution, cull_backfaces, max_tile_pairs, clip_dist
         .min(jnp.where(inside, depth, jnp.inf).reshape(-1))
     )
     win = inside & (depth == zbuf[pix])
-    ids = (
+    # Equal depths: the higher triangle id, through a key ordered by owner first (the slots of
+    # polygon-clipped triangles come after all others; sub-triangles of one triangle do not
+    # overlap).
+    key = (
         jnp.full((h * w + 1,), -1, jnp.int32)
         .at[pix.reshape(-1)]
-        .max(jnp.where(win, slot[:, None], -1).reshape(-1))
-    )
+        .max(jnp.where(win, slot_key[slot][:, None], -1).reshape(-1))
+    )[:-1]
+    owner_id, local = key // _KEY, key % _KEY
+    first = jnp.where(local < 2, 2 * owner_id, multi_slot[jnp.maximum(owner_id, 0)] - 2)
+    ids = jnp.where(key >= 0, first + local, -1)
     overflow = total > max_tile_pairs
-    return ids[:-1].reshape(h, w), overflow, (sub_v, sub_b, owner)
+    return ids.reshape(h, w), overflow, st["clip_overflow"], owner
+
+
+# Working-set estimate (bytes), from XLA's buffer plans on CPU (200k triangles at 512^2 with
+# 360k tile pairs plan 142 MB of temporaries): per triangle slot, per (triangle, tile) pair,
+# per pixel (z-buffer, ids, the per-pixel gather of slot data and the Fragments).
+_BYTES_PER_SLOT, _BYTES_PER_PAIR, _BYTES_PER_PIXEL = 160, 128, 192
+
+
+def _check_raster_memory(n_faces, resolution, max_tile_pairs=0, max_clipped=0, extra=0, what=""):
+    h, w = resolution
+    slots = 2 * n_faces + max_clipped * 6
+    need = _BYTES_PER_SLOT * slots + _BYTES_PER_PAIR * max_tile_pairs
+    need += _BYTES_PER_PIXEL * h * w + extra
+    desc = what or f"rasterizing {n_faces} triangles at {h} x {w} pixels"
+    if max_tile_pairs:
+        desc += f" ({max_tile_pairs} triangle-tile pairs)"
+    hint = "lower the resolution or split the mesh"
+    if max_tile_pairs:
+        hint += " (or pass smaller max_tile_pairs / max_clipped_triangles)"
+    check_memory(need, desc, hint=hint)
 
 
 def rasterize(
@@ -318,117 +572,166 @@ def rasterize(
     cull_backfaces: bool = False,
     max_tile_pairs: int | None = None,
     clip_distance: Float[ArrayLike, " V"] | None = None,
+    max_clipped_triangles: int | None = None,
 ) -> Fragments:
     """Rasterize triangles given in clip space into an ``(H, W)`` image (row 0 at the top).
 
     ``clip_positions`` are the vertices after the world-to-clip transform (``[V, 4]``, before
-    the perspective divide); ``faces`` index them (``[F, 3]``).  ``cull_backfaces`` drops
-    triangles whose corners run clockwise in NDC (GL's default front face is counter-clockwise).
-    Triangles crossing the near plane are clipped; fragments beyond the far plane are dropped.
+    the perspective divide); ``faces`` index them (``[F, 3]``).  What is drawn is what GL draws:
+    the points of each triangle (clip-space convex combinations of its corners) inside the
+    view volume ``-w <= x, y, z <= w`` (so none with ``w <= 0``), and with ``clip_distance``
+    (``[V]``, interpolated linearly in clip space like ``gl_ClipDistance``) also
+    ``clip_distance >= 0``.  Triangles are clipped geometrically to the near plane, the clip
+    distance and guard planes around the view volume (see the module docstring), and tested per
+    pixel against the viewport and the far plane.  ``cull_backfaces`` drops triangles whose
+    corners run clockwise in NDC (GL's default front face is counter-clockwise).
 
     ``max_tile_pairs`` is the static capacity of the (triangle, 4 x 4 tile) work list; by
     default it is the exact count for concrete inputs (rounded up to 1/8 of its power of two,
     so similar scenes share a compiled program) and ``8 F + 4 (tiles in the image)`` under
-    ``jit`` (pass it explicitly there for large triangles).  If a scene needs
-    more, the call fails (``equinox.error_if``) asking for a larger value.
+    ``jit`` (pass it explicitly there for large triangles).  ``max_clipped_triangles`` is the
+    static capacity of the list of triangles that two or more clip planes cut (rare: a triangle
+    crossing the near plane far outside the view, or with corners at ``w <= 0`` beyond the
+    far plane); by default the exact count (rounded up) for concrete inputs, and
+    ``min(F, 1024)`` under ``jit``.  If a scene needs more than either capacity, the call fails
+    (``equinox.error_if``) naming the argument to raise.
+
+    **Raises** (concrete arguments) ``TypeError`` for non-numeric or non-floating positions,
+    non-integer faces or a non-numeric clip distance; ``ValueError`` for wrong shapes, empty
+    inputs, NaN or Inf (also a float64 value beyond float32's range when JAX stores float32),
+    a face index outside ``[0, V)``, a bad resolution or capacity; and
+    :class:`~fresnelfit._validate.RequestTooLargeError` (a ``ValueError``) when the estimated
+    memory exceeds the machine's, before allocating.  **Under** ``jit``/``vmap``/``grad`` only
+    shapes (and the memory estimate) are checked: a triangle with a non-finite corner or an
+    index outside ``[0, V)`` is not drawn.
     """
-    pos, f = _check_inputs(clip_positions, faces, resolution)
-    resolution = check_resolution(resolution)
-    if clip_distance is not None:
-        clip_distance = jnp.asarray(clip_distance)
-        if clip_distance.shape != (pos.shape[0],):
-            raise ValueError(
-                f"clip_distance must have shape [V] = [{pos.shape[0]}]; "
-                f"got {tuple(clip_distance.shape)}"
-            )
+    pos, f, resolution, clip_distance = _check_inputs(
+        clip_positions, faces, resolution, clip_distance
+    )
+    h, w = resolution
+    n_faces = f.shape[0]
+    _check_raster_memory(n_faces, resolution)
+    if h * w >= 2**31 - 1:  # pixel indices are int32
+        raise ValueError(f"resolution must have fewer than 2^31 pixels; got {h} x {w}")
+    if n_faces * _KEY >= 2**31:  # slot keys are int32
+        raise ValueError(f"faces must number fewer than 2^28; got {n_faces}")
+    if max_clipped_triangles is None:
+        max_clipped = _default_clipped(pos, f, resolution, clip_distance)
+    else:
+        max_clipped = _check_capacity(max_clipped_triangles, "max_clipped_triangles", 0)
     if max_tile_pairs is None:
-        max_tile_pairs = _default_capacity(pos, f, resolution, bool(cull_backfaces), clip_distance)
-    elif not isinstance(max_tile_pairs, int) or max_tile_pairs < 1:
-        raise ValueError(f"max_tile_pairs must be a positive int; got {max_tile_pairs!r}")
-    ids_slot, overflow, (_, sub_b, owner) = _rasterize(
-        pos, f, resolution, bool(cull_backfaces), int(max_tile_pairs), clip_distance
+        max_tile_pairs = _default_capacity(
+            pos, f, resolution, bool(cull_backfaces), clip_distance, max_clipped
+        )
+    else:
+        max_tile_pairs = _check_capacity(max_tile_pairs, "max_tile_pairs", 1)
+    _check_raster_memory(n_faces, resolution, max_tile_pairs, max_clipped)
+    for value, name in ((max_tile_pairs, "max_tile_pairs"), (max_clipped, "max_clipped_triangles")):
+        if value >= 2**31:  # indexed with int32
+            raise ValueError(f"{name} must be below 2^31; got {value}")
+    ids_slot, overflow, clip_overflow, owner = _rasterize(
+        pos,
+        f,
+        resolution,
+        bool(cull_backfaces),
+        max_tile_pairs,
+        clip_distance,
+        max_clipped,
+        not is_traced(faces),  # concrete faces were checked: indices in range
+    )
+    ids_slot = eqx.error_if(
+        ids_slot,
+        clip_overflow,
+        "rasterize: more triangles cut by several clip planes than max_clipped_triangles; "
+        "pass a larger value",
     )
     ids_slot = eqx.error_if(
         ids_slot,
         overflow,
         "rasterize: more (triangle, tile) pairs than max_tile_pairs; pass a larger value",
     )
-    return _fragments(pos, f, ids_slot, sub_b, owner, resolution)
+    return _fragments(pos, f, ids_slot, owner, resolution)
 
 
-def _default_capacity(pos, faces, resolution, cull_backfaces=False, clip_distance=None) -> int:
-    h, w = resolution
-    tiles = math.ceil(h / TILE) * math.ceil(w / TILE)
-    if is_traced(pos) or is_traced(faces) or is_traced(clip_distance):
-        return 8 * faces.shape[0] + 4 * tiles
-    # The exact count, from the same set-up code; rounded up (to 1/8 of its power of two) so
-    # that similar scenes share a compiled program.
-    need = max(int(_pair_total(pos, faces, resolution, cull_backfaces, clip_distance)), 1)
+def _round_up(need: int) -> int:
+    """Rounded up to 1/8 of its power of two (at least 1024), so similar scenes share a
+    compiled program."""
     step = max(1024, 1 << max(0, need.bit_length() - 4))
     return -(-need // step) * step
 
 
-def _fragments(pos, faces, ids_slot, sub_b, owner, resolution) -> Fragments:
+def _default_clipped(pos, faces, resolution, clip_distance=None) -> int:
+    if is_traced(pos) or is_traced(faces) or is_traced(clip_distance):
+        return min(faces.shape[0], TRACED_MAX_CLIPPED)
+    with jax.ensure_compile_time_eval():  # concrete inputs inside a caller's jit, too
+        need = int(_multi_count(pos, faces, resolution, clip_distance))
+    return 0 if need == 0 else min(-(-need // 16) * 16, faces.shape[0])
+
+
+def _default_capacity(
+    pos, faces, resolution, cull_backfaces=False, clip_distance=None, max_clipped=None
+) -> int:
+    h, w = resolution
+    tiles = math.ceil(h / TILE) * math.ceil(w / TILE)
+    if is_traced(pos) or is_traced(faces) or is_traced(clip_distance):
+        return 8 * faces.shape[0] + 4 * tiles
+    if max_clipped is None:
+        max_clipped = _default_clipped(pos, faces, resolution, clip_distance)
+    # The exact count, from the same set-up code, rounded up.
+    with jax.ensure_compile_time_eval():  # concrete inputs inside a caller's jit, too
+        need = int(_pair_total(pos, faces, resolution, cull_backfaces, clip_distance, max_clipped))
+    return _round_up(max(need, 1))
+
+
+def _fragments(pos, faces, ids_slot, owner, resolution) -> Fragments:
     """Differentiable barycentrics and depth of the winning triangles.
 
-    Per triangle slot (differentiable in ``pos``): the sub-triangle's corners in clip space
-    (combinations of the original corners), their screen positions, and the screen-space
-    barycentric planes ``lam_k(x, y) = A_k x + B_k y + C_k``; per pixel one gather of them.
+    Computed from the *original* triangle's clip coordinates (however it was clipped), in
+    homogeneous form: with columns ``c_i = (x_i, y_i, w_i)`` and ``u = (x_ndc, y_ndc, 1)`` of
+    the pixel centre, the perspective-correct barycentrics are ``e_i / sum(e)`` with
+    ``e_i = det[c_j, c_k, u]`` (``j, k`` the other two corners).  ``e_i`` is evaluated about
+    the projection of ``c_j`` or ``c_k`` (the one with the larger ``w``, where it vanishes), as
+    ``A (x - x_r) + B (y - y_r)`` in pixels, so no absolute plane constant cancels digits, and
+    no division by a small ``w`` (a corner near or behind the eye) amplifies rounding.  The
+    depth is ``(b . z) / (b . w)``.  Per triangle one row of coefficients, per pixel one gather.
     """
     h, w = resolution
     covered = ids_slot >= 0
     slot = jnp.where(covered, ids_slot, 0)
     tri_id = jnp.where(covered, owner[slot], -1)
-    n_slots = sub_b.shape[0]
-    tri = pos[faces[owner[jnp.arange(n_slots)]]]  # [S, 3, 4]
-    sub = jnp.einsum("skj,sjc->skc", sub_b, tri)
-    wc = sub[..., 3]
-    ok = jnp.all(wc > 0, -1, keepdims=True)
-    safe_w = jnp.where(ok, wc, 1.0)
-    sx = (sub[..., 0] / safe_w + 1) * (0.5 * w)
-    sy = (1 - sub[..., 1] / safe_w) * (0.5 * h)
-    # lam_k = ex_k (y - sy_i) - ey_k (x - sx_i) / (2 area), as gradients (A_k, B_k) about
-    # corner 0: lam = e_k0 + A_k (x - sx_0) + B_k (y - sy_0), which does not cancel digits the
-    # way an absolute plane constant would.
-    grads = []
-    for k in range(3):
-        i, j = (k + 1) % 3, (k + 2) % 3
-        ex, ey = sx[:, j] - sx[:, i], sy[:, j] - sy[:, i]
-        grads.append(jnp.stack([-ey, ex], -1))
-    grads = jnp.stack(grads, 1)  # [S, 3, 2]
-    e1x, e1y = sx[:, 1] - sx[:, 0], sy[:, 1] - sy[:, 0]
-    e2x, e2y = sx[:, 2] - sx[:, 0], sy[:, 2] - sy[:, 0]
-    area = e1x * e2y - e1y * e2x  # = lam_0's numerator at corner 0
-    grads = grads / jnp.where(area != 0, area, 1.0)[:, None, None]
-    z_ndc = sub[..., 2] / safe_w
-    per_slot = jnp.concatenate(
-        [
-            grads.reshape(n_slots, 6),
-            sx[:, :1],
-            sy[:, :1],
-            z_ndc,
-            1.0 / safe_w,
-            sub_b.reshape(n_slots, 9),
-        ],
-        axis=1,
+    tri = pos[faces]  # [F, 3, 4]
+    xs, ys, zs, ws = (tri[..., c] for c in range(4))
+    rows = []
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        a = ys[:, j] * ws[:, k] - ys[:, k] * ws[:, j]  # d e_i / d x_ndc
+        b = xs[:, k] * ws[:, j] - xs[:, j] * ws[:, k]  # d e_i / d y_ndc
+        use_j = jax.lax.stop_gradient(ws[:, j] >= ws[:, k])
+        wr = jnp.where(use_j, ws[:, j], ws[:, k])
+        ok = wr > 0
+        wr = jnp.where(ok, wr, 1.0)
+        xr = jnp.where(ok, jnp.where(use_j, xs[:, j], xs[:, k]) / wr, 0.0)
+        yr = jnp.where(ok, jnp.where(use_j, ys[:, j], ys[:, k]) / wr, 0.0)
+        # Without a corner in front of the eye: about the image centre, with e_i's value there.
+        const = jnp.where(ok, 0.0, xs[:, j] * ys[:, k] - xs[:, k] * ys[:, j])
+        rows += [a * (2.0 / w), b * (-2.0 / h), (xr + 1) * (0.5 * w), (1 - yr) * (0.5 * h), const]
+    per_tri = jnp.concatenate([jnp.stack(rows, 1), zs, ws], axis=1)  # [F, 21]
+    g = per_tri[jnp.where(covered, tri_id, 0)]  # [H, W, 21]
+    cy, cx = jnp.meshgrid(
+        jnp.arange(h, dtype=pos.dtype) + 0.5, jnp.arange(w, dtype=pos.dtype) + 0.5, indexing="ij"
     )
-    g = per_slot[slot]  # [H, W, 23]
-    rows = jnp.arange(h, dtype=pos.dtype) + 0.5
-    cy, cx = jnp.meshgrid(rows, jnp.arange(w, dtype=pos.dtype) + 0.5, indexing="ij")
-    gr = g[..., :6].reshape(h, w, 3, 2)
-    dx, dy = (cx - g[..., 6])[..., None], (cy - g[..., 7])[..., None]
-    lam = gr[..., 0] * dx + gr[..., 1] * dy + jnp.asarray([1.0, 0.0, 0.0], pos.dtype)
-    z = g[..., 8:11]
-    depth_ndc = (
-        z[..., 0] + lam[..., 1] * (z[..., 1] - z[..., 0]) + lam[..., 2] * (z[..., 2] - z[..., 0])
-    )
-    # Perspective correction, then back to the original triangle's corners.
-    pc = lam * g[..., 11:14]
-    norm = jnp.sum(pc, -1, keepdims=True)
-    pc = pc / jnp.where(covered[..., None] & (norm != 0), norm, 1.0)
-    cb = g[..., 14:].reshape(h, w, 3, 3)
-    bary = pc[..., 0:1] * cb[..., 0, :] + pc[..., 1:2] * cb[..., 1, :]
-    bary = bary + pc[..., 2:3] * cb[..., 2, :]
+    e = [
+        g[..., 5 * i] * (cx - g[..., 5 * i + 2])
+        + g[..., 5 * i + 1] * (cy - g[..., 5 * i + 3])
+        + g[..., 5 * i + 4]
+        for i in range(3)
+    ]
+    e = jnp.stack(e, -1)
+    total = jnp.sum(e, -1, keepdims=True)
+    bary = e / jnp.where(covered[..., None] & (total != 0), total, 1.0)
     bary = jnp.where(covered[..., None], bary, 0.0)
+    z, wv = g[..., 15:18], g[..., 18:21]
+    w_p = jnp.sum(bary * wv, -1)
+    depth_ndc = jnp.sum(bary * z, -1) / jnp.where(covered & (w_p != 0), w_p, 1.0)
     depth = jnp.where(covered, 0.5 * depth_ndc + 0.5, 1.0)
     return Fragments(tri_id, bary, depth)
