@@ -25,11 +25,13 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._numerics import float_dtype
+from ._validate import check_directions, check_memory
 
 __all__ = [
     "RH_CONSTANTS",
@@ -79,16 +81,27 @@ def _bands_of(n: int) -> int:
 
 
 def basis(directions: Float[ArrayLike, "*batch 3"], bands: int) -> Float[Array, "*batch K"]:
-    """All real SH ``Y_i(d)`` up to band ``bands`` at unit directions: ``[..., (L + 1)^2]``.
+    """All real SH ``Y_i(d)`` up to band ``bands`` in directions ``d``: ``[..., (L + 1)^2]``.
 
-    Directions must be unit length (the basis is the polynomial of the module docstring, which
-    is only orthonormal on the unit sphere).
+    As in :meth:`fresnelfit.envmap.AbstractEnvMap.sample`, non-unit directions are normalized
+    first (the basis is the polynomial of the module docstring evaluated on the unit sphere),
+    and zero, NaN or infinite concrete directions raise ``ValueError``; under ``jit`` a zero
+    direction gives the basis at the origin of the polynomial (only ``Y_00`` non-zero) and NaN
+    gives NaN.
     """
     bands = _check_bands(bands)
+    check_directions(directions)
+    shape = np.shape(directions)
+    # The stacked basis and about two live temporaries of it, in float32 at least.
+    check_memory(
+        3 * 4 * math.prod(shape[:-1]) * (bands + 1) ** 2,
+        f"the SH basis to band {bands} at {math.prod(shape[:-1])} directions",
+        hint="use fewer bands (or fewer directions per call)",
+    )
     d = jnp.asarray(directions)
-    if d.ndim < 1 or d.shape[-1] != 3:
-        raise ValueError(f"directions must have shape [..., 3]; got {tuple(d.shape)}")
     d = d.astype(float_dtype(directions))
+    n2 = jnp.sum(d * d, axis=-1, keepdims=True)
+    d = jnp.where(n2 > 0, d * jax.lax.rsqrt(jnp.where(n2 > 0, n2, 1)), 0)
     x, y, z = d[..., 0], d[..., 1], d[..., 2]
     out: list = [None] * (bands + 1) ** 2
     c, s = jnp.ones_like(x), jnp.zeros_like(x)  # Re, Im of (x + i y)^m
@@ -132,6 +145,14 @@ def project(envmap, bands: int, *, level: int = 0) -> Float[Array, "K C"]:
     if not isinstance(envmap, AbstractEnvMap):
         raise TypeError(f"envmap must be an environment map; got {type(envmap).__name__}")
     bands = _check_bands(bands)
+    envmap._check_level(level)
+    n_texels = int(np.prod(envmap.levels[level].shape[:3]))
+    # The basis at every texel (float32, with about two live temporaries of it).
+    check_memory(
+        3 * 4 * n_texels * (bands + 1) ** 2,
+        f"projecting a map of {n_texels} texels onto SH to band {bands}",
+        hint="use fewer bands",
+    )
     dirs = envmap.texel_directions(level)
     omega = envmap.solid_angles(level)
     y = basis(dirs, bands)  # [L, H, W, K]

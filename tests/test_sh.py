@@ -52,7 +52,9 @@ def test_low_bands_match_ramamoorthi_hanrahan_table():
     np.testing.assert_allclose(sh.basis(d, 2), want, atol=2e-6)
 
 
-@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize(
+    "dtype", [np.float32, pytest.param(np.float64, marks=pytest.mark.x64, id="float64")]
+)
 def test_high_bands_match_mpmath(dtype):
     bands = 16
     d = np.concatenate([unit(6, 1), [[0, 0, 1], [0, 0, -1], [1, 0, 0]]])
@@ -68,6 +70,7 @@ def test_high_bands_match_mpmath(dtype):
                 assert abs(got[k, sh.index(l, m)] - want) < tol, (l, m, dk)
 
 
+@pytest.mark.x64  # float64 directions, so the Gram matrix is the identity to 1e-12
 def test_orthonormal_under_exact_quadrature():
     # Gauss-Legendre in cos(theta) x uniform in phi is exact for polynomials of degree < 2n in
     # z and < n_phi in phi: the Gram matrix of bands <= 8 must be the identity to rounding.
