@@ -3,8 +3,9 @@
 ``LatLong`` (cylindrical), ``Hemisphere``, ``SphereMap`` (GL_SPHERE_MAP), ``CubeMap`` (GL faces,
 seamless filtering) and ``DualParaboloid`` (the lecture's matrix formulation) share one base,
 :class:`AbstractEnvMap`, and one sampling core; ``resample`` converts any map into any other and
-``from_function`` tabulates a radiance function.  See the README's Conventions section for every
-formula.
+``from_function`` tabulates a radiance function.  ``LatLong`` maps hold fresnelfit's texel grid, or
+Mitsuba 3's or OpenEXR's (:data:`LATLONG_CONVENTIONS`), sampled natively.  See the README's
+Conventions section for every formula.
 """
 
 from . import lights as lights
@@ -19,6 +20,7 @@ from .cube import CubeMap as CubeMap
 from .dual_paraboloid import DualParaboloid as DualParaboloid
 from .dual_paraboloid import paraboloid_matrices as paraboloid_matrices
 from .hemisphere import Hemisphere as Hemisphere
+from .latlong import CONVENTIONS as LATLONG_CONVENTIONS
 from .latlong import LatLong as LatLong
 from .lights import DiskLight as DiskLight
 from .lights import RectLight as RectLight
@@ -28,6 +30,7 @@ from .sphere import SphereMap as SphereMap
 __all__ = [
     "FACE_NAMES",
     "KINDS",
+    "LATLONG_CONVENTIONS",
     "AbstractEnvMap",
     "CubeMap",
     "DiskLight",

@@ -31,6 +31,32 @@ class TexCoords(NamedTuple):
     layer: Int[Array, "*batch"]
 
 
+class gridclassmethod:
+    """A classmethod whose ``convention`` keyword is the instance's when called on a map.
+
+    ``cls._solid_angles(h, w)`` gives the class's default texel grid (or the one passed as
+    ``convention=``); ``m._solid_angles(h, w)`` on a map gives that map's grid (e.g. a
+    ``LatLong`` in Mitsuba's convention).  Used for the grid-dependent classmethods.
+    """
+
+    def __init__(self, fn):
+        self.__func__ = fn
+        self.__doc__ = fn.__doc__
+        self.__name__ = fn.__name__
+
+    def __get__(self, obj, cls=None):
+        cls = type(obj) if cls is None else cls
+        fn = self.__func__
+        if obj is None:
+            return fn.__get__(cls, type(cls))
+
+        def bound(*args, **kwargs):
+            kwargs.setdefault("convention", obj.convention)
+            return fn(cls, *args, **kwargs)
+
+        return bound
+
+
 def _as_rotation(rotation) -> jax.Array:
     if rotation is None:
         return jnp.eye(3, dtype=jnp.float32)
@@ -300,8 +326,12 @@ class AbstractEnvMap(eqx.Module):
             weights = None
             if weighting == "solid_angle":
                 weights = jnp.asarray(self._solid_angles(*prev.shape[1:3]), jnp.float32)
-            levels.append(_sampling.downsample(prev, weights, shape=shape))
+            levels.append(self._downsample(prev, weights, shape))
         return eqx.tree_at(lambda m: m.levels, self, tuple(levels))
+
+    def _downsample(self, prev: jax.Array, weights, shape: tuple[int, int]) -> jax.Array:
+        """One mip step: ``prev`` averaged onto a level of ``shape`` (texel-centred grids)."""
+        return _sampling.downsample(prev, weights, shape=shape)
 
     def mean_radiance(self, level: int = 0) -> Float[Array, " C"]:
         """The solid-angle-weighted mean over the map's domain: ``int L dw / int dw``."""

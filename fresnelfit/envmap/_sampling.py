@@ -8,6 +8,11 @@ maps, 6 cube faces, 2 paraboloid halves).  Column ``j`` of a layer holds texture
 (GL_CLAMP_TO_EDGE), or - for cube maps - come from the adjacent face through a one-texel border
 built by :func:`cube_border_table`, which is what GL_TEXTURE_CUBE_MAP_SEAMLESS does.
 
+That texel-centred grid (``"centred"``) is the default of every axis.  An axis may instead be
+``"nodal"``: its ``n`` texels sit on the ends and between them, at ``c = k / (n - 1)``, so
+``x = c (n - 1)`` (a single texel: ``x = 0`` everywhere).  Lat-long maps in Mitsuba's and
+OpenEXR's conventions use it (rows on the poles; OpenEXR's columns on the seam).
+
 Everything here is differentiable in the texel values and in ``(s, t)``; the choice of texels
 (``floor``) is piecewise constant.
 """
@@ -93,14 +98,18 @@ def pad_cube(faces: jax.Array) -> jax.Array:
     return jnp.einsum("...kc,...k->...c", flat[index], jnp.asarray(weight, faces.dtype))
 
 
-def _axis(coord, size: int, padded: int, mode: str):
-    """Two texel indices and the weight of the second along one axis (``mode``: repeat|clamp).
+_GRIDS = ("centred", "nodal")
+
+
+def _axis(coord, size: int, padded: int, mode: str, grid: str = "centred"):
+    """Two texel indices and the weight of the second along one axis (``mode``: repeat|clamp;
+    ``grid``: "centred" or "nodal", see the module docstring).
 
     ``padded`` > ``size`` means the texels carry a border of ``(padded - size) // 2`` on each
     side; then indices are offset into it and never leave the array.
     """
     pad = (padded - size) // 2
-    x = coord * size - 0.5
+    x = coord * size - 0.5 if grid == "centred" else coord * (size - 1)
     x0 = jnp.floor(x)
     frac = x - x0
     i0 = x0.astype(jnp.int32) + pad
@@ -112,18 +121,21 @@ def _axis(coord, size: int, padded: int, mode: str):
     return i0, i1, frac
 
 
-def bilinear(texels, layer, s, t, *, size, wrap_s: str = "clamp"):
+def bilinear(
+    texels, layer, s, t, *, size, wrap_s: str = "clamp", grid_s="centred", grid_t="centred"
+):
     """Bilinear lookup into ``texels[L, Hp, Wp, C]`` at texture coordinates ``(s, t)``.
 
     ``size = (H, W)`` is the unpadded layer size (``texels`` may carry a border, see
-    :func:`pad_cube`); ``wrap_s`` is ``"repeat"`` or ``"clamp"``; ``t`` always clamps.
+    :func:`pad_cube`); ``wrap_s`` is ``"repeat"`` or ``"clamp"``; ``t`` always clamps;
+    ``grid_s``, ``grid_t``: each axis's texel grid, "centred" (default) or "nodal".
     ``layer``, ``s`` and ``t`` share a batch shape; the result is ``[..., C]``.
     """
     n_layers, hp, wp, c = texels.shape
     h, w = size
     flat = texels.reshape(n_layers * hp * wp, c)
-    j0, j1, fx = _axis(s, w, wp, wrap_s)
-    i0, i1, fy = _axis(t, h, hp, "clamp")
+    j0, j1, fx = _axis(s, w, wp, wrap_s, grid_s)
+    i0, i1, fy = _axis(t, h, hp, "clamp", grid_t)
     r0, r1 = (layer * hp + i0) * wp, (layer * hp + i1) * wp
 
     def fetch(index):  # every index is in range by construction
@@ -135,13 +147,24 @@ def bilinear(texels, layer, s, t, *, size, wrap_s: str = "clamp"):
     return top * (1 - fy) + bottom * fy
 
 
-def nearest(texels, layer, s, t, *, size, wrap_s: str = "clamp"):
-    """The texel containing ``(s, t)`` (GL_NEAREST); arguments as :func:`bilinear`."""
+def _nearest_index(coord, size: int, grid: str):
+    """The index of the texel nearest to ``coord`` along an axis (before wrapping/clamping)."""
+    if grid == "centred":
+        return jnp.floor(coord * size).astype(jnp.int32)
+    return jnp.floor(coord * (size - 1) + 0.5).astype(jnp.int32)
+
+
+def nearest(
+    texels, layer, s, t, *, size, wrap_s: str = "clamp", grid_s="centred", grid_t="centred"
+):
+    """The texel containing ``(s, t)`` (GL_NEAREST); arguments as :func:`bilinear`.
+
+    On a "nodal" axis the texel whose position is nearest (ties to the higher index)."""
     n_layers, hp, wp, c = texels.shape
     h, w = size
     pad_h, pad_w = (hp - h) // 2, (wp - w) // 2
-    j = jnp.floor(s * w).astype(jnp.int32)
-    i = jnp.clip(jnp.floor(t * h).astype(jnp.int32), 0, h - 1)
+    j = _nearest_index(s, w, grid_s)
+    i = jnp.clip(_nearest_index(t, h, grid_t), 0, h - 1)
     j = jnp.mod(j, w) if wrap_s == "repeat" else jnp.clip(j, 0, w - 1)
     flat = texels.reshape(n_layers * hp * wp, c)
     return flat.at[(layer * hp + i + pad_h) * wp + j + pad_w].get(mode="promise_in_bounds")
@@ -156,17 +179,22 @@ def _overlap(n_out: int, n_in: int) -> np.ndarray:
     return np.clip(hi - lo, 0.0, None).astype(np.float32)
 
 
-def downsample(level, weights=None, *, shape):
+def downsample(level, weights=None, *, shape, overlaps=None):
     """Average ``level[L, H, W, C]`` onto a coarser grid ``shape = (h, w)``.
 
     Each output texel averages the input texels its footprint covers (fractional overlaps for
     sizes that do not halve evenly), weighted by ``weights[L, H, W]`` (e.g. texel solid angles,
     so the integral of radiance is preserved) or uniformly when ``weights`` is None.  Output
-    texels whose inputs all have zero weight fall back to the uniform average.
+    texels whose inputs all have zero weight fall back to the uniform average.  ``overlaps``:
+    ``(wy [h, H], wx [w, W])``, the fraction of each input row (column) in each output row
+    (column), for grids other than the texel-centred one (default: the centred grids').
     """
     h, w = shape
-    wy = jnp.asarray(_overlap(h, level.shape[1]))
-    wx = jnp.asarray(_overlap(w, level.shape[2]))
+    if overlaps is None:
+        wy = jnp.asarray(_overlap(h, level.shape[1]))
+        wx = jnp.asarray(_overlap(w, level.shape[2]))
+    else:
+        wy, wx = (jnp.asarray(a, jnp.float32) for a in overlaps)
     box = (
         jnp.einsum("yi,xj,lijc->lyxc", wy, wx, level)
         / jnp.einsum("yi,xj->yx", wy, wx)[None, :, :, None]

@@ -15,7 +15,7 @@ from ._base import AbstractEnvMap
 from .cube import CubeMap
 from .dual_paraboloid import DualParaboloid
 from .hemisphere import Hemisphere
-from .latlong import LatLong
+from .latlong import DEFAULT_CONVENTION, LatLong, check_convention
 from .sphere import SphereMap
 
 __all__ = ["KINDS", "from_function", "map_class", "resample"]
@@ -57,11 +57,30 @@ def _shape(cls, resolution) -> tuple[int, int]:
     raise ValueError(f"resolution for {cls.kind} must be {what}; got {resolution!r}")
 
 
-def _build(cls, layers, rotation) -> AbstractEnvMap:
+def _check_kind_convention(cls, convention) -> str | None:
+    """``convention`` for a map class: a lat-long grid name (None: the default) for
+    ``LatLong``; None (or the default grid's name) for the other kinds, which have one grid."""
+    if cls is LatLong:
+        return DEFAULT_CONVENTION if convention is None else check_convention(convention)
+    if convention is None or convention == DEFAULT_CONVENTION:
+        return None
+    check_convention(convention)
+    raise ValueError(
+        f"convention applies to latlong maps only; got convention={convention!r} for a "
+        f"{cls.kind} map"
+    )
+
+
+def _build(cls, layers, rotation, *, convention=None) -> AbstractEnvMap:
+    """A map of ``cls`` holding ``layers [L, H, W, C]`` in frame ``rotation``; ``convention``:
+    the texel grid of a ``LatLong`` (None: the class default)."""
+    convention = _check_kind_convention(cls, convention)
     if cls is CubeMap:
         return CubeMap(layers, rotation=rotation)
     if cls is DualParaboloid:
         return DualParaboloid(layers[0], layers[1], rotation=rotation)
+    if cls is LatLong:
+        return LatLong(layers[0], rotation=rotation, convention=convention)
     return cls(layers[0], rotation=rotation)
 
 
@@ -91,27 +110,40 @@ def _check_memory(cls, shape, k: int, channels: int, what: str) -> None:
     )
 
 
-def _tabulate(cls, fn, resolution, supersample, rotation, *, channels: int = 1, what: str = ""):
+def _tabulate(
+    cls,
+    fn,
+    resolution,
+    supersample,
+    rotation,
+    *,
+    channels: int = 1,
+    what: str = "",
+    convention=None,
+):
     """Average ``fn`` over ``k x k`` stratified points of every texel of a new map."""
+    convention = _check_kind_convention(cls, convention)
     k = _check_supersample(supersample)
     shape = _shape(cls, resolution)
     _check_memory(cls, shape, k, channels, what or "tabulating a function")
     # Validate the frame here (concretely); the tabulation itself is compiled once per
-    # (kind, shape, k, fn) and cached: fn is a pytree (e.g. a map's bound ``sample``) or a
-    # function, which is then static.
+    # (kind, shape, k, fn, convention) and cached: fn is a pytree (e.g. a map's bound
+    # ``sample``) or a function, which is then static.
     rot = _build(cls, jnp.zeros((_LAYERS.get(cls, 1), 1, 1, 1), jnp.float32), rotation).rotation
-    return _tabulate_jit(cls, fn, shape, k, rot)
+    return _tabulate_jit(cls, fn, shape, k, rot, convention=convention)
 
 
 _LAYERS = {CubeMap: 6, DualParaboloid: 2}
 
 
 @eqx.filter_jit
-def _tabulate_jit(cls, fn, shape, k, rotation, chunk: int = 1 << 18):
+def _tabulate_jit(cls, fn, shape, k, rotation, chunk: int = 1 << 18, convention=None):
     h, w = shape
     n_layers = _LAYERS.get(cls, 1)
     # A placeholder map supplies the texel grid and the frame.
-    template = _build(cls, jnp.zeros((n_layers, h, w, 1), jnp.float32), rotation)
+    template = _build(
+        cls, jnp.zeros((n_layers, h, w, 1), jnp.float32), rotation, convention=convention
+    )
     s, t, layer = template._grid(0, k)
     dirs = template.from_texcoords(s, t, layer).reshape(-1, 3)
     values = jax.lax.map(fn, dirs, batch_size=chunk) if dirs.shape[0] > chunk else fn(dirs)
@@ -123,7 +155,7 @@ def _tabulate_jit(cls, fn, shape, k, rotation, chunk: int = 1 << 18):
         )
     c = values.shape[-1]
     values = values.reshape(n_layers, h, k, w, k, c).mean(axis=(2, 4))
-    return _build(cls, values, rotation)
+    return _build(cls, values, rotation, convention=convention)
 
 
 def from_function(
@@ -133,13 +165,19 @@ def from_function(
     *,
     supersample: int = 1,
     rotation=None,
+    convention: str | None = None,
 ) -> AbstractEnvMap:
     """A map of ``kind`` holding the radiance function ``fn`` (``[..., 3] -> [..., C]``).
 
     Each texel is the mean of ``fn`` over ``supersample x supersample`` stratified points of its
-    footprint (its centre for 1).  Texels outside a disk map's domain are filled with ``fn``
-    continued past the rim (see each class).  ``resolution`` is ``N`` (lat-long: ``N x 2N``, or
-    ``(H, W)``).  ``fn`` receives unit world directions, evaluated in chunks.
+    footprint (its centre for 1; a pole row's footprint is its polar cap, half a row high, and
+    both of OpenEXR's seam columns take the whole seam cell, so they come out equal).
+    ``convention``: the texel grid of a ``"latlong"`` map (:data:`~fresnelfit.envmap.LatLong`'s
+    ``"fresnelfit"``, ``"mitsuba"`` or ``"openexr"``; None: ``"fresnelfit"``); other kinds
+    take only None; with a map as ``kind``, None means that map's grid.  Texels outside a
+    disk map's domain are filled with ``fn`` continued past the rim (see each class).
+    ``resolution`` is ``N`` (lat-long: ``N x 2N``, or ``(H, W)``).  ``fn`` receives unit world
+    directions, evaluated in chunks.
 
     A request whose memory (at least the lookup directions and values of every sample point)
     exceeds the machine's is refused with :class:`fresnelfit._validate.RequestTooLargeError`
@@ -148,7 +186,9 @@ def from_function(
     cls = map_class(kind)
     if not callable(fn):
         raise TypeError(f"fn must be a function of directions [..., 3]; got {type(fn).__name__}")
-    return _tabulate(cls, fn, resolution, supersample, rotation)
+    if convention is None and isinstance(kind, AbstractEnvMap):
+        convention = getattr(kind, "convention", None)  # a map as kind: its grid too
+    return _tabulate(cls, fn, resolution, supersample, rotation, convention=convention)
 
 
 def resample(
@@ -159,6 +199,7 @@ def resample(
     supersample: int = 2,
     rotation=None,
     lod=None,
+    convention: str | None = None,
 ) -> AbstractEnvMap:
     """Convert ``src`` into a map of ``kind`` at ``resolution`` (any kind into any other).
 
@@ -167,16 +208,29 @@ def resample(
     e.g. when shrinking a lot).  The new map's frame is ``rotation`` (world-aligned by default);
     ``src``'s own rotation is honoured, so both describe the same radiance in world space.
     ``lod`` is one level of detail (clamped to ``src``'s levels, as :meth:`~AbstractEnvMap.sample`
-    does).  Requests too large for the machine are refused as in :func:`from_function`.
+    does).  ``convention``: the texel grid of a ``"latlong"`` target (see :func:`from_function`);
+    by default a lat-long ``src``'s own, else ``"fresnelfit"``.  Requests too large for the
+    machine are refused as in :func:`from_function`.
     """
     if not isinstance(src, AbstractEnvMap):
         raise TypeError(f"src must be an environment map; got {type(src).__name__}")
     cls = map_class(kind)
+    if convention is None and cls is LatLong and isinstance(src, LatLong):
+        convention = src.convention
     if lod is not None:
         lod = _check_lod(src, lod)
     fn = src.sample if lod is None else jax.tree_util.Partial(src.sample, lod=lod)
     what = f"resampling a {src.kind} map ({format_bytes(_nbytes(src))})"
-    return _tabulate(cls, fn, resolution, supersample, rotation, channels=src.channels, what=what)
+    return _tabulate(
+        cls,
+        fn,
+        resolution,
+        supersample,
+        rotation,
+        channels=src.channels,
+        what=what,
+        convention=convention,
+    )
 
 
 def _nbytes(m: AbstractEnvMap) -> int:

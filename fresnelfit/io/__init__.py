@@ -33,6 +33,14 @@ attribute. The ``openexr_`` layouts follow OpenEXR's ``ImfEnvmap`` definitions; 
 writing them resamples (linear interpolation), so the same probe stored as OpenEXR lat-long and
 OpenEXR cube reads into the same radiance field.
 
+**Lat-long grid conventions.** A :class:`~fresnelfit.envmap.LatLong` holds fresnelfit's grid or
+Mitsuba 3's or OpenEXR's (``convention=``).  ``read_envmap(path, convention="openexr")`` reads an
+OpenEXR lat-long file's pixels unchanged (no resampling), ``convention="mitsuba"`` takes a lat-long
+image that declares no grid as Mitsuba's ``envmap`` emitter reads it; :func:`write_envmap` records
+a non-default grid in a ``fresnelfit_convention`` attribute (and, for an ``"openexr"`` map in an
+``.exr``, OpenEXR's own ``envmap`` attribute), so reading the file back restores it.
+:func:`latlong_regrid` converts an image between the grids.
+
 **OpenEXR's conventions, and the conversion** (from ``ImfEnvmap.h``/``ImfEnvmap.cpp``):
 
 * Lat-long: column ``x`` has longitude ``-2 pi (x / (W - 1) - 1/2)`` and row ``y`` latitude
@@ -65,6 +73,7 @@ from .layouts import (
     cube_to_openexr,
     cube_to_strip,
     latlong_from_openexr,
+    latlong_regrid,
     latlong_to_openexr,
 )
 from .maps import EnvmapArrays, read_envmap, read_envmap_arrays, write_envmap, write_envmap_arrays
@@ -88,6 +97,7 @@ __all__ = [
     "cube_to_openexr",
     "cube_to_strip",
     "latlong_from_openexr",
+    "latlong_regrid",
     "latlong_to_openexr",
     "read_envmap",
     "read_envmap_arrays",

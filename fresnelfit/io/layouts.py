@@ -146,6 +146,60 @@ def latlong_to_openexr(image) -> np.ndarray:
     return out.astype(np.float32)
 
 
+#: Lat-long texel grids (``fresnelfit.envmap.LatLong``'s conventions): (columns, rows), each
+#: "centred" (half-texel offsets) or "nodal" (on the poles; OpenEXR's columns on the seam).
+_LATLONG_GRIDS = {
+    "fresnelfit": ("centred", "centred"),
+    "mitsuba": ("centred", "nodal"),
+    "openexr": ("nodal", "nodal"),
+}
+
+
+def _regrid_axis(a: np.ndarray, axis: int, src: str, dst: str) -> np.ndarray:
+    """Linear interpolation of a lat-long image along one axis from one grid to the other
+    (``axis`` 1: columns, periodic; 0: rows, clamped, a pole row the mean of the row next to
+    it, as :func:`latlong_to_openexr` makes them)."""
+    n = a.shape[axis]
+    if src == dst:
+        return a.astype(np.float64)
+    if dst == "nodal":  # centred -> nodal: positions k / (n - 1), as texel indices k' + 1/2
+        pos = _openexr_positions(n) * n - 0.5
+        if axis == 1:
+            if n > 1:
+                pos[-1] = pos[0]  # the seam: exactly equal columns
+            return _interp_axis(a, pos, 1, period=n)
+        out = _interp_axis(a, pos, 0)
+        if n > 1:
+            out[0] = a[0].astype(np.float64).mean(axis=0)
+            out[-1] = a[-1].astype(np.float64).mean(axis=0)
+        return out
+    pos = (np.arange(n) + 0.5) / n * (n - 1)  # nodal -> centred: clamped, no wrap needed
+    return _interp_axis(a, pos, axis)
+
+
+def latlong_regrid(image, src: str, dst: str) -> np.ndarray:
+    """A lat-long image from one texel grid to another (same size and orientation).
+
+    ``src``/``dst``: ``"fresnelfit"`` (half-texel centres), ``"mitsuba"`` (rows on the poles) or
+    ``"openexr"`` (rows on the poles, columns on the seam), as
+    :class:`fresnelfit.envmap.LatLong`'s ``convention``.  Each axis whose grid differs is
+    resampled by linear interpolation; fresnelfit <-> openexr is :func:`latlong_from_openexr`
+    / :func:`latlong_to_openexr`; the same grid is an exact copy.
+    """
+    _check_choice(src, "src", _LATLONG_GRIDS)
+    _check_choice(dst, "dst", _LATLONG_GRIDS)
+    a = _as_float_image(image, "image")
+    if (src, dst) == ("openexr", "fresnelfit"):
+        return latlong_from_openexr(a)
+    if (src, dst) == ("fresnelfit", "openexr"):
+        return latlong_to_openexr(a)
+    if src == dst:
+        return a.astype(np.float32)
+    (sc, sr), (dc, dr) = _LATLONG_GRIDS[src], _LATLONG_GRIDS[dst]
+    out = _regrid_axis(_regrid_axis(a, 1, sc, dc), 0, sr, dr)
+    return out.astype(np.float32)
+
+
 # GL face table: direction = MA[k] + sc * SC[k] + tc * TC[k] for face k, (sc, tc) in [-1, 1].
 _GL_MA = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
 _GL_SC = np.array([[0, 0, -1], [0, 0, 1], [1, 0, 0], [1, 0, 0], [1, 0, 0], [-1, 0, 0]], float)

@@ -27,6 +27,7 @@ from .layouts import (
     _DEFAULT_LAYOUT,
     _FACE_LABELS,
     _HALVES,
+    _LATLONG_GRIDS,
     _LAYERS,
     FACE_FILE_NAMES,
     LAYOUTS,
@@ -43,8 +44,7 @@ from .layouts import (
     cube_to_cross,
     cube_to_openexr,
     cube_to_strip,
-    latlong_from_openexr,
-    latlong_to_openexr,
+    latlong_regrid,
 )
 from .openexr import (
     _DEFAULT_CHANNELS,
@@ -65,13 +65,16 @@ class EnvmapArrays(NamedTuple):
     ``kind``: a map kind ("latlong", "cube", "dual_paraboloid", "sphere", "hemisphere");
     ``layers``: float32 ``[L, H, W, C]`` (1 layer, 6 cube faces in GL order, or the front and
     back paraboloid halves); ``rotation``: the map-to-world 3x3 rotation stored in the file, or
-    ``None``; ``layout``: the file layout it was read from.
+    ``None``; ``layout``: the file layout it was read from; ``convention``: the texel grid of a
+    lat-long map's ``layers`` (``"fresnelfit"``, ``"mitsuba"`` or ``"openexr"``, see
+    :class:`fresnelfit.envmap.LatLong`; ``"fresnelfit"`` for the other kinds).
     """
 
     kind: str
     layers: np.ndarray
     rotation: np.ndarray | None
     layout: str
+    convention: str = "fresnelfit"
 
 
 # ---- any image file -------------------------------------------------------------------------
@@ -87,6 +90,11 @@ def _file_kind(path: Path) -> str:
     raise ValueError(
         f"{path}: not an OpenEXR or Radiance HDR file (unrecognised first bytes {magic!r})"
     )
+
+
+# fresnelfit's own string attributes (OpenEXR header attributes or .hdr header lines).
+# ``fresnelfit_convention``: the grid convention of the lat-long map that was written.
+_STRING_ATTRS = ("fresnelfit_layout", "fresnelfit_face", "fresnelfit_half", "fresnelfit_convention")
 
 
 def _read_any(path: Path, channels) -> tuple[np.ndarray, dict, dict]:
@@ -106,7 +114,7 @@ def _read_any(path: Path, channels) -> tuple[np.ndarray, dict, dict]:
                 if env == exr.ENVMAP_CUBE
                 else str(env)
             )
-        for key in ("fresnelfit_layout", "fresnelfit_face", "fresnelfit_half"):
+        for key in _STRING_ATTRS:
             if isinstance(header.get(key), str):
                 attrs[key] = header[key]
         rot = header.get("fresnelfit_rotation")
@@ -116,7 +124,7 @@ def _read_any(path: Path, channels) -> tuple[np.ndarray, dict, dict]:
     if channels is not None:
         raise ValueError(f"{path}: channels=... applies to OpenEXR files only")
     image, header = read_hdr(path)
-    for key in ("fresnelfit_layout", "fresnelfit_face", "fresnelfit_half"):
+    for key in _STRING_ATTRS:
         if key in header:
             attrs[key] = header[key]
     if "fresnelfit_rotation" in header:
@@ -229,16 +237,41 @@ def _check_templates(layout, path, face_t, half_t) -> None:
         )
 
 
+def _check_convention(convention) -> None:
+    if convention is not None:
+        _check_choice(convention, "convention", _LATLONG_GRIDS)
+
+
+def _file_convention(path: Path, attrs: dict) -> str | None:
+    """The ``fresnelfit_convention`` a file records (the written map's grid), or None."""
+    value = attrs.get("fresnelfit_convention")
+    if value is None:
+        return None
+    if value not in _LATLONG_GRIDS:
+        raise ValueError(
+            f"{path}: bad fresnelfit_convention attribute {value!r} (one of "
+            f"{sorted(_LATLONG_GRIDS)})"
+        )
+    return value
+
+
 def read_envmap_arrays(
-    path, layout: str | None = None, *, nonfinite: str = "raise", channels=None
+    path,
+    layout: str | None = None,
+    *,
+    nonfinite: str = "raise",
+    channels=None,
+    convention: str | None = None,
 ) -> EnvmapArrays:
-    """Read an environment map into plain arrays in fresnelfit's conventions.
+    """Read an environment map into plain arrays in fresnelfit's conventions (a lat-long
+    map's texel grid: ``convention``).
 
     See :func:`read_envmap` for the arguments; returns :class:`EnvmapArrays`.
     """
     path = _as_path(path)
     _check_layout(layout)
     _check_choice(nonfinite, "nonfinite", ("raise", "clean"))
+    _check_convention(convention)
     face_t, half_t = _template(path, "face"), _template(path, "half")
     if face_t and half_t:
         raise ValueError(f"path must not hold both {{face}} and {{half}}; got {path}")
@@ -270,6 +303,7 @@ def read_envmap_arrays(
                 f"the {len(files)} files of {template} differ in shape: "
                 + ", ".join(f"{p.name} {a.shape}" for p, a in zip(files, layers, strict=True))
             )
+        _check_kind_convention(path, LAYOUTS[layout], convention)
         return EnvmapArrays(LAYOUTS[layout], np.stack(layers), rotation, layout)
 
     image, attrs, _ = _read_any(path, channels)
@@ -290,6 +324,7 @@ def read_envmap_arrays(
             stacklevel=3,
         )
     _check_aspect(path, layout, image.shape, declared=layout == declared)
+    _check_kind_convention(path, LAYOUTS[layout], convention)
     rotation = attrs.get("fresnelfit_rotation")
     h = image.shape[0]
     if layout in ("cube_vcross", "cube_hcross"):
@@ -299,15 +334,30 @@ def read_envmap_arrays(
         layers = cube_from_cross(image, kind)
     else:
         image = _handle_pixels(path, image, nonfinite)
-        if layout == "openexr_latlong":
-            layers = latlong_from_openexr(image)[None]
-        elif layout == "openexr_cube":
+        if LAYOUTS[layout] == "latlong":
+            # The map's grid: as asked, else the one the file records, else fresnelfit's.  The
+            # pixels' grid: OpenEXR's in its layout, else the recorded one, else (a file that
+            # declares none) the map's: its pixels are taken as they are.
+            recorded = _file_convention(path, attrs)
+            target = convention or recorded or "fresnelfit"
+            source = "openexr" if layout == "openexr_latlong" else recorded or target
+            layers = latlong_regrid(image, source, target)[None]
+            return EnvmapArrays("latlong", np.ascontiguousarray(layers), rotation, layout, target)
+        if layout == "openexr_cube":
             layers = cube_from_openexr(image)
         elif layout == "cube_strip":
             layers = cube_from_strip(image)
         else:
             layers = image[None]
     return EnvmapArrays(LAYOUTS[layout], np.ascontiguousarray(layers), rotation, layout)
+
+
+def _check_kind_convention(path: Path, kind: str, convention) -> None:
+    if convention not in (None, "fresnelfit") and kind != "latlong":
+        raise ValueError(
+            f"{path}: convention={convention!r} applies to lat-long maps only; the file holds a "
+            f"{kind} map"
+        )
 
 
 def _envmap():
@@ -318,7 +368,14 @@ def _envmap():
     return envmap
 
 
-def read_envmap(path, layout: str | None = None, *, nonfinite: str = "raise", channels=None):
+def read_envmap(
+    path,
+    layout: str | None = None,
+    *,
+    nonfinite: str = "raise",
+    channels=None,
+    convention: str | None = None,
+):
     """Read an environment map from an OpenEXR or Radiance ``.hdr`` file (or several).
 
     ``layout``: one of :data:`LAYOUTS` (see :mod:`fresnelfit.io`), or ``None`` to take it from
@@ -333,20 +390,36 @@ def read_envmap(path, layout: str | None = None, *, nonfinite: str = "raise", ch
     :class:`NegativeRadianceWarning` (count and minimum).  ``channels``: OpenEXR channels to
     read (see :func:`read_exr`).  A rotation stored by :func:`write_envmap` is restored.
 
+    ``convention``: the texel grid of a lat-long map (:class:`fresnelfit.envmap.LatLong`'s
+    ``"fresnelfit"``, ``"mitsuba"`` or ``"openexr"``).  A file whose header declares its grid
+    (OpenEXR's ``envmap`` attribute: OpenEXR's; a ``fresnelfit_convention`` attribute, written
+    by :func:`write_envmap`: that one) is read natively when it is the one asked for, and
+    resampled into it (linear interpolation along each axis whose grid differs) otherwise; so
+    ``convention="openexr"`` gives an OpenEXR lat-long file's pixels unchanged, and the default
+    (None) gives the recorded grid or, for OpenEXR's files, fresnelfit's as before.  A file
+    that declares no grid (e.g. a 2:1 ``.hdr``) is taken as it is, in the grid asked for: a
+    lat-long image made for Mitsuba 3 reads natively with ``convention="mitsuba"`` (to take
+    an OpenEXR-declared file's pixels as Mitsuba would, pass ``layout="latlong"`` too).  A
+    convention other than None or "fresnelfit" for another kind raises ``ValueError``.
+
     Returns a :mod:`fresnelfit.envmap` map (``LatLong``, ``CubeMap``, ``DualParaboloid``,
     ``SphereMap`` or ``Hemisphere``).
     """
-    data = read_envmap_arrays(path, layout, nonfinite=nonfinite, channels=channels)
-    return _build_map(data.kind, data.layers, data.rotation)
+    data = read_envmap_arrays(
+        path, layout, nonfinite=nonfinite, channels=channels, convention=convention
+    )
+    return _build_map(data.kind, data.layers, data.rotation, data.convention)
 
 
-def _build_map(kind: str, layers: np.ndarray, rotation):
+def _build_map(kind: str, layers: np.ndarray, rotation, convention: str = "fresnelfit"):
     envmap = _envmap()
     cls = envmap.map_class(kind)
     if kind == "cube":
         return cls(layers, rotation=rotation)
     if kind == "dual_paraboloid":
         return cls(layers[0], layers[1], rotation=rotation)
+    if kind == "latlong":
+        return cls(layers[0], rotation=rotation, convention=convention)
     return cls(layers[0], rotation=rotation)
 
 
@@ -382,11 +455,16 @@ def write_envmap_arrays(
     compression="zip",
     tiled: bool = False,
     tile_size: int | tuple[int, int] = 64,
+    convention: str | None = None,
 ) -> list[Path]:
-    """Write a map given as arrays (``kind``, ``layers [L, H, W, C]``); see :func:`write_envmap`."""
+    """Write a map given as arrays (``kind``, ``layers [L, H, W, C]``, a lat-long map's grid
+    ``convention``, None for fresnelfit's); see :func:`write_envmap`."""
     path = _as_path(path)
     _check_choice(kind, "kind", _LAYERS)
     _check_layout(layout)
+    _check_convention(convention)
+    if convention not in (None, "fresnelfit") and kind != "latlong":
+        raise ValueError(f"convention applies to latlong maps only; got {convention!r} for {kind}")
     a = _as_float_image(layers, "layers", ndim=(4,))
     if a.shape[0] != _LAYERS[kind]:
         raise ValueError(
@@ -409,6 +487,9 @@ def write_envmap_arrays(
     base: dict[str, Any] = {}
     if rotation is not None:
         base["fresnelfit_rotation"] = rotation
+    grid = convention or "fresnelfit"
+    if grid != "fresnelfit":
+        base["fresnelfit_convention"] = grid
     files: list[tuple[Path, Any, dict]] = []
     if layout == "cube_faces":
         for k, p in enumerate(paths):
@@ -419,7 +500,7 @@ def write_envmap_arrays(
             attrs = dict(base, fresnelfit_layout=layout, fresnelfit_half=_HALVES[k])
             files.append((p, a[k], attrs))
     elif layout == "openexr_latlong":
-        files.append((path, latlong_to_openexr(a[0]), dict(base, envmap="latlong")))
+        files.append((path, latlong_regrid(a[0], grid, "openexr"), dict(base, envmap="latlong")))
     elif layout == "openexr_cube":
         files.append((path, cube_to_openexr(a), dict(base, envmap="cube")))
     else:
@@ -429,7 +510,10 @@ def write_envmap_arrays(
             image = cube_to_cross(a, "vertical" if layout == "cube_vcross" else "horizontal")
         else:
             image = a[0]
-        files.append((path, image, dict(base, fresnelfit_layout=layout)))
+        attrs = dict(base, fresnelfit_layout=layout)
+        if grid == "openexr" and path.suffix.lower() == ".exr":
+            attrs["envmap"] = "latlong"  # the pixels are in OpenEXR's grid: say so, natively
+        files.append((path, image, attrs))
     # All files go to temporary names first and are renamed only when every one was written
     # (inside a caller's transaction, when the caller's whole group was).
     with transaction():
@@ -519,6 +603,12 @@ def write_envmap(
     written; a rotation other than the identity is stored in a ``fresnelfit_rotation``
     attribute.  ``dtype``, ``compression``, ``tiled``, ``tile_size``: as :func:`write_exr`.
     Multi-file layouts are written all or nothing.  Returns the paths written.
+
+    A ``LatLong`` in another grid convention than fresnelfit's records it in a
+    ``fresnelfit_convention`` attribute, so :func:`read_envmap` restores it; layout
+    ``latlong`` stores its pixels as they are (an ``"openexr"`` map in an ``.exr`` also gets
+    OpenEXR's own ``envmap`` = ``ENVMAP_LATLONG`` attribute), ``openexr_latlong`` resamples
+    them into OpenEXR's grid (none for an ``"openexr"`` map).
     """
     kind, layers, rotation = _map_arrays(envmap)
     return write_envmap_arrays(
@@ -531,4 +621,5 @@ def write_envmap(
         compression=compression,
         tiled=tiled,
         tile_size=tile_size,
+        convention=getattr(envmap, "convention", None),
     )
