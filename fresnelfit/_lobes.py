@@ -20,13 +20,34 @@ The work is organised like a tiled renderer:
   list of source tiles within reach of any of its lobes (bounding caps on the sphere, found
   with a KD-tree), and tiles with lists of similar length share a padded bucket;
 * *sums* (JAX, one jit per plan): for each target tile, gather its source tiles and compute
-  the weights ``w`` and ``w @ [Omega L, Omega]`` as one dense block.
+  the weights ``w`` and ``w @ [Omega L, Omega]`` as dense blocks of at most ``_CHUNK`` sources
+  (a long list is cut into several rows whose partial sums are added up).
 
-The weights avoid ``exp``/``log`` where they can (see :func:`_mode`): ``c^n`` by repeated
-squaring, times a fitted polynomial in ``1 - c`` for a fractional part of ``s``.  For large
-exponents ``1 - c`` comes from the chord ``|q - d|^2 / 2`` (``1 - q . d`` in float32 loses the
-digits a large exponent amplifies) and the first squarings run on the complement
-``1 - c^(2^k)``, so float32 rounding is amplified at most 16-fold.
+**Accuracy.**  The guarantee (``TOL``): every value is within ``TOL`` times the map's mean
+absolute value plus ``TOL`` of itself of the definition evaluated exactly, for every exponent
+``0 < s <= MAX_EXPONENT`` and any non-negative map.  The truncation is given half of it
+(``TRUNCATION_TOL``, proved above); the other half is left to float32 rounding, which the
+engine keeps near ``1e-6`` of a value (measured at most ``1.6e-6`` on random HDR cubes for
+``s`` from 1 to ``1e4``, ``tests/test_prefilter_accuracy.py``):
+
+* *weights*: a weight ``c^s`` is a function of ``x = 1 - c``, and an absolute error ``dx``
+  becomes a relative weight error ``s dx / c``.  ``1 - q . d`` in float32 has ``dx`` near
+  ``6e-8`` (the spacing of floats below 1), which is ``1.2e-4`` of a weight at ``s = 2048``;
+  so ``x`` always comes from the chord ``|q - d|^2 / (2 |q| |d|)`` (:func:`_chord`), whose error
+  is relative, a few ``6e-8`` of ``x``, i.e. of the weight ``s x = -log(w)`` times that (``s x``
+  is at most ``lambda_t``, about 30, in a cap).  The map's own float32 directions are used as
+  they are (they are what the definition normalizes; rounding the normalized vectors to float32
+  would move them by ``6e-8`` again).  ``c^n`` is then computed by squaring with the first
+  squarings on the complement ``1 - c^(2^k)`` (accurate in float32 near ``c = 1``), so that the
+  rounding of ``c^(2^k)`` where the complement is no longer small is amplified by at most 16
+  squarings (:func:`_mode`, :func:`_power`).  Measured relative weight errors: below ``7e-7``
+  within ``e^-1`` of a lobe's peak and ``3e-6`` down to ``e^-5`` for ``s`` from 7 to ``1e4``;
+  for wide lobes near the horizon (``c -> 0``) the error is absolute instead, about ``2e-7``
+  of the peak weight (``c`` is known to float32's spacing near 1).
+* *sums*: a float32 dot product accumulates a running sum; once one large term (a sun) is in
+  it, each smaller term is rounded to its spacing, so the error grows with the length of the
+  sum (``4.5e-6`` of a value over 2048 texels, measured).  The sums are therefore cut into
+  pieces of at most ``_CHUNK`` sources whose partial sums are added afterwards.
 """
 
 from __future__ import annotations
@@ -42,12 +63,17 @@ from scipy.spatial import cKDTree
 
 __all__ = ["Plan", "lobe_sums", "make_plan", "tile_grid"]
 
-#: Truncation tolerance: skipped texels change a value by at most this fraction of the map's
-#: mean absolute value (and this fraction of the value itself).
+#: The accuracy guarantee: a value is within ``TOL`` of the map's mean absolute value plus
+#: ``TOL`` of the value (module docstring).
 TOL = 0.5e-5
+#: The truncation's share of it (proved); the rest is left to float32 rounding (measured).
+TRUNCATION_TOL = 0.25e-5
+#: The largest exponent the engine (and its guarantee) covers.
+MAX_EXPONENT = 1e4
 _NEAREST = 8  # source texels whose weights bound each target's normalization from below
 _MAX_BUCKETS = 3
-_CHORD_ABOVE = 2500.0  # above this exponent, 1 - cos comes from the chord (see _mode)
+_CHUNK = 512  # sources per partial sum (see "Accuracy" above)
+_MAP_BATCH = 8  # rows per step of the lax.map (amortizes its per-step overhead)
 
 
 def tile_grid(layers: int, height: int, width: int, tile: int) -> np.ndarray:
@@ -64,10 +90,11 @@ def tile_grid(layers: int, height: int, width: int, tile: int) -> np.ndarray:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Bucket:
-    targets: np.ndarray  # [nA, M] int32 flat target indices (n_targets = padding)
-    q: np.ndarray  # [nA, M, 3] float32 target directions
-    shift: np.ndarray  # [nA, M] float32: s log c of each target's nearest source (or exp(-it))
-    lists: np.ndarray  # [nA, K] int32 source-tile ids (the last tile is empty padding)
+    targets: np.ndarray  # [nA + 1, M] int32 flat target indices (n_targets = padding)
+    q: np.ndarray  # [nA + 1, M, 4] float32 target directions and 1 / (2 |q|) (see _chord)
+    shift: np.ndarray  # [nA + 1, M] float32: s log c of each target's nearest source (or exp(-it))
+    rows: np.ndarray  # [R] int32: the target tile of each row (nA: an empty padding row)
+    lists: np.ndarray  # [R, K] int32 source-tile ids (the last tile is empty padding)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -78,9 +105,9 @@ class Plan:
     n_targets: int
     exponent: float
     src_tiles: np.ndarray  # [nB + 1, b*b] int32 flat source indices (n_sources = padding)
-    tile_dirs: np.ndarray  # [nB + 1, b*b, 3] float32 their directions (padding: 0)
+    tile_dirs: np.ndarray  # [4, nB + 1, b*b] float32 directions and 1 / |d| (padding: 0, 1)
     buckets: tuple[Bucket, ...]
-    mode: tuple  # how _block computes weights (static)
+    mode: tuple  # how _weights computes weights (static)
     pairs: int  # target-source pairs evaluated, padding included
     exact_pairs: int  # about how many pairs per-target caps alone would need
 
@@ -94,10 +121,10 @@ class Plan:
 
     def _device_arrays(self):
         return (
-            jnp.asarray(self.tile_dirs),
+            tuple(jnp.asarray(c) for c in self.tile_dirs),
             jnp.asarray(self.src_tiles),
             tuple(
-                tuple(jnp.asarray(a) for a in (b.q, b.shift, b.lists, b.targets))
+                tuple(jnp.asarray(a) for a in (b.q, b.shift, b.rows, b.lists, b.targets))
                 for b in self.buckets
             ),
         )
@@ -105,6 +132,18 @@ class Plan:
     @property
     def pairs_brute(self) -> int:
         return self.n_sources * self.n_targets
+
+
+def _unit64(d) -> np.ndarray:
+    d = np.asarray(d, np.float64)
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def _with_norms(d, scale: float) -> np.ndarray:
+    """``[..., 4]`` float32: the directions as float32 and ``scale / |d|`` (from float64)."""
+    d32 = np.asarray(d, np.float32)
+    n = np.linalg.norm(d32.astype(np.float64), axis=-1, keepdims=True)
+    return np.concatenate([d32, (scale / n).astype(np.float32)], axis=-1)
 
 
 def _angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -157,23 +196,34 @@ def _neg_log1m_over_x(x):
 
 
 def _mode(s: float, x_max: float, max_shift: float) -> tuple:
-    """How :func:`_block` computes a plan's weights; ``x_max`` = largest ``1 - c`` in a cap."""
+    """How :func:`_weights` computes a plan's weights; ``x_max`` = largest ``1 - c`` in a cap.
+
+    ``x = 1 - c`` always comes from the chord (module docstring, "Accuracy").  Power mode:
+    ``c^n`` by squaring, the first ``n.bit_length() - 4`` squarings on the complement
+    ``1 - c^(2^k)`` (see :func:`_power`), so that rounding ``c^(2^k)`` to float32 (relative
+    error ``3e-8``) is amplified by at most 16 (``n < 2^(k + 4)``) rather than by ``n``; times a
+    polynomial in ``x`` for ``c^f``, ``f = s - n``.  ``c^s`` must stay far from float32
+    underflow at each target's nearest source (``shift = s log c_near``; the weights are
+    multiplied by ``exp(-shift)``), else exp mode: ``exp(s log c - shift)``,
+    ``log c = -x g(x)`` with ``g`` a polynomial fitted to ``-log(1 - x) / x`` (``log1p`` for
+    wide caps), whose relative weight error is ``s x`` times that of ``x`` and ``g``.
+    """
     n, f = math.floor(s), s - math.floor(s)
-    # c^n by squaring (times c^f as a polynomial in x = 1 - c).  Rounding c to float32 costs
-    # a relative weight error near s * 6e-8, so above _CHORD_ABOVE x comes from the chord
-    # and the first squarings run on the complement 1 - c^(2^k) (see _power), leaving at
-    # most 16x amplification of float32 rounding.  c^s must stay far from float32 underflow
-    # at each target's nearest source (shift = -s log c_near).
     if n >= 1 and max_shift < 40:
         coef = None
         if f > 0:
             coef = _fit(lambda x: (1 - x) ** f, x_max, 1e-7, weight=lambda x: (1 - x) ** n)
         if f == 0 or coef is not None:
-            complement = max(0, n.bit_length() - 4) if s > _CHORD_ABOVE else 0
-            return ("power", n, coef, complement)
-    # Otherwise exp(s log c), log c = -x g(x) (g a polynomial, or log1p for wide caps).
+            return ("power", n, coef, max(0, n.bit_length() - 4))
     coef = _fit(_neg_log1m_over_x, x_max, 1e-7 / s) if x_max <= 0.5 else None
-    return ("exp", coef, s > _CHORD_ABOVE, 0)
+    return ("exp", coef, None, 0)
+
+
+def _row_tiles(kmax: int, tile: int) -> int:
+    """Source tiles per row for lists of up to ``kmax`` tiles of ``tile`` sources: rows of at
+    most about ``_CHUNK`` sources, as even as possible."""
+    rows = max(1, -(-kmax * tile // _CHUNK))
+    return -(-kmax // rows)
 
 
 def _buckets_of(lengths: np.ndarray) -> list[np.ndarray]:
@@ -213,16 +263,24 @@ def make_plan(
     dst_dirs: np.ndarray,
     dst_tiles: np.ndarray,
     exponent: float,
-    tol: float = TOL,
+    tol: float = TRUNCATION_TOL,
 ) -> Plan:
-    """The static plan for ``lobe_sums`` (all inputs NumPy; directions unit, float64).
+    """The static plan for ``lobe_sums`` (all inputs NumPy).
 
     ``src_tiles``/``dst_tiles`` group flat indices into spatially compact tiles (``-1``
     padding), e.g. from :func:`tile_grid`.  Sources with zero solid angle are dropped.
+    Directions need not be exactly unit (within ``1e-6``): the plan's geometry uses them
+    normalized in float64; the sums use float32 directions verbatim when given float32 (a
+    map's own texel directions, which the definition normalizes; the chord of two nearly unit
+    vectors divided by their lengths is accurate *relative* to ``1 - cos``), or rounded to
+    float32 when given float64 (rounding a unit vector moves it by ``~6e-8``: a relative weight
+    error near ``s 6e-8 |q - d|``).
     """
     s = float(exponent)
-    src_dirs = np.asarray(src_dirs, np.float64)
-    dst_dirs = np.asarray(dst_dirs, np.float64)
+    src4 = _with_norms(src_dirs, 1.0)
+    dst4 = _with_norms(dst_dirs, 0.5)
+    src_dirs = _unit64(src_dirs)
+    dst_dirs = _unit64(dst_dirs)
     omega = np.asarray(src_omega, np.float64)
     ns, nt = len(src_dirs), len(dst_dirs)
     keep = omega > 0
@@ -277,29 +335,48 @@ def make_plan(
     for group in _buckets_of(lengths):
         if len(group) == 0:
             continue
-        kmax = max(1, int(lengths[group].max()))
-        lst = np.full((len(group), kmax), pad_tile, np.int32)
-        for row, a in enumerate(group):
-            lst[row, : lengths[a]] = lists[a]
-        tgt = dst_tiles[group]
+        # A target tile's list is cut into rows of `per` tiles, each summed on its own (see
+        # "Accuracy"); the rows' partial sums are added into the target's total.  Rows of
+        # nothing pad the bucket to whole steps of the lax.map.
+        lens = lengths[group]
+        per = _row_tiles(max(1, int(lens.max())), src_tiles.shape[1])
+        counts = np.maximum(1, -(-lens // per))
+        n_rows = -(-int(counts.sum()) // _MAP_BATCH) * _MAP_BATCH
+        first = np.cumsum(counts) - counts  # each tile's first row
+        lst = np.full((n_rows, per), pad_tile, np.int32)
+        tile_of = np.repeat(np.arange(len(group)), lens)
+        pos = np.arange(int(lens.sum())) - (np.cumsum(lens) - lens)[tile_of]
+        if len(tile_of):
+            lst[first[tile_of] + pos // per, pos % per] = np.concatenate([lists[a] for a in group])
+        tile_rows = np.full(n_rows, len(group), np.int32)
+        tile_rows[: counts.sum()] = np.repeat(np.arange(len(group)), counts)
+        tgt = np.concatenate([dst_tiles[group], np.full((1, dst_tiles.shape[1]), -1)])
         safe = np.maximum(tgt, 0)
+        valid = tgt >= 0
         buckets.append(
             Bucket(
-                targets=np.where(tgt >= 0, tgt, nt).astype(np.int32),
-                q=dst_dirs[safe].astype(np.float32),
-                shift=np.where(tgt >= 0, sh[safe], sh_pad).astype(np.float32),
+                targets=np.where(valid, tgt, nt).astype(np.int32),
+                q=np.where(valid[..., None], dst4[safe], np.float32([0, 0, 1, 0.5])),
+                shift=np.where(valid, sh[safe], sh_pad).astype(np.float32),
+                rows=tile_rows,
                 lists=lst,
             )
         )
-        pairs += len(group) * tgt.shape[1] * kmax * src_tiles.shape[1]
+        pairs += lst.size * dst_tiles.shape[1] * src_tiles.shape[1]
     return Plan(
         n_sources=ns,
         n_targets=nt,
         exponent=s,
         src_tiles=np.where(src_tiles >= 0, src_tiles, ns).astype(np.int32),
-        tile_dirs=np.where(
-            (src_tiles >= 0)[..., None], src_dirs[np.maximum(src_tiles, 0)], 0
-        ).astype(np.float32),
+        tile_dirs=np.moveaxis(
+            np.where(
+                (src_tiles >= 0)[..., None],
+                src4[np.maximum(src_tiles, 0)],
+                np.float32([0, 0, 0, 1]),
+            ),
+            -1,
+            0,
+        ),
         buckets=tuple(buckets),
         mode=mode,
         pairs=pairs,
@@ -343,58 +420,63 @@ def _power(x, n: int, complement: int):
 
 
 def _chord(q, d):
-    """``1 - q . d`` as ``|q - d|^2 / 2``: accurate for nearly parallel unit vectors."""
-    return 0.5 * sum((q[:, j : j + 1] - d[None, :, j]) ** 2 for j in range(3))
+    """``x = 1 - cos`` between ``q[M, 4]`` and ``d = (x, y, z, 1 / |d|)``, four ``[K]`` arrays
+    (directions and the factors of :func:`_with_norms`), from the chord: ``[M, K]``.
+
+    ``|q - d|^2 = 2 |q| |d| (1 - cos) + (|q| - |d|)^2``, so ``x = |q - d|^2 / (2 |q| |d|)`` to
+    within ``(|q| - |d|)^2 ~ 1e-14``: accurate to a few float32 roundings *relative* to ``x``,
+    near ``c = 1`` (where a dot product's error, near ``6e-8`` absolute, is amplified by the
+    exponent) and near ``c = 0`` (where float32 vectors' lengths, ``1 +- 1e-7``, would bias
+    ``c`` by ``1e-7`` without the factors) alike.
+    """
+    # (Separate [K] buffers: XLA's CPU loops are several times slower with broadcasts of
+    # slices of one [K, 4] array.)
+    chord = sum((q[:, j : j + 1] - d[j][None, :]) ** 2 for j in range(3))
+    return chord * q[:, 3:4] * d[3][None, :]
 
 
-def _block(q, shift, d, v, s, mode):
-    """``[M, K]`` weights of targets ``q[M, 3]`` on sources ``d[K, 3]``, times ``v[K, C]``.
+def _weights(q, shift, d, s, mode):
+    """``[M, K]`` weights of targets ``q[M, 4]`` on sources ``d`` (see :func:`_chord`),
+    relative to each target's ``shift`` (see :class:`Bucket`); 0 where ``c <= 0``.
 
     ``mode`` (static, from the plan): ``("power", n, coef, complement)``:
-    ``w = c^n p(1 - c)`` by squaring (:func:`_power`; ``1 - c`` from the chord when
-    ``complement``) with ``p`` a polynomial for ``c^(s - n)`` (``None``: 1), and ``shift``
-    holding each target's factor ``exp(-shift)``; ``("exp", coef, chord, 0)``:
-    ``w = exp(-s x g(x) - shift)``, ``x = 1 - c`` (from the chord when ``chord``), ``g`` a
-    polynomial for ``-log(1 - x) / x`` (``None``: ``log1p``).
+    ``w = c^n p(x)`` by squaring (:func:`_power`) with ``p`` a polynomial for ``c^(s - n)``
+    (``None``: 1), and ``shift`` holding each target's factor ``exp(-shift)``;
+    ``("exp", coef, None, 0)``: ``w = exp(-s x g(x) - shift)``, ``g`` a polynomial for
+    ``-log(1 - x) / x`` (``None``: ``log1p``).  ``x = 1 - c`` from the chord in both.
     """
     kind, param, extra, complement = mode
+    x = _chord(q, d)
+    pos = x < 1
     if kind == "power":
-        if complement:
-            x = _chord(q, d)
-            pos = x < 1
-        else:
-            c = q @ d.T
-            x, pos = 1 - c, c > 0
         w = _power(x, param, complement)
         if extra is not None:
             w = w * _horner(extra, x)
-        return (jnp.where(pos, w, 0.0) * shift[:, None]) @ v
-    x = _chord(q, d) if extra else 1 - q @ d.T
-    pos = x < 1
+        return jnp.where(pos, w, 0.0) * shift[:, None]
     xs = jnp.where(pos, x, 0.0)
     logc = jnp.log1p(-xs) if param is None else -xs * _horner(param, xs)
     # (capped so that a padding source's weight stays finite: 0 x inf would be NaN)
-    w = jnp.where(pos, jnp.exp(jnp.minimum(s * logc - shift[:, None], 80.0)), 0.0)
-    return w @ v
+    return jnp.where(pos, jnp.exp(jnp.minimum(s * logc - shift[:, None], 80.0)), 0.0)
 
 
 @functools.partial(jax.jit, static_argnames=("mode", "n_targets"))
 def _sums(arrays, vals, s, *, mode, n_targets):
     tile_dirs, src_tiles, buckets = arrays
     c = vals.shape[-1]
-    # Padding sources have direction 0 (c = 0, x = 1/2: a finite weight) and value 0.
+    # Padding sources have direction 0 (x = 1/2 for a unit q: a finite weight) and value 0.
     tile_vals = jnp.concatenate([vals, jnp.zeros((1, c), vals.dtype)])[src_tiles]
     out = jnp.zeros((n_targets + 1, c), jnp.float32)
-    for q, shift, lists, targets in buckets:
+    for q, shift, rows, lists, targets in buckets:
 
-        def one(args):
-            qa, sa, ids = args
-            d = tile_dirs[ids].reshape(-1, 3)
+        def one(args, q=q, shift=shift):
+            row, ids = args
+            d = tuple(t[ids].reshape(-1) for t in tile_dirs)
             v = tile_vals[ids].reshape(-1, c)
-            return _block(qa, sa, d, v, s, mode)
+            return _weights(q[row], shift[row], d, s, mode) @ v
 
-        part = jax.lax.map(one, (q, shift, lists))
-        out = out.at[targets.reshape(-1)].set(part.reshape(-1, c))
+        # Rows of one target tile hold consecutive pieces of its source list: add them up.
+        part = jax.lax.map(one, (rows, lists), batch_size=_MAP_BATCH)
+        out = out.at[targets[rows].reshape(-1)].add(part.reshape(-1, c))
     return out[:-1]
 
 

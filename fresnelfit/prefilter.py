@@ -14,12 +14,26 @@ r"""Prefiltered environment maps: normalized Phong lobes and irradiance (the exa
 
 **Methods.**  ``method="brute"`` is the sum over every source texel for every target, chunked
 so memory stays bounded.  ``method="fast"`` (the default for concrete exponents) computes the
-same sum but skips texels whose weight is provably negligible: at most ``0.5e-5`` of the map's
-mean absolute radiance (plus ``0.5e-5`` relative) in total, for any exponent and any map, even
-one whose energy is a single bright texel (see :mod:`fresnelfit._lobes`).  Its cost falls
-like ``1 / s``; for ``s`` below about 8 nearly every texel is within reach and it costs what
-brute force does.  Both are linear in the map (so differentiable in it); ``phong_at`` (always
-brute force) is also differentiable in the exponent, as is :meth:`PrefilteredChain.sample`.
+same sum but skips texels whose weight is provably negligible (see :mod:`fresnelfit._lobes`).
+Its guarantee, for every exponent ``0 < s <= 1e4`` and any non-negative map (even one whose
+energy is a single bright texel): each value is within ``0.5e-5`` of the map's mean absolute
+radiance plus ``0.5e-5`` of the value itself of the definition evaluated exactly (float64).
+Half of that is the proved bound on the skipped texels, half is left to float32 rounding
+(measured: at most ``1.6e-6`` of it on random HDR cubes, ``tests/test_prefilter_accuracy.py``).
+Its cost falls like ``1 / s``; for ``s`` below about 8 nearly every texel is within reach and
+it costs what brute force does.  Both are linear in the map (so differentiable in it);
+``phong_at`` (always brute force) is also differentiable in the exponent, as is
+:meth:`PrefilteredChain.sample`.
+
+**Arguments.**  Exponents must be finite and in ``(0, MAX_EXPONENT]`` (``1e4``: the range the
+guarantee and the tests cover; a lobe of ``s = 1e4`` is already only 0.6 degrees wide).
+Directions may have any non-zero length (they are normalized; those within ``1e-6`` of unit
+length are used as they are, since renormalizing in float32 would move them by ``~6e-8``, which
+a large exponent amplifies).  Concrete invalid values raise ``ValueError``; under
+``jit``/``vmap``/``grad`` they cannot be checked: a traced exponent is clamped to
+``[0, MAX_EXPONENT]`` (NaN stays NaN), and a zero or non-finite traced direction gives NaN.
+Requests whose working memory would exceed the machine's raise
+:class:`~fresnelfit._validate.RequestTooLargeError` (a ``ValueError``) before allocating.
 
 Irradiance comes by brute force or from spherical harmonics (:mod:`fresnelfit.sh`);
 :func:`blinn_phong` is the view-dependent variant the lecture warns about.
@@ -28,6 +42,7 @@ Irradiance comes by brute force or from spherical harmonics (:mod:`fresnelfit.sh
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 
 import equinox as eqx
@@ -37,10 +52,11 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from . import _lobes, sh
-from ._validate import is_traced
+from ._validate import check_directions, check_memory, is_traced
 from .envmap import AbstractEnvMap
 
 __all__ = [
+    "MAX_EXPONENT",
     "PrefilteredChain",
     "blinn_phong",
     "blinn_phong_at",
@@ -52,7 +68,12 @@ __all__ = [
     "phong_at",
 ]
 
-_CHUNK = 256  # lookup directions per chunk: memory is chunk x texels floats
+#: The largest Phong exponent prefiltering accepts (the range its accuracy guarantee covers).
+MAX_EXPONENT = _lobes.MAX_EXPONENT
+_CHUNK = 256  # lookup directions per chunk at most: memory is chunk x texels floats
+_PAIRS = 1 << 25  # ... and fewer for big maps: lookup-texel pairs per chunk
+_SUM = 512  # texels per partial sum in the brute-force sums (float32 accumulation)
+_MAX_LEVELS = 64  # a chain halves the resolution per level: no map has more levels
 
 
 def _resolution_of(envmap, level: int = 0):
@@ -67,8 +88,49 @@ def _check_map(envmap) -> None:
         raise TypeError(f"envmap must be an environment map; got {type(envmap).__name__}")
 
 
+def _check_exponent(exponent, name: str = "exponent") -> None:
+    """Raise unless a concrete ``exponent`` is a finite scalar in ``(0, MAX_EXPONENT]``."""
+    if is_traced(exponent):
+        if jnp.ndim(exponent) != 0:
+            raise ValueError(f"{name} must be a scalar; got shape {jnp.shape(exponent)}")
+        return
+    a = np.asarray(exponent)
+    if a.ndim != 0 or not (
+        np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)
+    ):
+        raise ValueError(f"{name} must be a real scalar; got {exponent!r}")
+    s = float(a)
+    if not (math.isfinite(s) and s > 0):
+        raise ValueError(f"{name} must be finite and > 0; got {exponent!r}")
+    if s > MAX_EXPONENT:
+        raise ValueError(
+            f"{name} must be <= {MAX_EXPONENT:g}; got {exponent!r} (the accuracy guarantee "
+            f"and the tests cover 0 < s <= {MAX_EXPONENT:g}; a lobe of s = {MAX_EXPONENT:g} is "
+            "0.6 degrees wide, below a texel of most maps)"
+        )
+
+
+def _clamp(x: jax.Array, lo: float, hi: float) -> jax.Array:
+    """``x`` clamped to ``[lo, hi]`` with derivative 1 up to and at the ends (``jnp.clip``
+    halves it there) and 0 beyond; NaN stays NaN."""
+    return jnp.where(x < lo, lo, jnp.where(x > hi, hi, x))
+
+
+def _traced_exponent(exponent) -> jax.Array:
+    """The exponent as float32; a traced one clamped to ``[0, MAX_EXPONENT]`` (NaN stays)."""
+    return _clamp(jnp.asarray(exponent, jnp.float32), 0.0, MAX_EXPONENT)
+
+
 def _texels(envmap):
-    d = envmap.texel_directions().reshape(-1, 3)
+    """The map's texels as flat arrays: directions ``[T, 3]`` (float32 as the map reports
+    them), solid angles ``[T]`` and radiance ``[T, C]``, without texels outside its domain."""
+    from .envmap._base import _rows_times
+
+    # The map's texel directions from the cached grid: the same float32 vectors as the fast
+    # method's, whichever trace this runs in (texel_directions() compiled in another context
+    # may round some differently in the last bit, which a large exponent amplifies).
+    _, local, _ = _local_grid(type(envmap), tuple(envmap.resolution), _convention(envmap))
+    d = _rows_times(jnp.asarray(local), jnp.asarray(envmap.rotation, jnp.float32).T)
     omega = envmap.solid_angles().reshape(-1)
     radiance = envmap.levels[0].reshape(-1, envmap.channels)
     # Texels outside a disk domain carry no radiance (static mask from the NumPy solid angles,
@@ -79,32 +141,81 @@ def _texels(envmap):
     return d, omega, radiance
 
 
-def _directions(directions):
-    d = jnp.asarray(directions, dtype=jnp.float32)
-    if d.ndim < 1 or d.shape[-1] != 3:
-        raise ValueError(f"directions must have shape [..., 3]; got {tuple(d.shape)}")
-    return d / jnp.linalg.norm(d, axis=-1, keepdims=True)
+def _sum_chunks(d, omega, radiance):
+    """The texels padded to ``G x _SUM`` and split into chunks: directions as four ``[G, T]``
+    arrays ``(x, y, z, 1 / |d|)`` (separate buffers: XLA's CPU loops are much slower with
+    broadcast slices of one array), ``omega [G, T]`` (0 on padding) and ``radiance [G, T, C]``."""
+    n = d.shape[0]
+    g = max(1, -(-n // _SUM))
+    t = n if g == 1 else _SUM
+    pad = g * t - n
+    d = jnp.concatenate([d, jnp.tile(jnp.asarray([[0.0, 0.0, 1.0]], d.dtype), (pad, 1))])
+    omega = jnp.concatenate([omega, jnp.zeros((pad,), omega.dtype)])
+    radiance = jnp.concatenate([radiance, jnp.zeros((pad, radiance.shape[1]), radiance.dtype)])
+    rd = jax.lax.rsqrt(jnp.sum(d * d, axis=1))
+    comps = tuple(c.reshape(g, t) for c in (d[:, 0], d[:, 1], d[:, 2], rd))
+    return comps, omega.reshape(g, t), radiance.reshape(g, t, -1)
 
 
-def _chunked(fn, q: jax.Array) -> jax.Array:
-    """``fn`` over rows of ``q[N, 3]`` in chunks of ``_CHUNK`` (bounded memory)."""
-    return jax.lax.map(fn, q, batch_size=_CHUNK) if q.shape[0] > _CHUNK else fn(q)
+def _lookup_rows(directions, name: str = "directions") -> jax.Array:
+    """Lookup directions as ``[N, 3]`` float32 (after :func:`check_directions`): vectors within
+    ``1e-6`` of unit length as they are, others normalized (module docstring)."""
+    check_directions(directions, name)
+    q = jnp.asarray(directions, dtype=jnp.float32).reshape(-1, 3)
+    n2 = jnp.sum(q * q, axis=-1, keepdims=True)
+    return jnp.where(jnp.abs(n2 - 1) < 1e-6, q, q * jax.lax.rsqrt(n2))
 
 
-def _phong_rows(q, d, omega, radiance, exponent):
-    # x = 1 - q . d from the chord |q - d|^2 / 2 (float32 1 - q . d loses the digits that a
-    # large exponent amplifies); [n, texels].
-    x = 0.5 * sum((q[..., j, None] - d[:, j]) ** 2 for j in range(3))
-    pos = x < 1
-    # w = Omega c^s, as exp(s (log c - log c_max)) per row: the shift cancels in the
-    # normalization and keeps huge exponents from underflowing.  Sanitised before the log so
-    # that the gradient in s is finite where c <= 0.
+def _rows_per_chunk(texels: int) -> int:
+    return int(min(_CHUNK, max(8, _PAIRS // max(1, texels))))
+
+
+def _check_brute_memory(lookups: int, texels: int, channels: int, what: str) -> int:
+    """Refuse a brute-force sum whose working set cannot fit; the lookups per chunk."""
+    rows = _rows_per_chunk(texels)
+    # x, log c, w and a temporary per lookup-texel pair (float32) in a chunk, plus the results.
+    nbytes = 4 * (4 * min(rows, lookups) * texels + lookups * (channels + 4))
+    check_memory(nbytes, what, hint="use fewer lookup directions or a smaller map")
+    return rows
+
+
+def _chunked(fn, q: jax.Array, rows: int = _CHUNK) -> jax.Array:
+    """``fn`` (of one direction) over the rows of ``q[N, 3]``, ``rows`` at a time (vectorized
+    within a chunk, bounded memory)."""
+    return jax.lax.map(fn, q, batch_size=rows) if q.shape[0] > rows else jax.vmap(fn)(q)
+
+
+def _pairwise_sum(parts: jax.Array, axis: int) -> jax.Array:
+    """Sum over ``axis`` as a balanced tree (float32 rounding grows with log of its length)."""
+    parts = jnp.moveaxis(parts, axis, 0)
+    while parts.shape[0] > 1:
+        if parts.shape[0] % 2:
+            parts = jnp.concatenate([parts, jnp.zeros_like(parts[:1])])
+        parts = parts[0::2] + parts[1::2]
+    return parts[0]
+
+
+def _phong_rows(q, chunks, exponent):
+    """``P_s`` at one lookup direction ``q[3]`` (nearly unit) over the texel ``chunks`` of
+    :func:`_sum_chunks`: the definition, in float32 with the accuracy of ``_lobes``.
+
+    ``x = 1 - cos`` comes from the chord with the vectors' lengths divided out (see
+    :func:`fresnelfit._lobes._chord`), each chunk is summed on its own and the chunks in a
+    tree; ``w = Omega exp(s (log c - log c_max))`` (the shift cancels in the normalization and
+    keeps huge exponents from underflowing)."""
+    (dx, dy, dz, rd), omega, radiance = chunks
+    rq = 0.5 * jax.lax.rsqrt(jnp.sum(q * q))
+    x = sum((q[j] - dj) ** 2 for j, dj in enumerate((dx, dy, dz))) * (rq * rd)  # [G, T]
+    pos = (x < 1) & (omega > 0)
+    # Sanitised before the log and the exp so that values and gradients in s stay finite
+    # where c <= 0 (the "double where").
     logc = jnp.log1p(-jnp.where(pos, x, 0.0))
-    top = jnp.max(jnp.where(pos, logc, -jnp.inf), axis=-1, keepdims=True)
+    top = jnp.max(jnp.where(pos, logc, -jnp.inf))
     top = jnp.where(jnp.isfinite(top), top, 0.0)
-    w = jnp.where(pos, omega * jnp.exp(exponent * (logc - top)), 0.0)
-    total = jnp.sum(w, axis=-1, keepdims=True)
-    return (w @ radiance) / jnp.where(total > 0, total, 1.0)
+    w = jnp.where(pos, omega * jnp.exp(exponent * (jnp.where(pos, logc, top) - top)), 0.0)
+    num = _pairwise_sum(jnp.einsum("gt,gtc->gc", w, radiance), axis=0)
+    den = _pairwise_sum(jnp.sum(w, axis=1), axis=0)
+    return num / jnp.where(den > 0, den, 1.0)
 
 
 def phong_at(
@@ -115,16 +226,21 @@ def phong_at(
     """The exact prefiltered value ``P_s(r)`` (module docstring) at lookup directions.
 
     A sum over every texel of the map, chunked; differentiable in the map's texels and in
-    ``exponent`` (``s > 0``; a traced exponent is not checked).
+    ``exponent``, a scalar in ``(0, MAX_EXPONENT]`` (traced: clamped to ``[0, MAX_EXPONENT]``).
+    ``directions`` of any non-zero length (module docstring, "Arguments").
     """
     _check_map(envmap)
-    if not isinstance(exponent, jax.core.Tracer) and not np.all(np.asarray(exponent) > 0):
-        raise ValueError(f"exponent must be > 0; got {exponent!r}")
-    r = _directions(directions)
+    _check_exponent(exponent)
+    r = _lookup_rows(directions)
+    shape = np.shape(directions)[:-1]
     d, omega, radiance = _texels(envmap)
-    s = jnp.asarray(exponent, jnp.float32)
-    out = _chunked(lambda q: _phong_rows(q, d, omega, radiance, s), r.reshape(-1, 3))
-    return out.reshape(*r.shape[:-1], envmap.channels)
+    rows = _check_brute_memory(
+        r.shape[0], d.shape[0], envmap.channels, f"phong_at of {r.shape[0]} directions"
+    )
+    chunks = _sum_chunks(d, omega, radiance)
+    s = _traced_exponent(exponent)
+    out = _chunked(lambda q: _phong_rows(q, chunks, s), r, rows)
+    return out.reshape(*shape, envmap.channels)
 
 
 _METHODS = ("auto", "fast", "brute")
@@ -138,41 +254,50 @@ def _check_method(method: str) -> None:
 def _concrete_exponent(exponent, method: str):
     """The exponent as a float for the fast method, or ``None`` for brute force."""
     _check_method(method)
+    _check_exponent(exponent)
     if method == "brute":
         return None
-    if is_traced(exponent) or np.ndim(exponent) != 0:
+    if is_traced(exponent):
         if method == "fast":
             raise ValueError(
                 "method='fast' needs a concrete scalar exponent (its texel lists depend on it); "
                 "use method='brute' (or 'auto') for a traced exponent, or phong_at"
             )
         return None
-    s = float(exponent)
-    if not (s > 0 and math.isfinite(s)):
-        raise ValueError(f"exponent must be finite and > 0; got {exponent!r}")
-    return s
+    return float(exponent)
+
+
+def _convention(envmap) -> str | None:
+    """A lat-long map's texel grid (``None`` for the other kinds): part of every cache key."""
+    return getattr(envmap, "convention", None)
 
 
 @functools.lru_cache(maxsize=16)
-def _local_grid(cls, shape: tuple[int, int]):
-    """Map-frame texel-centre directions (float64, unit) and exact solid angles of a grid."""
-    from .envmap.convert import _LAYERS
+def _local_grid(cls, shape: tuple[int, int], convention: str | None = None):
+    """Map-frame texel-centre directions and exact solid angles (float64) of a grid.
+
+    The directions are float32, what a compiled ``texel_directions`` of an unrotated map of this
+    kind and shape returns (an eager call may round a few of them differently in the last bit).
+    They are nearly but not exactly unit: the definition normalizes them, and both methods sum
+    with these same vectors (see :func:`fresnelfit._lobes.make_plan`), since a direction off by
+    one float32 rounding (``~6e-8``) changes a weight by ``s 6e-8`` times the angle to the
+    lobe's axis.
+    """
+    from .envmap.convert import _LAYERS, _build
 
     layers = _LAYERS.get(cls, 1)
     h, w = shape
-    t = (np.arange(h) + 0.5) / h
-    s = (np.arange(w) + 0.5) / w
-    grid = np.broadcast_arrays(
-        s[None, None, :].astype(np.float32),
-        t[None, :, None].astype(np.float32),
-        np.arange(layers, dtype=np.int32)[:, None, None],
-    )
-    # One compiled call (eager jnp ops would compile one by one for every new shape), run now
-    # even when phong is being traced inside a caller's jit (the grid is static).
+
+    # One compiled call (eager jnp ops, also those under ensure_compile_time_eval, would compile
+    # one by one for every new shape); a compiled executable runs now even when phong is being
+    # traced inside a caller's jit (the grid is static).
     with jax.ensure_compile_time_eval():
-        d = np.asarray(jax.jit(cls._from_texcoords)(*grid), np.float64).reshape(-1, 3)
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    return layers, d, np.asarray(cls._solid_angles(h, w), np.float64).reshape(-1)
+        template = _build(
+            cls, jnp.zeros((layers, h, w, 1), jnp.float32), np.eye(3), convention=convention
+        )
+    fn = jax.jit(lambda m: m.texel_directions()).lower(template).compile()
+    d = np.asarray(fn(template), np.float32).reshape(-1, 3)
+    return layers, d, np.asarray(template._solid_angles(h, w), np.float64).reshape(-1)
 
 
 def _tile_sizes(exponent: float, src_shape, dst_shape) -> tuple[int, int]:
@@ -188,9 +313,11 @@ def _tile_sizes(exponent: float, src_shape, dst_shape) -> tuple[int, int]:
 
 
 @functools.lru_cache(maxsize=16)
-def _phong_plan(cls, src_shape, dst_shape, exponent: float, view=None) -> _lobes.Plan:
-    layers, d_src, omega = _local_grid(cls, src_shape)
-    _, d_dst, _ = _local_grid(cls, dst_shape)
+def _phong_plan(
+    cls, src_shape, dst_shape, exponent: float, view=None, convention=None
+) -> _lobes.Plan:
+    layers, d_src, omega = _local_grid(cls, src_shape, convention)
+    _, d_dst, _ = _local_grid(cls, dst_shape, convention)
     if view is not None:  # Blinn-Phong: the lobe is about the half vectors h_i
         d_src, omega = _half_vectors(d_src, omega, np.asarray(view))
     a, b = _tile_sizes(exponent, src_shape, dst_shape)
@@ -211,13 +338,40 @@ def _half_vectors(d, omega, view):
     return np.where(ok[:, None], h / np.where(ok[:, None], n, 1), d), np.where(ok, omega, 0)
 
 
+def _check_fast_memory(cls, src_shape, dst_shape, exponent: float, channels: int) -> None:
+    """Refuse a fast prefiltering whose plan and results cannot fit (an upper estimate)."""
+    from .envmap.convert import _LAYERS
+
+    layers = _LAYERS.get(cls, 1)
+    nt = layers * dst_shape[0] * dst_shape[1]
+    ns = layers * src_shape[0] * src_shape[1]
+    a, b = _tile_sizes(exponent, src_shape, dst_shape)
+    # Source-target pairs within reach: the lobes' caps (weights down to e^-30 of the peak,
+    # beyond the truncation's reach) with their tiles' overhang, at most every pair.
+    cap = 1 - math.exp(-30.0 / exponent)
+    frac = min(1.0, cap + 4 * math.pi / min(src_shape) + 4 * math.pi / min(dst_shape))
+    pairs = nt * ns * frac
+    # Planning: neighbour queries and bounds per target (~600 B), tiles per source (~200 B),
+    # the tile lists (4 B per source tile in reach of each target tile); then the sums and
+    # the map (3 arrays of C + 1 floats per target) and one step's weights (~16 MiB).
+    nbytes = nt * (600 + 12 * (channels + 1)) + ns * 200 + 4 * pairs / (a * a * b * b) + (1 << 24)
+    check_memory(
+        nbytes,
+        f"fast Phong prefiltering (s = {exponent:g}) of {layers} x {src_shape[0]} x "
+        f"{src_shape[1]} texels into {layers} x {dst_shape[0]} x {dst_shape[1]}",
+        hint="lower the resolution",
+    )
+
+
 def _fast(envmap: AbstractEnvMap, exponent: float, resolution, view=None) -> AbstractEnvMap:
     from .envmap.convert import _build, _shape
 
     cls = type(envmap)
     src_shape, dst_shape = envmap.resolution, _shape(cls, resolution)
-    plan = _phong_plan(cls, src_shape, dst_shape, exponent, view)
-    _, d_src, omega = _local_grid(cls, src_shape)
+    _check_fast_memory(cls, src_shape, dst_shape, exponent, envmap.channels)
+    grid = _convention(envmap)
+    plan = _phong_plan(cls, src_shape, dst_shape, exponent, view, grid)
+    _, d_src, omega = _local_grid(cls, src_shape, grid)
     if view is not None:
         omega = _half_vectors(d_src, omega, np.asarray(view))[1]
     radiance = envmap.levels[0].reshape(-1, envmap.channels)
@@ -226,7 +380,7 @@ def _fast(envmap: AbstractEnvMap, exponent: float, resolution, view=None) -> Abs
     total = sums[:, -1:]
     values = sums[:, :-1] / jnp.where(total > 0, total, 1.0)  # no weight at all: 0, as brute
     layers = values.reshape(-1, *dst_shape, envmap.channels)
-    return _build(cls, layers, envmap.rotation)
+    return _build(cls, layers, envmap.rotation, convention=grid)
 
 
 def phong(
@@ -235,9 +389,10 @@ def phong(
     """A map of the same kind whose texels are the prefiltered values ``P_s`` (module
     docstring) at their directions.
 
-    ``resolution`` as for :func:`fresnelfit.envmap.from_function` (default: the source's).
-    ``method``: ``"fast"`` (exact to ``0.5e-5`` of the mean; needs a concrete exponent),
-    ``"brute"``, or ``"auto"`` (fast unless the exponent is traced).
+    ``exponent`` in ``(0, MAX_EXPONENT]``.  ``resolution`` as for
+    :func:`fresnelfit.envmap.from_function` (default: the source's).  ``method``: ``"fast"``
+    (the guarantee of the module docstring; needs a concrete exponent), ``"brute"``, or
+    ``"auto"`` (fast unless the exponent is traced).
     """
     _check_map(envmap)
     s = _concrete_exponent(exponent, method)
@@ -276,19 +431,23 @@ def blinn_phong_at(
     force; differentiable in the map and the exponent.
     """
     _check_map(envmap)
-    if not is_traced(exponent) and not np.all(np.asarray(exponent) > 0):
-        raise ValueError(f"exponent must be > 0; got {exponent!r}")
+    _check_exponent(exponent)
     v = jnp.asarray(_unit_view(view), jnp.float32)
-    n = _directions(normals)
+    n = _lookup_rows(normals, "normals")
+    shape = np.shape(normals)[:-1]
     d, omega, radiance = _texels(envmap)
+    rows = _check_brute_memory(
+        n.shape[0], d.shape[0], envmap.channels, f"blinn_phong_at of {n.shape[0]} normals"
+    )
     h = d + v
     norm = jnp.linalg.norm(h, axis=-1, keepdims=True)
     ok = norm[:, 0] > 1e-6
     h = jnp.where(ok[:, None], h / jnp.where(ok[:, None], norm, 1), d)
     omega = jnp.where(ok, omega, 0)
-    s = jnp.asarray(exponent, jnp.float32)
-    out = _chunked(lambda q: _phong_rows(q, h, omega, radiance, s), n.reshape(-1, 3))
-    return out.reshape(*n.shape[:-1], envmap.channels)
+    chunks = _sum_chunks(h, omega, radiance)
+    s = _traced_exponent(exponent)
+    out = _chunked(lambda q: _phong_rows(q, chunks, s), n, rows)
+    return out.reshape(*shape, envmap.channels)
 
 
 def blinn_phong(
@@ -325,15 +484,25 @@ def irradiance_at(
     map); ``"sh"`` convolves the map's spherical harmonics up to ``bands`` (2: Ramamoorthi and
     Hanrahan's 9 coefficients) with the clamped cosine."""
     _check_map(envmap)
-    n = _directions(normals)
+    _check_irradiance_method(method, bands)
+    n = _lookup_rows(normals, "normals")
+    shape = np.shape(normals)[:-1]
     if method == "brute":
         d, omega, radiance = _texels(envmap)
-        out = _chunked(lambda q: _irradiance_rows(q, d, omega, radiance), n.reshape(-1, 3))
-        return out.reshape(*n.shape[:-1], envmap.channels)
+        rows = _check_brute_memory(
+            n.shape[0], d.shape[0], envmap.channels, f"irradiance_at of {n.shape[0]} normals"
+        )
+        out = _chunked(lambda q: _irradiance_rows(q, d, omega, radiance), n, rows)
+        return out.reshape(*shape, envmap.channels)
+    coeffs = sh.irradiance_coefficients(sh.project(envmap, bands))
+    return sh.evaluate(coeffs, n).reshape(*shape, envmap.channels)
+
+
+def _check_irradiance_method(method, bands) -> None:
+    if method not in ("sh", "brute"):
+        raise ValueError(f"method must be 'sh' or 'brute'; got {method!r}")
     if method == "sh":
-        coeffs = sh.irradiance_coefficients(sh.project(envmap, bands))
-        return sh.evaluate(coeffs, n)
-    raise ValueError(f"method must be 'sh' or 'brute'; got {method!r}")
+        sh.num_coefficients(bands)  # validates bands
 
 
 def irradiance(envmap: AbstractEnvMap, *, method: str = "sh", bands: int = 2, resolution=None):
@@ -341,9 +510,24 @@ def irradiance(envmap: AbstractEnvMap, *, method: str = "sh", bands: int = 2, re
     from .envmap import from_function
 
     _check_map(envmap)
+    _check_irradiance_method(method, bands)
     res = _resolution_of(envmap) if resolution is None else resolution
-    fn = jax.tree_util.Partial(irradiance_at, envmap, method=method, bands=bands)
+    if method == "sh":
+        # Project once (not once per chunk of texels inside the tabulation).
+        coeffs = sh.irradiance_coefficients(sh.project(envmap, bands))
+        fn = jax.tree_util.Partial(sh.evaluate, coeffs)
+    else:
+        fn = jax.tree_util.Partial(irradiance_at, envmap, method=method, bands=bands)
     return from_function(envmap, fn, res, rotation=envmap.rotation)
+
+
+def _real(x, name: str) -> float:
+    if isinstance(x, bool) or not isinstance(x, int | float | np.integer | np.floating):
+        raise ValueError(f"{name} must be a real number; got {x!r}")
+    v = float(x)
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite; got {x!r}")
+    return v
 
 
 def gloss_exponents(levels: int, *, gloss_scale: float = 10.0, gloss_bias: float = 1.0, size=None):
@@ -351,16 +535,41 @@ def gloss_exponents(levels: int, *, gloss_scale: float = 10.0, gloss_bias: float
 
     Level 0 is the sharpest.  With ``size`` (the level-0 face size), ``levels`` is clamped to
     ``log2(size) + 1`` as cmft does.  Returns a tuple of floats.
+
+    ``levels`` is an integer in ``[1, 64]`` (a chain halves its resolution per level);
+    ``gloss_scale`` (``> 0`` for more than one level, so that the ladder decreases) and
+    ``gloss_bias`` are finite, and every exponent must be one :func:`phong` accepts:
+    ``gloss_scale + gloss_bias <= log2(MAX_EXPONENT) = 13.29`` and ``2^gloss_bias > 0``.
     """
-    if not isinstance(levels, int) or levels < 1:
+    if isinstance(levels, bool) or not isinstance(levels, int | np.integer) or levels < 1:
         raise ValueError(f"levels must be a positive integer; got {levels!r}")
+    if levels > _MAX_LEVELS:
+        raise ValueError(
+            f"levels must be at most {_MAX_LEVELS} (each level halves the resolution); "
+            f"got {levels!r}"
+        )
+    scale = _real(gloss_scale, "gloss_scale")
+    bias = _real(gloss_bias, "gloss_bias")
     if size is not None:
-        levels = min(levels, int(math.log2(size)) + 1)
+        if isinstance(size, bool) or not isinstance(size, int | np.integer) or size < 1:
+            raise ValueError(f"size must be a positive integer; got {size!r}")
+        levels = min(int(levels), int(size).bit_length())  # log2(size) + 1, exactly
+    levels = int(levels)
+    if levels > 1 and not scale > 0:
+        raise ValueError(f"gloss_scale must be > 0 for a decreasing ladder; got {gloss_scale!r}")
+    top = max(scale, 0.0) + bias if levels > 1 else scale + bias
+    if top > math.log2(MAX_EXPONENT):
+        raise ValueError(
+            f"gloss_scale + gloss_bias = {top:g} gives a sharpest exponent 2^{top:g}, above "
+            f"{MAX_EXPONENT:g} (the largest prefilter.phong accepts: log2 = "
+            f"{math.log2(MAX_EXPONENT):.4g}; cmft's defaults are 10 and 1)"
+        )
+    low = bias if levels > 1 else top
+    if 2.0**low <= 0:
+        raise ValueError(f"gloss_bias = {bias:g} gives an exponent 2^{low:g} that is 0 in floats")
     if levels == 1:
-        return (2.0 ** (gloss_scale + gloss_bias),)
-    return tuple(
-        2.0 ** (gloss_scale * (1 - level / (levels - 1)) + gloss_bias) for level in range(levels)
-    )
+        return (2.0**top,)
+    return tuple(2.0 ** (scale * (1 - level / (levels - 1)) + bias) for level in range(levels))
 
 
 class PrefilteredChain(eqx.Module):
@@ -371,6 +580,9 @@ class PrefilteredChain(eqx.Module):
     interpolation of ``log2(exponent)`` between the levels' ``log2(exponents)`` and blends the
     bilinear lookups of the two levels around it, so it is continuous and differentiable in the
     exponent; exponents outside the ladder clamp to its ends.
+
+    An exponent must be finite and ``> 0`` (concrete values are checked); under ``jit`` a traced
+    exponent ``<= 0`` samples the blurriest level, like any below the ladder, and NaN gives NaN.
     """
 
     maps: tuple[AbstractEnvMap, ...]
@@ -379,15 +591,29 @@ class PrefilteredChain(eqx.Module):
     def __check_init__(self):
         if len(self.maps) != len(self.exponents) or not self.maps:
             raise ValueError("maps and exponents must be non-empty and of the same length")
-        e = np.asarray(self.exponents)
-        if np.any(e <= 0) or np.any(np.diff(e) >= 0):
-            raise ValueError(f"exponents must be positive and decreasing; got {self.exponents}")
+        e = np.asarray(self.exponents, np.float64)
+        if not np.all(np.isfinite(e)) or np.any(e <= 0) or np.any(np.diff(e) >= 0):
+            raise ValueError(
+                f"exponents must be finite, positive and decreasing; got {self.exponents}"
+            )
+
+    def _check(self, exponent) -> jax.Array:
+        if not is_traced(exponent):
+            a = np.asarray(exponent)
+            if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+                raise ValueError(f"exponent must be real; got {exponent!r}")
+            if a.size and not (np.all(np.isfinite(a)) and np.all(a > 0)):
+                bad = a[~(np.isfinite(a) & (a > 0))].flat[0]
+                raise ValueError(f"exponent must be finite and > 0; got {float(bad)!r}")
+        e = np.asarray(self.exponents, np.float32)
+        # Clamped before the log (so that <= 0 is the blurriest level under jit, not NaN).
+        return _clamp(jnp.asarray(exponent, jnp.float32), float(e.min()), float(e.max()))
 
     def level_of(self, exponent) -> jax.Array:
-        """The (fractional) level coordinate of ``exponent``."""
+        """The (fractional) level coordinate of ``exponent`` (in ``[0, levels - 1]``)."""
         log_e = np.log2(np.asarray(self.exponents))[::-1]  # increasing, for interp
         levels = np.arange(len(self.exponents), dtype=np.float32)[::-1]
-        s = jnp.log2(jnp.asarray(exponent, jnp.float32))
+        s = jnp.log2(self._check(exponent))
         return jnp.interp(s, jnp.asarray(log_e, jnp.float32), jnp.asarray(levels))
 
     def sample(self, directions, exponent) -> jax.Array:
@@ -410,13 +636,21 @@ def chain(
     method: str = "auto",
 ) -> PrefilteredChain:
     """A :class:`PrefilteredChain` of ``envmap``: level ``l`` at resolution ``N / 2^l`` with the
-    exponents of :func:`gloss_exponents` (or ``exponents``, decreasing), each level by
-    :func:`phong` with ``method``."""
+    exponents of :func:`gloss_exponents` (or ``exponents``, decreasing, each in
+    ``(0, MAX_EXPONENT]``), each level by :func:`phong` with ``method``."""
     _check_map(envmap)
+    _check_method(method)
     n = envmap.resolution[0]
     if exponents is None:
         exponents = gloss_exponents(levels, gloss_scale=gloss_scale, gloss_bias=gloss_bias, size=n)
+    exponents = tuple(exponents)
+    if not exponents or len(exponents) > _MAX_LEVELS:
+        raise ValueError(f"exponents must hold 1 to {_MAX_LEVELS} values; got {len(exponents)}")
+    for e in exponents:
+        _check_exponent(e, "every exponent")
     exponents = tuple(float(e) for e in exponents)
+    if any(b >= a for a, b in itertools.pairwise(exponents)):
+        raise ValueError(f"exponents must be decreasing; got {exponents}")
     maps = []
     for level, e in enumerate(exponents):
         maps.append(phong(envmap, e, resolution=_resolution_of(envmap, level), method=method))

@@ -23,6 +23,7 @@ float32 unless given float64 (with ``jax_enable_x64``).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -102,34 +103,66 @@ def basis(directions: Float[ArrayLike, "*batch 3"], bands: int) -> Float[Array, 
     d = d.astype(float_dtype(directions))
     n2 = jnp.sum(d * d, axis=-1, keepdims=True)
     d = jnp.where(n2 > 0, d * jax.lax.rsqrt(jnp.where(n2 > 0, n2, 1)), 0)
+    return _basis(d, bands)
+
+
+@functools.lru_cache(maxsize=8)
+def _recurrence(bands: int):
+    """Float64 tables of the normalized recurrences, all orders ``m`` at once: ``a[l, m]`` and
+    ``b[l, m]`` (``N_l^m = a (z N_(l-1)^m - b N_(l-2)^m)`` for ``l > m``; ``b = 0`` at
+    ``l = m + 1``), ``N_m^m`` (``n_mm[m]``), and the flat index ``l (l + 1) + m`` of each
+    coefficient as (row ``l (L + 1) + |m|`` of the tabulated ``N_l^|m|``, column of
+    ``[Re, Im] (x + i y)^|m|``, factor ``1`` or ``sqrt(2)``)."""
+    n = bands + 1
+    l, m = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")  # noqa: E741
+    above = l > m
+    a = np.sqrt(np.where(above, (4.0 * l * l - 1) / np.where(above, l * l - m * m, 1), 0))
+    num = np.maximum((l - 1) ** 2 - m * m, 0)
+    b = np.sqrt(np.where(above, num / np.maximum(4.0 * (l - 1) ** 2 - 1, 1), 0))
+    ratios = np.sqrt((2.0 * np.arange(1, n) + 1) / (2.0 * np.arange(1, n)))
+    n_mm = 0.5 / math.sqrt(math.pi) * np.concatenate([[1.0], np.cumprod(ratios)])
+    flat_l = np.repeat(np.arange(n), 2 * np.arange(n) + 1)
+    flat_m = np.concatenate([np.arange(-k, k + 1) for k in range(n)])
+    row = flat_l * n + np.abs(flat_m)
+    col = np.where(flat_m >= 0, flat_m, n - flat_m)  # Re for m >= 0, Im for m < 0
+    scale = np.where(flat_m == 0, 1.0, math.sqrt(2))
+    return a, b, n_mm, row, col, scale
+
+
+def _basis(d, bands: int):
+    """The real SH basis at unit ``d`` (any float dtype): the three-term recurrence in ``l``
+    for every order ``m`` at once (one ``lax.scan`` over ``l``), so that tracing and
+    compiling take ``O(L)`` operations, not ``O(L^2)``."""
+    dtype = d.dtype
+    a, b, n_mm, row, col, scale = (np.asarray(t) for t in _recurrence(bands))
+    n = bands + 1
     x, y, z = d[..., 0], d[..., 1], d[..., 2]
-    out: list = [None] * (bands + 1) ** 2
-    c, s = jnp.ones_like(x), jnp.zeros_like(x)  # Re, Im of (x + i y)^m
-    n_mm = jnp.full_like(x, 0.5 / math.sqrt(math.pi))  # N_0^0
-    for m in range(bands + 1):
-        if m > 0:
-            c, s = x * c - y * s, x * s + y * c
-            n_mm = n_mm * math.sqrt((2 * m + 1) / (2 * m))
-        prev2, prev = None, n_mm
-        for l in range(m, bands + 1):  # noqa: E741
-            if l == m + 1:
-                cur = math.sqrt(2 * m + 3) * z * n_mm
-            elif l > m + 1:
-                a = math.sqrt((4 * l * l - 1) / (l * l - m * m))
-                b = math.sqrt(((l - 1) ** 2 - m * m) / (4 * (l - 1) ** 2 - 1))
-                cur = a * (z * prev - b * prev2)
-            else:
-                cur = n_mm
-            if m == 0:
-                out[l * (l + 1)] = cur
-            else:
-                out[l * (l + 1) + m] = math.sqrt(2) * cur * c
-                out[l * (l + 1) - m] = math.sqrt(2) * cur * s
-            if l > m:
-                prev2, prev = prev, cur
-            else:
-                prev2, prev = None, cur
-    return jnp.stack(out, axis=-1)
+    orders = jnp.arange(n)
+    n_mm = jnp.asarray(n_mm, dtype)
+    unroll = n <= 17  # small bands (the usual 2 to 16): a plain unrolled loop
+
+    def power(carry, _):  # Re, Im of (x + i y)^m
+        c, s = carry
+        return (x * c - y * s, x * s + y * c), (c, s)
+
+    _, (cs, sn) = jax.lax.scan(power, (jnp.ones_like(x), jnp.zeros_like(x)), None, n, unroll=unroll)
+
+    def band(carry, xs):
+        prev2, prev = carry
+        a_l, b_l, l = xs  # noqa: E741
+        cur = a_l * (z[..., None] * prev - b_l * prev2)
+        cur = jnp.where(orders < l, cur, jnp.where(orders == l, n_mm, 0))
+        return (prev, cur), cur
+
+    zero = jnp.zeros((*x.shape, n), dtype)
+    xs = (jnp.asarray(a, dtype), jnp.asarray(b, dtype), jnp.arange(n))
+    _, leg = jax.lax.scan(band, (zero, zero), xs, unroll=unroll)  # [l, ..., m]
+    leg = jnp.moveaxis(leg, 0, -2).reshape(*x.shape, n * n)
+    trig = jnp.concatenate([jnp.moveaxis(cs, 0, -1), jnp.moveaxis(sn, 0, -1)], axis=-1)
+    # (jnp.take with int32 indices: fancy indexing with NumPy int64 indices fails under x64
+    # when the scan above was traced with int32 positions.)
+    take = lambda t, i: jnp.take(t, jnp.asarray(i, jnp.int32), axis=-1)  # noqa: E731
+    return take(leg, row) * take(trig, col) * jnp.asarray(scale, dtype)
 
 
 def project(envmap, bands: int, *, level: int = 0) -> Float[Array, "K C"]:
@@ -179,22 +212,18 @@ def clamped_cosine_factors(bands: int) -> np.ndarray:
     ``E_lm = A_l L_lm``.  Returns float64 NumPy.
     """
     bands = _check_bands(bands)
+    check_memory(24 * (bands + 1), f"the clamped-cosine factors to band {bands}")
     out = np.zeros(bands + 1)
-    for l in range(bands + 1):  # noqa: E741
-        if l == 0:
-            out[l] = math.pi
-        elif l == 1:
-            out[l] = 2 * math.pi / 3
-        elif l % 2 == 0:
-            h = l // 2
-            out[l] = (
-                2
-                * math.pi
-                * (-1) ** (h - 1)
-                / ((l + 2) * (l - 1))
-                * math.factorial(l)
-                / (2**l * math.factorial(h) ** 2)
-            )
+    out[0] = math.pi
+    if bands >= 1:
+        out[1] = 2 * math.pi / 3
+    if bands >= 2:
+        # l! / (2^l ((l/2)!)^2) = C(2h, h) / 4^h for l = 2h, by its ratio (2h - 1) / (2h)
+        # (no factorials: exact to rounding and fast at any band).
+        h = np.arange(1, bands // 2 + 1)
+        central = np.cumprod((2.0 * h - 1) / (2.0 * h))
+        ls = 2 * h
+        out[ls] = 2 * math.pi * np.where(h % 2, 1.0, -1.0) / ((ls + 2) * (ls - 1)) * central
     return out
 
 
@@ -260,11 +289,16 @@ def irradiance_matrix(coefficients: Float[ArrayLike, "K ..."]) -> Float[Array, "
 def irradiance_quadratic(
     matrix: Float[ArrayLike, "4 4 ..."], normals: Float[ArrayLike, "*batch 3"]
 ) -> Float[Array, "*batch_and_channels"]:
-    """``n^T M n`` with ``n = (x, y, z, 1)`` for unit ``normals`` (:func:`irradiance_matrix`)."""
+    """``n^T M n`` with ``n = (x, y, z, 1)`` for unit ``normals`` (:func:`irradiance_matrix`).
+
+    ``normals`` are normalized first and zero or non-finite concrete ones raise ``ValueError``,
+    as in :func:`basis` (under ``jit`` a zero normal gives ``M[3, 3]``, NaN gives NaN).
+    """
+    check_directions(normals, "normals")
     m = jnp.asarray(matrix)
     n = jnp.asarray(normals, dtype=m.dtype)
-    if n.ndim < 1 or n.shape[-1] != 3:
-        raise ValueError(f"normals must have shape [..., 3]; got {tuple(n.shape)}")
+    n2 = jnp.sum(n * n, axis=-1, keepdims=True)
+    n = jnp.where(n2 > 0, n * jax.lax.rsqrt(jnp.where(n2 > 0, n2, 1)), 0)
     h = jnp.concatenate([n, jnp.ones_like(n[..., :1])], axis=-1)
     return (
         jnp.einsum("...i,ij...,...j->...", h, m, h)

@@ -57,23 +57,52 @@ def test_phong_preserves_the_mean(linear_field):
     np.testing.assert_allclose(out.mean_radiance(), linear_field.mean_radiance(), rtol=1e-3)
 
 
+def definition_and_derivative(m, q, s):
+    """The definition ``P_s(q)`` and its exact derivative in ``s`` in float64 NumPy:
+    ``dP/ds = sum_i w_i log(c_i) (L_i - P) / sum_i w_i`` with ``w_i = Omega_i max(0, c_i)^s``."""
+    d = np.asarray(m.texel_directions(), np.float64).reshape(-1, 3)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    omega = np.asarray(m._solid_angles(*m.resolution), np.float64).reshape(-1)
+    radiance = np.asarray(m.levels[0], np.float64).reshape(-1, m.channels)
+    q = np.asarray(q, np.float64)
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    c = q @ d.T
+    logc = np.where(c > 0, np.log(np.where(c > 0, c, 1.0)), 0.0)
+    logw = np.where(c > 0, s * logc + np.log(omega), -np.inf)
+    w = np.exp(logw - logw.max(axis=1, keepdims=True))
+    value = (w @ radiance) / w.sum(axis=1, keepdims=True)
+    dev = radiance[None, :, :] - value[:, None, :]
+    deriv = np.einsum("nt,ntc->nc", w * logc, dev) / w.sum(axis=1, keepdims=True)
+    return value, deriv
+
+
 def test_phong_gradient_in_exponent(linear_field):
     d = unit(8, 2)
 
     def f(s):
         return P.phong_at(linear_field, d, s).sum()
 
-    for s in (4.0, 20.0, 200.0):
+    for s in (2.0, 4.0, 20.0, 200.0, 3000.0, 1e4):
         g = float(jax.grad(f)(s))
-        # Analytic: d/ds of sum 1 + 0.5 (s+1)/(s+2) x = 0.5 sum(x) / (s+2)^2, up to the
-        # discretization above; central differences (float32 maps, h = s/20) agree to ~2%.
-        h = s / 20
-        fd = (float(f(s + h)) - float(f(s - h))) / (2 * h)
-        analytic = 0.5 * d[:, 0].sum() / (s + 2) ** 2
-        assert g == pytest.approx(fd, rel=0.05, abs=2e-6)
-        assert g == pytest.approx(analytic, rel=0.1, abs=5e-6)
-        assert np.isfinite(g)
-    assert np.isfinite(float(jax.grad(f)(1e4)))
+        value, deriv = definition_and_derivative(linear_field, d, s)
+        want = deriv.sum()
+        # float32 against the exact derivative of the same discrete sum: the derivative of a
+        # normalized sum is a difference of two sums (sum w log(c) L / sum w and P times
+        # sum w log(c) / sum w) that cancel to 2-3 digits; measured 2.5e-6 relative (s = 2)
+        # to 5e-4 (s = 3000).  Floor: changing s by 1 changes the value by about s g, which
+        # float32 resolves to 1e-6 of the value.
+        assert abs(g - want) <= 2e-3 * abs(want) + 1e-6 * value.sum() / s, (s, g, want)
+        if s <= 200:
+            # The closed form of the continuous lobe (module above: band 1 scaled by
+            # (s + 1) / (s + 2)): d/ds = 0.5 sum(x) / (s + 2)^2; the discrete sum differs by
+            # its quadrature error, measured up to 7.3e-4 relative (s = 20) at 48^2 texels.
+            analytic = 0.5 * d[:, 0].astype(np.float64).sum() / (s + 2) ** 2
+            assert g == pytest.approx(analytic, rel=3e-3), s
+    # A traced exponent outside (0, 1e4] is clamped (derivative 0 beyond the end, and the
+    # full derivative at the end itself, not half of it).
+    assert float(jax.grad(f)(2e4)) == 0.0
+    value, deriv = definition_and_derivative(linear_field, d, 1e4)
+    assert float(jax.grad(f)(1e4)) == pytest.approx(deriv.sum(), rel=2e-3)
 
 
 @pytest.mark.parametrize("kind", ["latlong", "cube", "dual_paraboloid", "sphere"])
@@ -156,14 +185,28 @@ def test_chain_is_differentiable_in_the_exponent(small_chain):
         return c.sample(d, s).sum()
 
     log_e = np.log2(c.exponents)
-    for s in (3.0, 20.0, 100.0):
+    samples = [np.asarray(m.sample(d), np.float64).sum() for m in c.maps]
+
+    def reference(s):
+        """The chain's definition in float64: linear in the level coordinate
+        lam = l + (log2 e_l - log2 s) / (log2 e_l - log2 e_(l+1)) between levels l, l + 1,
+        of the levels' own (float32) samples."""
+        s = min(max(s, c.exponents[-1]), c.exponents[0])
+        lo = min(int(np.searchsorted(-log_e, -np.log2(s), side="right")) - 1, len(log_e) - 2)
+        lam = (log_e[lo] - np.log2(s)) / (log_e[lo] - log_e[lo + 1])
+        return (1 - lam) * samples[lo] + lam * samples[lo + 1]
+
+    for s in (2.5, 3.0, 20.0, 33.0, 100.0, 127.0):
         g = float(jax.grad(f)(s))
-        # Closed form in float64: between levels l and l + 1 the sample is linear in the level
-        # coordinate lam = l + (log2 e_l - log2 s) / (log2 e_l - log2 e_(l+1)).
-        lo = int(np.searchsorted(-log_e, -np.log2(s))) - 1
-        dlam_ds = -1 / (s * np.log(2) * (log_e[lo] - log_e[lo + 1]))
-        hi_sum = np.asarray(c.maps[lo + 1].sample(d), np.float64).sum()
-        lo_sum = np.asarray(c.maps[lo].sample(d), np.float64).sum()
-        assert g == pytest.approx((hi_sum - lo_sum) * dlam_ds, rel=1e-4)
+        # float64 central differences of the float64 reference (exactly linear in log2 s
+        # between levels, so only rounding remains: ~1e-12); the JAX side sums float32
+        # samples with float32 weights: measured within 2e-6 relative.
+        h = s * 1e-6
+        fd = (reference(s + h) - reference(s - h)) / (2 * h)
+        assert g == pytest.approx(fd, rel=2e-5), s
+        assert float(f(s)) == pytest.approx(reference(s), rel=2e-6), s
+    # Outside the ladder the sample is constant: derivative 0 (also for s <= 0 under jit).
+    for s in (1.0, 500.0, 0.0, -3.0):
+        assert float(jax.jit(jax.grad(f))(s)) == 0.0, s
     with pytest.raises(ValueError, match="decreasing"):
         P.PrefilteredChain(small_chain.maps[:2], (1.0, 2.0))

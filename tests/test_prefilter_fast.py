@@ -153,12 +153,15 @@ def test_methods_and_traced_exponents():
 def test_phong_at_gradient_matches_float64_differences():
     m = hdr_map("cube", 16, seed=2)
     d = np.random.default_rng(7).normal(size=(6, 3))
-    for s in (2.0, 50.0, 3000.0):
+    for s in (2.0, 50.0, 200.0, 3000.0, 1e4):
         g = float(jax.grad(lambda e: P.phong_at(m, d, e).sum())(s))
         h = s * 1e-4
         fd = (reference(m, d, s + h).sum() - reference(m, d, s - h).sum()) / (2 * h)
-        # float32 sums on the JAX side; the float64 difference quotient is exact to ~1e-8.
-        assert g == pytest.approx(fd, rel=2e-3, abs=1e-6 * mean_abs(m).max()), s
+        value = reference(m, d, s).sum()
+        # The float64 difference quotient is exact to ~1e-8 relative (step s 1e-4, central).
+        # float32 sums on the JAX side: measured within 2e-5 relative at every s here.  Floor:
+        # a unit change of s changes the value by ~ s g, resolved to 1e-6 of the value.
+        assert abs(g - fd) <= 2e-4 * abs(fd) + 1e-6 * value / s, (s, g, fd)
 
 
 def test_blinn_phong_fast_matches_the_definition():
