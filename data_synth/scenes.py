@@ -113,5 +113,5 @@ def room(
         colours.append(np.tile(colour, (len(bv), 1)))
         offset += len(bv)
     m = _mesh.Mesh(np.concatenate(verts).astype(np.float32), np.concatenate(faces))
-    scene = render.Scene(m, np.concatenate(colours).astype(np.float32))
+    scene = render.Scene(m, attributes=np.concatenate(colours).astype(np.float32))
     return Room(scene, h, walls, boxes, panels)

@@ -6,10 +6,19 @@ the per-pixel inputs into radiance.  :func:`render` draws it from a camera;
 :class:`~fresnelfit.envmap.CubeMap` or :class:`~fresnelfit.envmap.DualParaboloid` that samples
 correctly with the maps' own lookups (render to texture, as the lecture does with FBOs).
 
-**Shading.**  ``shader(inputs) -> [..., C]`` receives a :class:`ShadingInputs` with the
-interpolated world ``position``, unit ``normal`` (``None`` if the mesh has none) and
-``attributes`` of each covered pixel; the default shader returns the attributes (per-vertex
-colours).  Background pixels get ``background``.
+**Shading.**  A scene's shader is either a :mod:`fresnelfit.shading` shader (``Coated``,
+``Plastic``: a Module called with the interpolated unit normal and the view direction, whose
+material and environment are pytree leaves) or a function ``shader(inputs) -> [..., C]`` of a
+:class:`ShadingInputs` (world ``position``, unit ``normal``, ``attributes`` and ``view`` of each
+sample); the default shader returns the attributes (per-vertex colours).  Samples no triangle
+covers get ``background`` (a constant or an environment map looked up along the sample's ray).
+Everything after rasterization is one compiled function per scene structure, so changing a
+material value neither retraces nor recompiles.
+
+**Pixels and samples.**  ``supersample=k`` rasterizes and shades ``k x k`` samples per pixel at
+sub-pixel centres (a ``kH x kW`` image with the same camera) and averages them with equal weight:
+the box reconstruction filter.  ``view`` is ``-ray`` for a camera (exact at each sample,
+perspective or orthographic) and the unit vector toward the centre for the reflection maps.
 
 **Cube faces.**  Face ``k`` is a 90-degree view along the GL table's major axis ``ma`` with image
 columns along ``sc`` and rows along ``tc`` (row 0 at ``t = 0``), so texel ``(i, j)`` of the
@@ -28,8 +37,7 @@ more finely (about quadratically in the triangles' angular size, see ``tests/tes
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
@@ -40,20 +48,58 @@ from jaxtyping import Array, ArrayLike, Float
 from . import camera as _camera
 from . import raster
 from ._validate import check_range, check_resolution, is_traced
-from .envmap import CubeMap, DualParaboloid
+from .envmap import AbstractEnvMap, CubeMap, DualParaboloid
 from .envmap._sampling import CUBE_MA, CUBE_SC, CUBE_TC
 from .mesh import Mesh
+from .shading import AbstractShader, Environment
 
-__all__ = ["Scene", "ShadingInputs", "render", "render_cube", "render_dual_paraboloid"]
+__all__ = [
+    "RenderOutput",
+    "Scene",
+    "ShadingInputs",
+    "render",
+    "render_buffers",
+    "render_cube",
+    "render_dual_paraboloid",
+]
 
 
 class ShadingInputs(NamedTuple):
-    """What a shader sees at each covered pixel: world ``position`` ``[..., 3]``, unit
-    ``normal`` ``[..., 3]`` (None without mesh normals) and ``attributes`` ``[..., K]``."""
+    """What a shader function sees at each sample: world ``position`` ``[..., 3]``, unit
+    ``normal`` ``[..., 3]`` (None without mesh normals), the scene's interpolated
+    ``attributes`` ``[..., K]`` (None without attributes) and the unit ``view`` direction
+    ``[..., 3]`` from the surface point toward the eye (toward the centre for
+    :func:`render_cube` and :func:`render_dual_paraboloid`).  At samples no triangle covers,
+    ``normal`` equals ``view`` and ``position``/``attributes`` are 0 (the background replaces
+    what the shader returns there)."""
 
     position: Float[Array, "*batch 3"]
     normal: Float[Array, "*batch 3"] | None
-    attributes: Float[Array, "*batch K"]
+    attributes: Float[Array, "*batch K"] | None
+    view: Float[Array, "*batch 3"]
+
+
+class RenderOutput(NamedTuple):
+    """An image and the per-pixel buffers fitting needs (:func:`render_buffers`).
+
+    Every buffer is the mean over the pixel's *covered* samples (``supersample**2`` per pixel),
+    directions renormalized: ``coverage`` ``[H, W]`` the fraction of covered samples (0 to 1),
+    ``position`` ``[H, W, 3]`` world points, ``normal`` ``[H, W, 3]`` (None without mesh
+    normals), ``depth`` ``[H, W]`` window depth in [0, 1], ``view`` ``[H, W, 3]`` toward the
+    eye, ``reflection`` ``[H, W, 3]`` = ``reflect(view, normal)`` toward the environment (None
+    without normals) and ``fresnel`` ``[H, W, c]`` the shader's Fresnel term (None unless the
+    shader is a :class:`~fresnelfit.shading.AbstractShader`).  Pixels with no covered sample
+    hold 0, depth 1.  ``image`` ``[H, W, C]`` is what :func:`render` returns.
+    """
+
+    image: Float[Array, "H W C"]
+    coverage: Float[Array, "H W"]
+    position: Float[Array, "H W 3"]
+    normal: Float[Array, "H W 3"] | None
+    depth: Float[Array, "H W"]
+    view: Float[Array, "H W 3"]
+    reflection: Float[Array, "H W 3"] | None
+    fresnel: Float[Array, "H W c"] | None
 
 
 def _default_shader(inputs: ShadingInputs) -> jax.Array:
@@ -61,35 +107,63 @@ def _default_shader(inputs: ShadingInputs) -> jax.Array:
 
 
 class Scene(eqx.Module):
-    """A mesh with per-vertex ``attributes`` ``[V, K]`` (stored as float32) and a ``shader``
-    (static; default: the attributes themselves, so ``K >= 1`` then).
+    """A mesh, a ``shader`` and optional per-vertex ``attributes`` ``[V, K]`` (float32).
+
+    ``shader`` is one of
+    * a :class:`~fresnelfit.shading.AbstractShader` (``Coated``, ``Plastic``): called as
+      ``shader(normal, view)``; the mesh needs normals.  The shader is a pytree field, so its
+      material and environment are leaves: ``jax.grad`` reaches them and changing a value does
+      not recompile (a scene is one compiled function per structure);
+    * any callable ``shader(inputs: ShadingInputs) -> [..., C]`` (an ``equinox.Module``'s array
+      fields are leaves too; a plain function is static);
+    * ``None``: the attributes themselves (per-vertex colours; ``K >= 1``).
 
     **Raises** ``TypeError`` for a mesh that is not a :class:`~fresnelfit.mesh.Mesh`,
     attributes that are not real numbers (complex, bool, text) or a shader that is not
     callable; ``ValueError`` for attributes not of shape ``[V, K]`` or (concrete) holding NaN,
-    Inf or values beyond float32's range.
+    Inf or values beyond float32's range, for no shader and no attributes, and for an
+    environment shader on a mesh without normals.
     """
 
     mesh: Mesh
-    attributes: Float[Array, "V K"]
-    shader: Callable[[ShadingInputs], jax.Array] = eqx.field(static=True)
+    shader: Any
+    attributes: Float[Array, "V K"] | None
 
-    def __init__(self, mesh: Mesh, attributes: Float[ArrayLike, "V K"], shader=None):
+    def __init__(self, mesh: Mesh, shader=None, attributes: Float[ArrayLike, "V K"] | None = None):
         if not isinstance(mesh, Mesh):
             raise TypeError(f"mesh must be a fresnelfit.mesh.Mesh; got {type(mesh).__name__}")
-        a = _real(attributes, "attributes")
-        if a.ndim != 2 or a.shape[0] != mesh.vertices.shape[0]:
-            raise ValueError(
-                f"attributes must have shape [V, K] with V = {mesh.vertices.shape[0]} (one row "
-                f"per vertex); got {tuple(a.shape)}"
-            )
-        a = _finite_float32(a, attributes, "attributes")
         if shader is not None and not callable(shader):
-            raise TypeError(
-                f"shader must be callable (ShadingInputs -> [H, W, C]); got {type(shader).__name__}"
+            hint = (
+                " (per-vertex attributes go third: Scene(mesh, shader, attributes), or "
+                "Scene(mesh, attributes=...))"
+                if isinstance(shader, np.ndarray | jax.Array | list | tuple)
+                else ""
             )
+            raise TypeError(
+                "shader must be a fresnelfit.shading shader or a callable "
+                f"(ShadingInputs -> [H, W, C]); got {type(shader).__name__}{hint}"
+            )
+        if isinstance(shader, AbstractShader) and mesh.normals is None:
+            raise ValueError(
+                f"{type(shader).__name__} shades with the surface normal: the mesh needs "
+                "normals (Mesh(vertices, faces, normals) or mesh.vertex_normals)"
+            )
+        if attributes is None:
+            if shader is None:
+                raise ValueError(
+                    "a Scene needs a shader or per-vertex attributes (the default shader "
+                    "returns the attributes)"
+                )
+            self.attributes = None
+        else:
+            a = _real(attributes, "attributes")
+            if a.ndim != 2 or a.shape[0] != mesh.vertices.shape[0]:
+                raise ValueError(
+                    f"attributes must have shape [V, K] with V = {mesh.vertices.shape[0]} (one "
+                    f"row per vertex); got {tuple(a.shape)}"
+                )
+            self.attributes = _finite_float32(a, attributes, "attributes")
         self.mesh = mesh
-        self.attributes = a
         self.shader = _default_shader if shader is None else shader
 
 
@@ -126,6 +200,28 @@ def _check_scene(scene) -> Scene:
     return scene
 
 
+def _check_camera(camera) -> _camera.Camera:
+    if not isinstance(camera, _camera.Camera):
+        raise TypeError(
+            f"camera must be a fresnelfit.camera.Camera; got {type(camera).__name__} (build one "
+            "with Camera.look_at or Camera(view, projection))"
+        )
+    return camera
+
+
+def _check_supersample(supersample) -> int:
+    if (
+        isinstance(supersample, bool)
+        or not isinstance(supersample, int | np.integer)
+        or not 1 <= supersample <= 64
+    ):
+        raise ValueError(
+            "supersample must be an int from 1 to 64 (samples per pixel along each axis); got "
+            f"{supersample!r}"
+        )
+    return int(supersample)
+
+
 def _shader_name(shader) -> str:
     if shader is _default_shader:
         return "the default shader (the scene's attributes)"
@@ -147,73 +243,179 @@ def _check_colour(scene: Scene, colour, shape: tuple[int, int]) -> jax.Array:
     if out.ndim != 3 or out.shape[:2] != (h, w) or out.shape[2] < 1:
         raise ValueError(
             f"{name} must return shape [H, W, C] = [{h}, {w}, C] with C >= 1 channels (the "
-            f"inputs are [H, W, ...] per-pixel arrays); got {list(out.shape)}"
+            f"inputs are [H, W, ...] per-sample arrays); got {list(out.shape)}"
         )
     if not jnp.issubdtype(out.dtype, jnp.floating):
         raise TypeError(f"{name} must return floating-point colours; got dtype {out.dtype}")
     return out
 
 
-def _check_background(background, colour: jax.Array) -> jax.Array:
+def _as_background(background):
+    """A map, an :class:`~fresnelfit.shading.Environment` or a checked constant array."""
+    if isinstance(background, AbstractEnvMap | Environment):
+        return background
     bg = _real(background, "background")
+    check_range(bg, "background")
+    return jnp.asarray(bg, jnp.float32)
+
+
+def _background(bg, directions, colour: jax.Array, k: int) -> jax.Array:
+    """The background radiance of every sample ``[kH, kW, C]`` (``directions`` the samples'
+    world rays, for a map)."""
+    c = colour.shape[-1]
+    if isinstance(bg, AbstractEnvMap | Environment):
+        out = bg.sample(directions) if isinstance(bg, AbstractEnvMap) else bg.radiance(directions)
+        if out.shape[-1] != c:
+            raise ValueError(f"background map has {out.shape[-1]} channels; the shader returns {c}")
+        return out.astype(colour.dtype)
+    h, w = colour.shape[0] // k, colour.shape[1] // k
+    shape = tuple(bg.shape)
+    if len(shape) == 3 and shape[:2] == (h, w) and k > 1:
+        bg = jnp.repeat(jnp.repeat(bg, k, axis=0), k, axis=1)  # one value per pixel
     try:
-        ok = np.broadcast_shapes(np.shape(bg), colour.shape) == colour.shape
+        ok = np.broadcast_shapes(bg.shape, colour.shape) == colour.shape
     except ValueError:
         ok = False
     if not ok:
-        h, w, c = colour.shape
         raise ValueError(
             f"background must be a scalar, [C] = [{c}] or [H, W, C] = [{h}, {w}, {c}] (it "
-            f"fills pixels no triangle covers); got shape {list(bg.shape)}"
+            f"fills pixels no triangle covers), or an environment map; got shape {list(shape)}"
         )
-    check_range(bg, "background")
-    return jnp.broadcast_to(jnp.asarray(bg, colour.dtype), colour.shape)
+    return jnp.broadcast_to(bg.astype(colour.dtype), colour.shape)
 
 
-def _shade(scene: Scene, fragments, background) -> jax.Array:
-    faces = scene.mesh.faces
-    position = raster.interpolate(scene.mesh.vertices, fragments, faces)
+def _unit_or(x: jax.Array, fallback: jax.Array, keep: jax.Array) -> jax.Array:
+    """``x`` normalized where ``keep`` and its length is positive; ``fallback`` elsewhere."""
+    n2 = jnp.sum(x * x, -1, keepdims=True)
+    ok = keep[..., None] & (n2 > 0)
+    return jnp.where(ok, x * jax.lax.rsqrt(jnp.where(ok, n2, 1.0)), fallback)
+
+
+def _box(x: jax.Array, k: int) -> jax.Array:
+    """Mean over each pixel's ``k x k`` samples: ``[kH, kW, ...] -> [H, W, ...]``."""
+    if k == 1:
+        return x
+    h, w = x.shape[0] // k, x.shape[1] // k
+    return x.reshape(h, k, w, k, *x.shape[2:]).mean(axis=(1, 3))
+
+
+@eqx.filter_jit
+def _shade(scene: Scene, fragments, view, rays, bg, k: int, buffers: bool):
+    """Shade every sample and resolve the pixels (one compiled function per scene structure,
+    sample grid and background kind; material values are traced leaves).
+
+    ``view`` is ``[kH, kW, 3]`` (toward the eye) or, for a point of view, the ``[3]`` centre;
+    ``rays`` are the samples' world ray directions (for a background map)."""
+    mesh, mask = scene.mesh, fragments.mask
+    position = raster.interpolate(mesh.vertices, fragments, mesh.faces)
+    up = jnp.zeros_like(position).at[..., 2].set(1.0)
+    if view.ndim == 1:  # toward a centre
+        view = _unit_or(view.astype(position.dtype) - position, up, mask)
     normal = None
-    if scene.mesh.normals is not None:
-        n = raster.interpolate(scene.mesh.normals, fragments, faces)
-        n2 = jnp.sum(n * n, -1, keepdims=True)
-        normal = jnp.where(n2 > 0, n * jax.lax.rsqrt(jnp.where(n2 > 0, n2, 1.0)), 0.0)
-    attributes = raster.interpolate(scene.attributes, fragments, faces)
-    colour = scene.shader(ShadingInputs(position, normal, attributes))
+    if mesh.normals is not None:
+        normal = _unit_or(raster.interpolate(mesh.normals, fragments, mesh.faces), view, mask)
+    attributes = None
+    if scene.attributes is not None:
+        attributes = raster.interpolate(scene.attributes, fragments, mesh.faces)
+    shader = scene.shader
+    if isinstance(shader, AbstractShader):
+        colour = shader(normal, view)
+    else:
+        colour = shader(ShadingInputs(position, normal, attributes, view))
     colour = _check_colour(scene, colour, fragments.triangle_id.shape)
-    bg = _check_background(background, colour)
-    return jnp.where(fragments.mask[..., None], colour, bg)
+    background = _background(bg, rays, colour, k)
+    image = _box(jnp.where(mask[..., None], colour, background), k)
+    if not buffers:
+        return image
+    m = mask.astype(position.dtype)
+    count = _box(m, k)
+    safe = jnp.where(count > 0, count, 1.0)
+
+    def mean(x):
+        return _box(x * m[..., None], k) / safe[..., None]
+
+    def unit_mean(x):
+        return _unit_or(mean(x), jnp.zeros_like(mean(x)), count > 0)
+
+    reflection = fresnel = None
+    if normal is not None:
+        reflection = unit_mean(2 * jnp.sum(normal * view, -1, keepdims=True) * normal - view)
+    if isinstance(shader, AbstractShader):
+        fresnel = mean(shader.buffers(normal, view).fresnel)
+    return RenderOutput(
+        image=image,
+        coverage=count,
+        position=mean(position),
+        normal=None if normal is None else unit_mean(normal),
+        depth=jnp.where(count > 0, _box(fragments.depth * m, k) / safe, 1.0),
+        view=unit_mean(view),
+        reflection=reflection,
+        fresnel=fresnel,
+    )
+
+
+def _camera_view(scene, camera, resolution, supersample, background, buffers, kw):
+    _check_scene(scene)
+    _check_camera(camera)
+    h, w = check_resolution(resolution)
+    k = _check_supersample(supersample)
+    fine = check_resolution((k * h, k * w))
+    bg = _as_background(background)
+    fragments = raster.rasterize(camera.project(scene.mesh.vertices), scene.mesh.faces, fine, **kw)
+    rays = camera.ray_directions(fine)
+    return _shade(scene, fragments, -rays, rays, bg, k, buffers)
 
 
 def render(
-    scene: Scene, camera: _camera.Camera, resolution: tuple[int, int], *, background=0.0, **kw
+    scene: Scene,
+    camera: _camera.Camera,
+    resolution: tuple[int, int],
+    *,
+    supersample: int = 1,
+    background=0.0,
+    **kw,
 ) -> Float[Array, "H W C"]:
     """The scene seen by ``camera``: ``[H, W, C]`` radiance, row 0 at the top (keyword
     arguments go to :func:`fresnelfit.raster.rasterize`).
 
-    ``background`` (a scalar, ``[C]`` or ``[H, W, C]``, finite) fills the pixels no triangle
-    covers.  The shader must return a floating ``[H, W, C]`` array (``C >= 1``) for its
-    ``[H, W, ...]`` inputs.
+    ``supersample=k`` shades ``k x k`` samples per pixel, at the centres of a ``k x k`` grid of
+    sub-pixels, and averages them with equal weight: a box filter over the pixel's square (as
+    Mitsuba's ``box`` reconstruction filter), which anti-aliases silhouettes and sharp
+    reflections.  ``background`` fills the samples no triangle covers: a finite scalar,
+    ``[C]`` or ``[H, W, C]`` (one value per pixel), or an environment map
+    (:class:`~fresnelfit.envmap.AbstractEnvMap` or :class:`~fresnelfit.shading.Environment`),
+    looked up along each sample's camera ray.  The shader must return a floating
+    ``[kH, kW, C]`` array (``C >= 1``) for its ``[kH, kW, ...]`` inputs.
+
+    Differentiable (``jax.grad``, ``eqx.filter_grad``) in the shader's parameters, the
+    environment's texels and the mesh's vertices (through the barycentrics; coverage itself is
+    piecewise constant).  Batches of materials or cameras go through ``eqx.filter_vmap``.
 
     **Raises** ``TypeError`` for a scene that is not a :class:`Scene`, a camera that is not a
     :class:`~fresnelfit.camera.Camera`, or a shader output that is not a floating array;
     ``ValueError`` (naming the shader and the expected shape) for a shader output of another
-    shape, a bad resolution or background; and what :func:`fresnelfit.raster.rasterize`
-    raises, including :class:`~fresnelfit._validate.RequestTooLargeError` for an image too
-    large for the machine's memory.  Under ``jit`` the shapes are still checked; values
-    (a NaN background) are not.
+    shape, a bad resolution, supersample or background; and what
+    :func:`fresnelfit.raster.rasterize` raises, including
+    :class:`~fresnelfit._validate.RequestTooLargeError` for an image too large for the
+    machine's memory.  Under ``jit`` the shapes are still checked; values (a NaN background)
+    are not.
     """
-    _check_scene(scene)
-    if not isinstance(camera, _camera.Camera):
-        raise TypeError(
-            f"camera must be a fresnelfit.camera.Camera; got {type(camera).__name__} (build one "
-            "with Camera.look_at or Camera(view, projection))"
-        )
-    resolution = check_resolution(resolution)
-    fragments = raster.rasterize(
-        camera.project(scene.mesh.vertices), scene.mesh.faces, resolution, **kw
-    )
-    return _shade(scene, fragments, background)
+    return _camera_view(scene, camera, resolution, supersample, background, False, kw)
+
+
+def render_buffers(
+    scene: Scene,
+    camera: _camera.Camera,
+    resolution: tuple[int, int],
+    *,
+    supersample: int = 1,
+    background=0.0,
+    **kw,
+) -> RenderOutput:
+    """:func:`render` and, beside the image, the per-pixel buffers of a :class:`RenderOutput`
+    (coverage, position, normal, depth, view and reflection directions, the Fresnel term).
+    Arguments and errors as :func:`render`."""
+    return _camera_view(scene, camera, resolution, supersample, background, True, kw)
 
 
 def _cube_face_view(face: int, center) -> np.ndarray:
@@ -262,12 +464,15 @@ def render_cube(
     *,
     near: float = 0.01,
     far: float = 100.0,
+    supersample: int = 1,
     background=0.0,
     **kw,
 ) -> CubeMap:
     """Six 90-degree views of the scene from ``center`` as a :class:`CubeMap` (GL faces) of
     ``resolution`` x ``resolution`` texels, world-aligned (its ``sample(d)`` returns what a ray
-    from ``center`` in direction ``d`` sees)."""
+    from ``center`` in direction ``d`` sees).  ``supersample`` and ``background`` as in
+    :func:`render` (a background map is looked up along each sample's ray from ``center``);
+    shaders see ``view`` pointing toward ``center``."""
     _check_scene(scene)
     c = _check_center(center)
     _check_near_far(near, far)
@@ -278,7 +483,16 @@ def render_cube(
         cam = _camera.Camera(
             jnp.asarray(_cube_face_view(k, c), jnp.float32), jnp.asarray(proj, jnp.float32)
         )
-        faces.append(render(scene, cam, (resolution, resolution), background=background, **kw))
+        faces.append(
+            render(
+                scene,
+                cam,
+                (resolution, resolution),
+                supersample=supersample,
+                background=background,
+                **kw,
+            )
+        )
     return CubeMap(jnp.stack(faces))
 
 
@@ -311,21 +525,35 @@ def render_dual_paraboloid(
     *,
     near: float = 0.01,
     far: float = 100.0,
+    supersample: int = 1,
     background=0.0,
     **kw,
 ) -> DualParaboloid:
     """The scene seen from ``center`` as a world-aligned :class:`DualParaboloid` of two
     ``resolution`` x ``resolution`` halves, by the lecture's per-vertex paraboloid transform
-    (module docstring; tessellate the scene finely)."""
+    (module docstring; tessellate the scene finely).  ``supersample`` and ``background`` as in
+    :func:`render` (a background map is looked up along each sample's direction, the map's
+    own ``texel_directions``); shaders see ``view`` pointing toward ``center``."""
     _check_scene(scene)
     c = _check_center(center)
     _check_near_far(near, far)
-    resolution = _check_size(resolution)
+    n = _check_size(resolution)
+    k = _check_supersample(supersample)
+    fine = _check_size(k * n)
+    bg = _as_background(background)
+    rays = _paraboloid_rays(fine)
     halves = []
     for half in (0, 1):
         clip, rim = _paraboloid_clip(scene.mesh.vertices, c, half, near, far)
-        fragments = raster.rasterize(
-            clip, scene.mesh.faces, (resolution, resolution), clip_distance=rim, **kw
-        )
-        halves.append(_shade(scene, fragments, background))
+        fragments = raster.rasterize(clip, scene.mesh.faces, (fine, fine), clip_distance=rim, **kw)
+        centre = jnp.asarray(c, jnp.float32)
+        halves.append(_shade(scene, fragments, centre, rays[half], bg, k, False))
     return DualParaboloid(halves[0], halves[1])
+
+
+def _paraboloid_rays(n: int) -> jax.Array:
+    """``[2, n, n, 3]`` world directions of a world-aligned dual paraboloid's texel centres
+    (the map's own inverse lookup, continued outside the disk)."""
+    zeros = jnp.zeros((n, n, 1), jnp.float32)
+    d = DualParaboloid(zeros, zeros).texel_directions()
+    return _unit_or(d, jnp.asarray([0.0, 0.0, 1.0]), jnp.all(jnp.isfinite(d), -1))

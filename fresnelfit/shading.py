@@ -50,6 +50,7 @@ from .envmap import AbstractEnvMap
 
 __all__ = [
     "AbstractFresnel",
+    "AbstractShader",
     "Coated",
     "Conductor",
     "ConstantFresnel",
@@ -531,7 +532,12 @@ def _geometry(material: Material, normal, view) -> tuple[Array, ShadingBuffers]:
     return n, ShadingBuffers(material.fresnel(cos[..., None]), r, cos)
 
 
-class _AbstractShader(eqx.Module):
+class AbstractShader(eqx.Module):
+    """Base of the environment shaders (:class:`Coated`, :class:`Plastic`): Modules called as
+    ``shader(normal, view) -> [..., C]`` whose :class:`Material` and :class:`Environment` are
+    pytree leaves.  :func:`fresnelfit.render.render` calls such a shader with the interpolated
+    normal and the view direction of every sample."""
+
     material: eqx.AbstractVar[Material]
     environment: eqx.AbstractVar[Environment]
 
@@ -546,7 +552,7 @@ class _AbstractShader(eqx.Module):
         return self.environment.specular(r, self.material.exponent)
 
 
-class Coated(_AbstractShader):
+class Coated(AbstractShader):
     r"""The lecture's diffuse surface under a shiny coating, lit by an environment.
 
     With ``F = F(cos)``, ``cos = clamp(n . v, 0, 1)`` (dimensionless), the outgoing radiance is
@@ -584,7 +590,7 @@ class Coated(_AbstractShader):
         return (1 - b.fresnel) * diffuse + b.fresnel * specular
 
 
-class Plastic(_AbstractShader):
+class Plastic(AbstractShader):
     r"""Mitsuba 3's ``plastic`` BSDF (``nonlinear=false``) lit by an environment.
 
     The material's Fresnel model must be :class:`Dielectric`; ``eta = ior / ior_outside``.

@@ -53,7 +53,7 @@ def room(n):
         faces.append(f + offset)
         offset += len(p)
     m = mesh.Mesh(np.concatenate(verts).astype(np.float32), np.concatenate(faces))
-    return render.Scene(m, np.zeros((len(m.vertices), 1)), shader)
+    return render.Scene(m, shader, np.zeros((len(m.vertices), 1)))
 
 
 def cast(d):
@@ -129,7 +129,7 @@ def test_render_view_and_validation(room_scene):
     with pytest.raises(ValueError, match="near"):
         render.render_dual_paraboloid(room_scene, CENTER, 8, near=0.0)
     with pytest.raises(ValueError, match="attributes"):
-        render.Scene(room_scene.mesh, np.zeros((3, 1)))
+        render.Scene(room_scene.mesh, attributes=np.zeros((3, 1)))
 
 
 # ---- malformed inputs (issue 10) ---------------------------------------------------------------
@@ -161,7 +161,7 @@ def test_shader_output_of_wrong_shape_names_the_shader(small_scene, resolution):
     # at 8 x 12.
     box, colours, cam8, cam12 = small_scene
     cam = cam8 if resolution == (8, 8) else cam12
-    scene = render.Scene(box, colours, scalar_shader)
+    scene = render.Scene(box, scalar_shader, colours)
     h, w = resolution
     with pytest.raises(
         ValueError,
@@ -175,17 +175,17 @@ def test_shader_output_must_be_a_floating_array(small_scene):
     box, colours, cam8, _ = small_scene
     # Before: an int32 image whose background 0.5 was truncated to 0.
     with pytest.raises(TypeError, match="shader 'int_shader' must return floating-point"):
-        render.render(render.Scene(box, colours, int_shader), cam8, (8, 8), background=0.5)
+        render.render(render.Scene(box, int_shader, colours), cam8, (8, 8), background=0.5)
     with pytest.raises(TypeError, match=r"must return an array of shape \[H, W, C\]"):
-        render.render(render.Scene(box, colours, lambda inputs: None), cam8, (8, 8))
+        render.render(render.Scene(box, lambda inputs: None, colours), cam8, (8, 8))
     # The default shader returns the attributes: K = 0 columns are no image.
     with pytest.raises(ValueError, match=r"the default shader.*C >= 1"):
-        render.render(render.Scene(box, np.zeros((box.num_vertices, 0))), cam8, (8, 8))
+        render.render(render.Scene(box, attributes=np.zeros((box.num_vertices, 0))), cam8, (8, 8))
 
 
 def test_render_checks_camera_background_and_resolution(small_scene):
     box, colours, cam8, _ = small_scene
-    scene = render.Scene(box, colours)
+    scene = render.Scene(box, attributes=colours)
     img = render.render(scene, cam8, (8, 8), background=(0.0, 0.25, 1.0))
     assert img.shape == (8, 8, 3) and img.dtype == jnp.float32
     corner = np.asarray(img[0, 0])  # the box does not reach the corner
@@ -208,20 +208,22 @@ def test_scene_attributes_must_be_finite_real_numbers(small_scene):
     box = small_scene[0]
     v = box.num_vertices
     with pytest.raises(ValueError, match="attributes must be finite"):
-        render.Scene(box, np.full((v, 3), np.nan))
+        render.Scene(box, attributes=np.full((v, 3), np.nan))
     with pytest.raises(ValueError, match=r"attributes must be finite.*float32's range"):
-        render.Scene(box, np.full((v, 3), 1e39))  # inf once stored as float32
+        render.Scene(box, attributes=np.full((v, 3), 1e39))  # inf once stored as float32
     with pytest.raises(TypeError, match="attributes must be real numbers; got dtype complex"):
-        render.Scene(box, np.ones((v, 3), complex))  # before: imaginary parts dropped
+        render.Scene(box, attributes=np.ones((v, 3), complex))  # before: imaginary parts dropped
     with pytest.raises(TypeError, match="attributes must be real numbers"):
-        render.Scene(box, np.ones((v, 3), bool))
-    with pytest.raises(TypeError, match="shader must be callable"):
-        render.Scene(box, np.ones((v, 3)), shader="phong")
-    assert render.Scene(box, np.ones((v, 2), np.int64)).attributes.dtype == jnp.float32
+        render.Scene(box, attributes=np.ones((v, 3), bool))
+    with pytest.raises(
+        TypeError, match=r"shader must be a fresnelfit\.shading shader or a callable"
+    ):
+        render.Scene(box, "phong", np.ones((v, 3)))
+    assert render.Scene(box, attributes=np.ones((v, 2), np.int64)).attributes.dtype == jnp.float32
 
 
 def test_reflection_map_arguments(small_scene):
-    scene = render.Scene(small_scene[0], small_scene[1])
+    scene = render.Scene(small_scene[0], attributes=small_scene[1])
     for bad in (True, 0, 4.0, "8"):
         with pytest.raises(ValueError, match="resolution must be a positive int"):
             render.render_cube(scene, (0.0, 0.0, 0.0), bad)
@@ -239,7 +241,7 @@ def test_huge_images_are_refused_before_allocating(small_scene, monkeypatch):
     from fresnelfit._validate import RequestTooLargeError
 
     box, colours, cam8, _ = small_scene
-    scene = render.Scene(box, colours)
+    scene = render.Scene(box, attributes=colours)
     # Before: an OverflowError from inside a jitted function (int32 sizes), or an XLA
     # RESOURCE_EXHAUSTED after minutes.
     with pytest.raises(RequestTooLargeError, match=r"at 1000000 x 1000000 pixels needs about"):
