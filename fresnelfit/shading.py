@@ -379,7 +379,8 @@ class Environment(eqx.Module):
     ``"brute"`` (the exact sum over every texel, per lookup: :func:`prefilter.irradiance_at`
     with ``method="brute"``); ``bands`` (default 2); ``specular``: ``"exact"`` (default;
     :func:`prefilter.phong_at`, the sum over every texel, differentiable in the exponent and
-    the texels) or ``"chain"`` (a :class:`~fresnelfit.prefilter.PrefilteredChain` built once
+    the texels; its cost is lookups x texels, so use it on small maps, e.g. a 6 x 32^2 cube,
+    or for references) or ``"chain"`` (a :class:`~fresnelfit.prefilter.PrefilteredChain` built once
     with :func:`prefilter.chain` ``(map, levels=chain_levels)``, looked up with trilinear
     blending in ``log2(exponent)``: cheap and differentiable in the exponent, for fitting).
 
@@ -484,7 +485,7 @@ class Environment(eqx.Module):
             c = q.astype(d.dtype) @ d.T  # [P, T]
             c = _clamp01(c)
             k = weight(c) * c[..., None]  # [P, T, c]
-            return jnp.einsum("ptc,tc->pc", k, omega_l)
+            return jnp.einsum("...tc,tc->...c", k, omega_l)  # one row (lax.map) or a block
 
         flat = n.reshape(-1, 3)
         return _chunked(rows, flat).reshape(*n.shape[:-1], m.channels)

@@ -380,3 +380,19 @@ def test_baked_cube_through_exr_is_the_same_environment(tmp_path, sphere, env):
     ]
     np.testing.assert_array_equal(np.asarray(imgs[0]), np.asarray(imgs[1]))
     assert float(jnp.std(imgs[0])) > 0.01  # the baked map is not uniform
+
+
+def test_png_of_a_render(tmp_path, sphere, cam, env):
+    from PIL import Image
+
+    img = np.asarray(render.render(_scene(sphere, env, kd=0.5), cam, (8, 8), background=0.25))
+    path = fio.write_png(tmp_path / "r.png", img, exposure=-1.0)
+    got = np.asarray(Image.open(path), np.float64) / 255
+    x = np.clip(img * 0.5, 0, 1)
+    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
+    assert np.abs(got - srgb).max() <= 0.5 / 255 + 1e-9  # rounding to 8 bits
+    with pytest.raises(ValueError, match="image must have shape"):
+        fio.write_png(tmp_path / "bad.png", np.zeros((2, 2, 2, 3)))
+    with pytest.raises(ValueError, match="a PNG needs 1, 3 or 4 channels; got 2"):
+        fio.write_png(tmp_path / "bad.png", np.zeros((2, 2, 2)))
+    assert not (tmp_path / "bad.png").exists()

@@ -579,3 +579,12 @@ def test_shading_does_not_import_raster_or_render():
         elif isinstance(node, ast.Import):
             names.update(a.name for a in node.names)
     assert not any("raster" in x or "render" in x for x in names)
+
+
+def test_weighted_brute_irradiance_beyond_one_chunk(rng):
+    # More normals than one chunk (256): the chunked sum with weight 1 is the brute-force
+    # irradiance of prefilter.irradiance_at (float32 sums over 6 x 8^2 texels: 1e-5 relative).
+    env = shading.Environment(_random_map(rng), irradiance="brute")
+    n = rng.normal(size=(300, 3))
+    one = env.weighted_irradiance(n, lambda c: jnp.ones((*c.shape, 1), c.dtype))
+    np.testing.assert_allclose(one, env.irradiance(n), rtol=1e-5)

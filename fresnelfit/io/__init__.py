@@ -78,7 +78,7 @@ from .layouts import (
 )
 from .maps import EnvmapArrays, read_envmap, read_envmap_arrays, write_envmap, write_envmap_arrays
 from .openexr import read_exr, write_exr
-from .preview import write_preview
+from .preview import write_png, write_preview
 from .radiance import read_hdr, write_hdr
 
 __all__ = [
@@ -107,5 +107,6 @@ __all__ = [
     "write_envmap_arrays",
     "write_exr",
     "write_hdr",
+    "write_png",
     "write_preview",
 ]

@@ -1,4 +1,5 @@
-"""Tone-mapped 8-bit PNG previews of environment maps: :func:`write_preview`."""
+"""Tone-mapped 8-bit PNGs: of rendered images (:func:`write_png`) and of environment maps
+(:func:`write_preview`)."""
 
 from __future__ import annotations
 
@@ -39,6 +40,19 @@ def write_preview(path, envmap, *, exposure: float = 0.0, gamma="srgb") -> Path:
     ``gamma``: "srgb" (the sRGB transfer curve) or a positive number ``g`` (``x ** (1/g)``;
     1 for linear).  1 channel is written grey, 3 or 4 as RGB (alpha is dropped).
     """
+    kind, layers, _ = _map_arrays(envmap)
+    return write_png(path, _preview_image(kind, layers), exposure=exposure, gamma=gamma)
+
+
+def write_png(path, image, *, exposure: float = 0.0, gamma="srgb") -> Path:
+    """Write a linear image ``[H, W]`` or ``[H, W, C]`` (C = 1, 3 or 4; e.g. what
+    :func:`fresnelfit.render.render` returns, row 0 at the top) as a tone-mapped 8-bit PNG.
+
+    ``exposure`` in stops (values are scaled by ``2 ** exposure``, then clipped to [0, 1]);
+    ``gamma``: "srgb" (the sRGB transfer curve) or a positive number ``g`` (``x ** (1/g)``;
+    1 for linear).  1 channel is written grey, 3 or 4 as RGB (alpha is dropped); NaN is
+    written black.  The file is written under a temporary name and renamed.
+    """
     path = _as_path(path)
     if isinstance(exposure, bool | np.bool_) or not isinstance(exposure, numbers.Real):
         raise TypeError(f"exposure must be a number of stops; got {exposure!r}")
@@ -54,12 +68,20 @@ def write_preview(path, envmap, *, exposure: float = 0.0, gamma="srgb") -> Path:
     ):
         raise ValueError(f"gamma must be 'srgb' or a positive number; got {gamma!r}")
     if path.suffix.lower() != ".png":
-        raise ValueError(f"cannot write {path}: a preview is a .png file; got {path.suffix!r}")
-    kind, layers, _ = _map_arrays(envmap)
-    image = _preview_image(kind, layers).astype(np.float64)
+        raise ValueError(f"cannot write {path}: a PNG is a .png file; got {path.suffix!r}")
+    image = np.asarray(image)
+    if image.dtype == object or not (
+        np.issubdtype(image.dtype, np.floating) or np.issubdtype(image.dtype, np.integer)
+    ):
+        raise TypeError(f"image must hold real numbers; got dtype {image.dtype}")
+    image = image.astype(np.float64)
+    if image.ndim == 2:
+        image = image[..., None]
+    if image.ndim != 3 or min(image.shape[:2]) < 1:
+        raise ValueError(f"image must have shape [H, W] or [H, W, C]; got {image.shape}")
     c = image.shape[-1]
     if c not in (1, 3, 4):
-        raise ValueError(f"a preview needs 1, 3 or 4 channels; the map has {c}")
+        raise ValueError(f"a PNG needs 1, 3 or 4 channels; got {c}")
     image = image[..., :3] if c >= 3 else image[..., 0]
     with np.errstate(over="ignore", invalid="ignore"):
         x = np.clip(np.nan_to_num(image * 2.0**exposure, nan=0.0), 0.0, 1.0)
