@@ -210,11 +210,12 @@ def _check_camera(camera) -> _camera.Camera:
 
 
 def _check_supersample(supersample) -> int:
-    if (
-        isinstance(supersample, bool)
-        or not isinstance(supersample, int | np.integer)
-        or not 1 <= supersample <= 64
-    ):
+    if isinstance(supersample, bool) or not isinstance(supersample, int | np.integer):
+        raise TypeError(
+            "supersample must be an int (samples per pixel along each axis, 1 to 64); got "
+            f"{type(supersample).__name__} {supersample!r}"
+        )
+    if not 1 <= supersample <= 64:
         raise ValueError(
             "supersample must be an int from 1 to 64 (samples per pixel along each axis); got "
             f"{supersample!r}"
@@ -270,17 +271,16 @@ def _background(bg, directions, colour: jax.Array, k: int) -> jax.Array:
         return out.astype(colour.dtype)
     h, w = colour.shape[0] // k, colour.shape[1] // k
     shape = tuple(bg.shape)
-    if len(shape) == 3 and shape[:2] == (h, w) and k > 1:
-        bg = jnp.repeat(jnp.repeat(bg, k, axis=0), k, axis=1)  # one value per pixel
-    try:
-        ok = np.broadcast_shapes(bg.shape, colour.shape) == colour.shape
-    except ValueError:
-        ok = False
+    # A scalar, one value per channel, or one per pixel (and channel): nothing else, so that
+    # no shape is accepted at one supersample and refused at another.
+    ok = shape in ((), (1,), (c,), (h, w, 1), (h, w, c))
     if not ok:
         raise ValueError(
             f"background must be a scalar, [C] = [{c}] or [H, W, C] = [{h}, {w}, {c}] (it "
             f"fills pixels no triangle covers), or an environment map; got shape {list(shape)}"
         )
+    if len(shape) == 3 and k > 1:
+        bg = jnp.repeat(jnp.repeat(bg, k, axis=0), k, axis=1)  # one value per pixel
     return jnp.broadcast_to(bg.astype(colour.dtype), colour.shape)
 
 

@@ -372,3 +372,16 @@ def test_prefiltering_uses_the_maps_own_grid(convention):
         # of the mean plus 0.5e-5 of the value).
         np.testing.assert_allclose(np.asarray(out.image).reshape(-1, 3), expect, rtol=1e-5)
     assert P.irradiance(m).convention == convention
+
+
+def test_lights_drawn_into_a_grid_keep_it_and_their_power():
+    # A tiny light (smaller than a sub-sample) lands on the texel nearest its centre, which on
+    # Mitsuba's grid is the pole row itself; the map keeps its grid and the light's power.
+    m = E.LatLong(np.zeros((5, 8, 1), np.float32), convention="mitsuba")
+    light = E.DiskLight(direction=(0.0, 1.0, 0.0), angular_radius=1e-3, radiance=1.0)
+    out = E.draw_lights(m, (5, 8), [light])
+    assert out.convention == "mitsuba"
+    img = np.asarray(out.image)[..., 0]
+    assert img[0].max() > 0 and img[1:].max() == 0  # row 0 is exactly +Y
+    power = float(np.sum(img * np.asarray(out.solid_angles())[0]))
+    np.testing.assert_allclose(power, 2 * np.pi * (1 - np.cos(1e-3)), rtol=1e-5)

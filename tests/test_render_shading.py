@@ -241,9 +241,16 @@ def test_environment_background_along_the_camera_rays(sphere, cam, env):
 
 def test_bad_arguments(sphere, cam, env):
     scene = _scene(sphere, env, kd=0.5)
-    for bad in (0, 2.0, True, 65):
+    for bad in (0, 65):
         with pytest.raises(ValueError, match="supersample must be an int from 1 to 64"):
             render.render(scene, cam, RES, supersample=bad)
+    for bad in (2.0, True, "2"):
+        with pytest.raises(TypeError, match="supersample must be an int"):
+            render.render(scene, cam, RES, supersample=bad)
+    for shape in ((32, 3), (64, 64, 3), (2,)):  # [W, C], [kH, kW, C], wrong channels
+        for k in (1, 2):
+            with pytest.raises(ValueError, match="background must be a scalar, \\[C\\] = \\[3\\]"):
+                render.render(scene, cam, RES, supersample=k, background=np.zeros(shape))
     no_normals = mesh.Mesh(sphere.vertices, sphere.faces)
     with pytest.raises(ValueError, match="Coated shades with the surface normal"):
         render.Scene(no_normals, scene.shader)
@@ -395,4 +402,6 @@ def test_png_of_a_render(tmp_path, sphere, cam, env):
         fio.write_png(tmp_path / "bad.png", np.zeros((2, 2, 2, 3)))
     with pytest.raises(ValueError, match="a PNG needs 1, 3 or 4 channels; got 2"):
         fio.write_png(tmp_path / "bad.png", np.zeros((2, 2, 2)))
+    with pytest.raises(ValueError, match="exposure must be within"):
+        fio.write_png(tmp_path / "bad.png", img, exposure=1e6)
     assert not (tmp_path / "bad.png").exists()

@@ -163,24 +163,25 @@ def draw_lights(
         f"drawing lights into a {kind!s} map of resolution {resolution!r} (supersample {k})",
         hint="lower the resolution or supersample",
     )
-    template = _build(cls, jnp.zeros((n_layers, h, w, 1), jnp.float32), None)
+    grid = getattr(kind, "convention", None) if isinstance(kind, AbstractEnvMap) else None
+    template = _build(cls, jnp.zeros((n_layers, h, w, 1), jnp.float32), None, convention=grid)
     s, t, layer = template._grid(0, k)
     sub = np.asarray(template.from_texcoords(s, t, layer), np.float64).reshape(
         n_layers, h, k, w, k, 3
     )
-    omega = cls._solid_angles(h, w)  # [L, H, W], float64
+    omega = np.asarray(template._solid_angles(h, w), np.float64)  # [L, H, W] of its grid
     total = np.zeros((n_layers, h, w, c))
     for light in lights:
         cover = light.covers(sub).mean(axis=(2, 4)) * (omega > 0)
         power = float(np.sum(cover * omega))
         if power == 0:  # smaller than a sub-sample: the texel of its centre takes it all
             centre = light.direction if isinstance(light, DiskLight) else light.center
-            tc = template.to_texcoords(np.asarray(centre, np.float32))
+            # (the texel whose centre is nearest the light's: any grid, poles and seams too)
+            centres = np.asarray(template.texel_directions(), np.float64)
+            near = np.argmax(np.where(omega > 0, centres @ np.asarray(centre, np.float64), -2))
             cover = np.zeros_like(omega)
-            i = min(int(float(tc.t) * h), h - 1)
-            j = min(int(float(tc.s) * w), w - 1)
-            cover[int(tc.layer), i, j] = 1.0
-            power = float(omega[int(tc.layer), i, j])
+            cover.flat[near] = 1.0
+            power = float(omega.flat[near])
         # Exact total power: the light's solid angle, times the fraction of it inside the
         # map's domain (all of it, except below a hemisphere map's horizon).
         inside = 1.0
@@ -189,4 +190,4 @@ def draw_lights(
             inside = float(np.sum(wts * (d[:, 1] >= 0)) / np.sum(wts))
         cover *= light.solid_angle * inside / power
         total += cover[..., None] * _radiance(light.radiance)
-    return _build(cls, jnp.asarray(total, jnp.float32), None)
+    return _build(cls, jnp.asarray(total, jnp.float32), None, convention=grid)

@@ -51,12 +51,15 @@ def write_png(path, image, *, exposure: float = 0.0, gamma="srgb") -> Path:
     ``exposure`` in stops (values are scaled by ``2 ** exposure``, then clipped to [0, 1]);
     ``gamma``: "srgb" (the sRGB transfer curve) or a positive number ``g`` (``x ** (1/g)``;
     1 for linear).  1 channel is written grey, 3 or 4 as RGB (alpha is dropped); NaN is
-    written black.  The file is written under a temporary name and renamed.
+    written black.  Values are linear radiance whatever the dtype (an integer image is not
+    taken as 8-bit pixels).  The file is written under a temporary name and renamed.
     """
     path = _as_path(path)
     if isinstance(exposure, bool | np.bool_) or not isinstance(exposure, numbers.Real):
         raise TypeError(f"exposure must be a number of stops; got {exposure!r}")
     exposure = _check_real(exposure, "exposure")
+    if abs(exposure) > 1000:  # 2 ** 1024 overflows a float64
+        raise ValueError(f"exposure must be within +-1000 stops; got {exposure!r}")
     if not (
         (isinstance(gamma, str) and gamma == "srgb")
         or (
