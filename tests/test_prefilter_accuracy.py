@@ -116,7 +116,10 @@ def test_guarantee_on_a_128_cube():
     ref = Reference(m)
     texels = some_texels(ref, 1792, seed=3)
     worst = {}
-    for s in EXPONENTS + FRACTIONAL:
+    # Five exponents over the range, 2048 included (where the old code broke the bound on 7%
+    # of this size's values): every exponent costs a plan, a compilation and a float64
+    # reference over 98304 texels, and the 64^2 tests above cover all sixteen.
+    for s in (1.0, 100.0, 2047.5, 2048.0, 1e4):
         worst[s] = float(errors(m, ref, s, texels).max())
     print({s: f"{e:.2g}" for s, e in worst.items()})
     bad = {s: e for s, e in worst.items() if e > GUARANTEE}
