@@ -23,14 +23,17 @@ side, 0.)  Square roots and divisions are sanitised *before* they are evaluated,
 reaches a gradient.
 
 Invalid arguments raise ``ValueError`` when the values are concrete (NumPy arrays, Python
-numbers, JAX arrays outside ``jit``).  Under a JAX transformation the checks cannot run; there
-``cos_theta`` is clamped to ``[0, 1]`` and the result is NaN wherever an IOR is ``<= 0``, an
-extinction coefficient is negative, or ``r0`` is outside its range.
+numbers, JAX arrays outside ``jit``): IORs and extinction coefficients must be at most
+``MAX_IOR`` (``1e6``: beyond it the formulas' intermediate terms leave float32's range), and
+arguments whose shapes do not broadcast are named.  Under a JAX transformation the checks
+cannot run; there ``cos_theta`` is clamped to ``[0, 1]`` and the result is NaN wherever an IOR
+is ``<= 0``, an extinction coefficient is negative, or ``r0`` is outside its range.
 """
 
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._numerics import as_float, elementwise_partials, float_dtype, safe_div, safe_sqrt
@@ -38,6 +41,7 @@ from ._validate import check_range
 
 __all__ = [
     "F82_COS",
+    "MAX_IOR",
     "brewster_cos",
     "conductor",
     "critical_cos",
@@ -75,9 +79,26 @@ def _cos_input(cos_theta, dtype) -> Array:
     return as_float(cos_theta, dtype)
 
 
+#: The largest refractive index (or extinction coefficient) accepted: beyond it the formulas'
+#: intermediate terms (eta^2, 1 / eta^2, (eta^2 - k^2)^2) leave float32's range.
+MAX_IOR = 1e6
+
+
 def _ior_input(ior, name: str, dtype) -> Array:
-    check_range(ior, name, lo=0.0, lo_open=True, meaning="a refractive index")
+    check_range(ior, name, lo=0.0, lo_open=True, hi=MAX_IOR, meaning="a refractive index")
     return as_float(ior, dtype)
+
+
+def _common_dtype(**arrays):
+    """The arguments' common float dtype, after checking that their shapes broadcast (a
+    ``ValueError`` naming them, rather than a bare error from inside the formulas)."""
+    shapes = {name: tuple(np.shape(x)) for name, x in arrays.items()}
+    try:
+        np.broadcast_shapes(*shapes.values())
+    except ValueError:
+        got = ", ".join(f"{n} {list(sh)}" for n, sh in shapes.items())
+        raise ValueError(f"{', '.join(shapes)} must broadcast together; got shapes {got}") from None
+    return float_dtype(*arrays.values())
 
 
 def _nan_unless(valid: Array, x: Array) -> Array:
@@ -86,7 +107,7 @@ def _nan_unless(valid: Array, x: Array) -> Array:
 
 def _dielectric_inputs(cos_theta, ior, ior_outside) -> tuple[Array, Array, Array]:
     """``(cos_theta, ior, ior_outside)`` checked (when concrete) and converted to one dtype."""
-    dtype = float_dtype(cos_theta, ior, ior_outside)
+    dtype = _common_dtype(cos_theta=cos_theta, ior=ior, ior_outside=ior_outside)
     return (
         _cos_input(cos_theta, dtype),
         _ior_input(ior, "ior", dtype),
@@ -193,7 +214,7 @@ def critical_cos(
 
     Light arriving with ``cos_theta`` below this value is totally internally reflected.
     """
-    dtype = float_dtype(ior, ior_outside)
+    dtype = _common_dtype(ior=ior, ior_outside=ior_outside)
     nt = _ior_input(ior, "ior", dtype)
     ni = _ior_input(ior_outside, "ior_outside", dtype)
     valid = (nt > 0) & (ni > 0)
@@ -205,7 +226,7 @@ def brewster_cos(
     ior: Float[ArrayLike, "*#batch"], ior_outside: Float[ArrayLike, "*#batch"] = 1.0
 ) -> Float[Array, "*batch"]:
     """Cosine of Brewster's angle ``atan(n_t / n_i)``, where ``rp`` vanishes."""
-    dtype = float_dtype(ior, ior_outside)
+    dtype = _common_dtype(ior=ior, ior_outside=ior_outside)
     nt = _ior_input(ior, "ior", dtype)
     ni = _ior_input(ior_outside, "ior_outside", dtype)
     valid = (nt > 0) & (ni > 0)
@@ -223,7 +244,7 @@ def schlick(
     (:func:`r0_from_ior`); it is the same on both sides of an interface, so plain Schlick misses
     total internal reflection entirely (see :func:`schlick_ior` for the fix).
     """
-    dtype = float_dtype(cos_theta, r0)
+    dtype = _common_dtype(cos_theta=cos_theta, r0=r0)
     cos = _clamp01(_cos_input(cos_theta, dtype))
     check_range(r0, "r0", lo=0.0, hi=1.0, meaning="reflectance at normal incidence")
     f0 = as_float(r0, dtype)
@@ -263,7 +284,7 @@ def r0_from_ior(
     ior: Float[ArrayLike, "*#batch"], ior_outside: Float[ArrayLike, "*#batch"] = 1.0
 ) -> Float[Array, "*batch"]:
     """Reflectance at normal incidence ``((n_t - n_i) / (n_t + n_i))^2``, e.g. 0.04 for glass."""
-    dtype = float_dtype(ior, ior_outside)
+    dtype = _common_dtype(ior=ior, ior_outside=ior_outside)
     nt = _ior_input(ior, "ior", dtype)
     ni = _ior_input(ior_outside, "ior_outside", dtype)
     valid = (nt > 0) & (ni > 0)
@@ -281,7 +302,7 @@ def ior_from_r0(
     returned gradient is large but finite (the slope of the square root at the smallest normal
     float).  (The other root, below ``ior_outside``, is ``ior_outside**2 / ior``.)
     """
-    dtype = float_dtype(r0, ior_outside)
+    dtype = _common_dtype(r0=r0, ior_outside=ior_outside)
     check_range(r0, "r0", lo=0.0, hi=1.0, hi_open=True, meaning="reflectance at normal incidence")
     f0 = as_float(r0, dtype)
     ni = _ior_input(ior_outside, "ior_outside", dtype)
@@ -313,10 +334,10 @@ def conductor(
     **Arguments:** ``cos_theta`` in [0, 1]; ``eta`` > 0; ``k`` >= 0 (the extinction
     coefficient); ``ior_outside`` > 0, the (real) IOR of the medium the light comes from.
     """
-    dtype = float_dtype(cos_theta, eta, k, ior_outside)
+    dtype = _common_dtype(cos_theta=cos_theta, eta=eta, k=k, ior_outside=ior_outside)
     cos = _cos_input(cos_theta, dtype)
     n = _ior_input(eta, "eta", dtype)
-    check_range(k, "k", lo=0.0, meaning="extinction coefficient")
+    check_range(k, "k", lo=0.0, hi=MAX_IOR, meaning="extinction coefficient")
     kk = as_float(k, dtype)
     ni = _ior_input(ior_outside, "ior_outside", dtype)
     return _conductor(cos, n, kk, ni)
@@ -372,7 +393,7 @@ def f82_tint(
     **Arguments:** ``cos_theta`` in [0, 1]; ``r0`` in [0, 1]; ``tint`` >= 0 (values above 1
     raise the curve; physical metals have tint <= 1 in most of the visible range).
     """
-    dtype = float_dtype(cos_theta, r0, tint)
+    dtype = _common_dtype(cos_theta=cos_theta, r0=r0, tint=tint)
     cos = _clamp01(_cos_input(cos_theta, dtype))
     check_range(r0, "r0", lo=0.0, hi=1.0, meaning="reflectance at normal incidence")
     check_range(tint, "tint", lo=0.0, meaning="F82 tint")
@@ -391,7 +412,7 @@ def f82_tint_from_conductor(
     ior_outside: Float[ArrayLike, "*#batch"] = 1.0,
 ) -> tuple[Float[Array, "*batch"], Float[Array, "*batch"]]:
     """``(r0, tint)`` for :func:`f82_tint` matching :func:`conductor` at 0 and ~82 degrees."""
-    dtype = float_dtype(eta, k, ior_outside)
+    dtype = _common_dtype(eta=eta, k=k, ior_outside=ior_outside)
     one = jnp.ones((), dtype)
     r0 = conductor(one, eta, k, ior_outside)
     r82 = conductor(jnp.asarray(F82_COS, dtype), eta, k, ior_outside)
@@ -418,10 +439,10 @@ def lazanyi(
     ``a = 0`` this is Schlick's polynomial with ``R0`` of the complex IOR.  The IOR is relative to
     vacuum.
     """
-    dtype = float_dtype(cos_theta, eta, k, a, alpha)
+    dtype = _common_dtype(cos_theta=cos_theta, eta=eta, k=k, a=a, alpha=alpha)
     cos = _clamp01(_cos_input(cos_theta, dtype))
     n = _ior_input(eta, "eta", dtype)
-    check_range(k, "k", lo=0.0, meaning="extinction coefficient")
+    check_range(k, "k", lo=0.0, hi=MAX_IOR, meaning="extinction coefficient")
     check_range(a, "a", lo=0.0, meaning="grazing correction weight")
     check_range(alpha, "alpha", lo=0.0, lo_open=True, meaning="grazing correction exponent")
     kk, aa, al = as_float(k, dtype), as_float(a, dtype), as_float(alpha, dtype)

@@ -617,8 +617,25 @@ class PrefilteredChain(eqx.Module):
         return jnp.interp(s, jnp.asarray(log_e, jnp.float32), jnp.asarray(levels))
 
     def sample(self, directions, exponent) -> jax.Array:
-        """Prefiltered radiance in ``directions`` for ``exponent`` (scalar or per direction)."""
-        lam = self.level_of(exponent)[..., None]
+        """Prefiltered radiance in ``directions`` for ``exponent`` (scalar or per direction).
+
+        A scalar exponent reads only the two levels around it (one ``lax.switch`` branch per
+        pair of neighbouring levels, so a traced exponent costs two lookups, not one per
+        level); per-direction exponents blend every level with its tent weight."""
+        lam = self.level_of(exponent)
+        n = len(self.maps)
+        if n == 1:
+            return self.maps[0].sample(directions)
+        if jnp.ndim(lam) == 0:
+            lo = jnp.clip(jnp.floor(lam), 0, n - 2)
+            t = lam - lo  # in [0, 1]: the weight of level lo + 1
+
+            def pair(i):
+                return lambda d: (self.maps[i].sample(d), self.maps[i + 1].sample(d))
+
+            a, b = jax.lax.switch(lo.astype(jnp.int32), [pair(i) for i in range(n - 1)], directions)
+            return (1 - t) * a + t * b
+        lam = lam[..., None]
         out = 0.0
         for level, m in enumerate(self.maps):
             weight = jnp.maximum(0.0, 1.0 - jnp.abs(lam - level))

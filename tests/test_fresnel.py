@@ -311,7 +311,7 @@ def test_f82_tint_and_lazanyi():
 @pytest.mark.parametrize(
     ("call", "match"),
     [
-        (lambda: F.exact(0.5, 0.0), r"ior .*must be in \(0, inf\); got 0"),
+        (lambda: F.exact(0.5, 0.0), r"ior .*must be in \(0, 1e\+06\]; got 0"),
         (lambda: F.exact(0.5, -1.5), r"ior \(a refractive index\)"),
         (lambda: F.exact(0.5, 1.5, 0.0), r"ior_outside"),
         (lambda: F.exact(1.2, 1.5), r"cos_theta .*must be in \[0, 1\]; got 1.2"),
@@ -568,3 +568,26 @@ def test_ior_from_r0_inverts_r0_from_ior(r0):
     n = F.ior_from_r0(np.float64(r0))
     assert float(F.r0_from_ior(n)) == pytest.approx(r0, abs=1e-12)
     assert float(n) >= 1.0
+
+
+def test_extreme_iors_and_mismatched_shapes_are_refused():
+    # Beyond 1e6 the formulas' intermediate terms leave float32's range (exact(0, 1e19) gave
+    # 0.5, exact(0.5, 1, 1e20) and conductor(0.5, 1e10, 0) NaN); at 1e6 they are still right.
+    for call in (
+        lambda: F.exact(0.0, 1e19),
+        lambda: F.exact(0.5, 1.0, 1e20),
+        lambda: F.conductor(0.5, 1e10, 0.0),
+        lambda: F.conductor(0.5, 0.2, 1e10),
+    ):
+        with pytest.raises(ValueError, match=r"must be in \(0, 1e\+06\]|must be in \[0, 1e\+06\]"):
+            call()
+    assert float(F.exact(0.0, 1e6)) == 1.0
+    assert float(F.exact(0.5, 1.0, 1e6)) == 1.0  # total internal reflection
+    assert 0.99 < float(F.conductor(0.5, 1e6, 1e6)) <= 1.0
+    # Shapes that do not broadcast are named, instead of a bare error from inside a formula.
+    with pytest.raises(ValueError, match=r"cos_theta, ior, ior_outside must broadcast together"):
+        F.exact(np.array([0.5, 0.2]), np.array([1.5, 1.3, 1.2]))
+    with pytest.raises(ValueError, match=r"cos_theta, r0 must broadcast together"):
+        F.schlick(np.array([0.5, 0.2]), np.array([0.1, 0.2, 0.3]))
+    with pytest.raises(ValueError, match=r"cos_theta, eta, k, ior_outside must broadcast"):
+        F.conductor(np.array([0.5, 0.2]), np.array([1.5, 1.3, 1.2]), 3.0)

@@ -405,3 +405,17 @@ def test_png_of_a_render(tmp_path, sphere, cam, env):
     with pytest.raises(ValueError, match="exposure must be within"):
         fio.write_png(tmp_path / "bad.png", img, exposure=1e6)
     assert not (tmp_path / "bad.png").exists()
+
+
+def test_vmap_over_cameras_equals_one_by_one(sphere, env):
+    eyes = jnp.array([[0.0, 0.0, 3.0], [0.5, 0.8, 2.6]])
+    scene = _scene(sphere, env, kd=0.5, exponent=None)
+
+    def one(eye):
+        cam = C.Camera.look_at(eye, (0, 0, 0), (0, 1, 0), fov_y=FOV, near=0.5, far=10.0)
+        return render.render(scene, cam, (16, 16))
+
+    batch = eqx.filter_vmap(one)(eyes)
+    for i in range(2):
+        # (a traced camera rasterizes with the traced-capacity defaults; same pixels)
+        np.testing.assert_allclose(batch[i], one(eyes[i]), rtol=1e-5, atol=1e-6)
