@@ -139,7 +139,7 @@ def test_io_arguments_are_checked(tmp_path, rng):
         io.write_hdr(tmp_path / "x.hdr", image, header={"NOTE": "a\rb"})
     with pytest.raises(ValueError, match="exposure must be finite"):
         io.write_preview(tmp_path / "x.png", m, exposure=float("nan"))
-    with pytest.raises(ValueError, match=r"a preview is a \.png file"):
+    with pytest.raises(ValueError, match=r"a PNG is a \.png file"):
         io.write_preview(tmp_path / "x.exr", m)
     io.write_preview(tmp_path / "p.png", m, exposure=np.float32(1.0), gamma=np.float32(2.2))
     with pytest.raises(ValueError, match="layers of a sphere map must be square"):

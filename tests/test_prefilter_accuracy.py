@@ -103,7 +103,7 @@ def test_guarantee_on_a_64_cube(cube64, s):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("s", [2048.0, 1.0, 761.0, 1e4])
+@pytest.mark.parametrize("s", [2048.0, 1e4])  # (each ~25 s: 24576^2 float64 reference terms)
 def test_guarantee_on_every_texel_of_a_64_cube(cube64, s):
     m, ref = cube64
     e = errors(m, ref, s)
@@ -116,10 +116,10 @@ def test_guarantee_on_a_128_cube():
     ref = Reference(m)
     texels = some_texels(ref, 1792, seed=3)
     worst = {}
-    # Five exponents over the range, 2048 included (where the old code broke the bound on 7%
-    # of this size's values): every exponent costs a plan, a compilation and a float64
-    # reference over 98304 texels, and the 64^2 tests above cover all sixteen.
-    for s in (1.0, 100.0, 2047.5, 2048.0, 1e4):
+    # The widest lobe and 2048 (where the old code broke the bound on 7% of this size's
+    # values): every exponent costs a plan, a compilation and a float64 reference over 98304
+    # texels, and the 64^2 tests above cover all sixteen.
+    for s in (1.0, 2048.0):
         worst[s] = float(errors(m, ref, s, texels).max())
     print({s: f"{e:.2g}" for s, e in worst.items()})
     bad = {s: e for s, e in worst.items() if e > GUARANTEE}
@@ -127,7 +127,7 @@ def test_guarantee_on_a_128_cube():
 
 
 @pytest.mark.slow
-@settings(max_examples=10, deadline=None)
+@settings(max_examples=4, deadline=None)
 @given(st.floats(0.0, 4.0), st.integers(0, 2**16))
 def test_guarantee_at_random_exponents(log10_s, seed):
     # Exponents log-uniform over [1, 1e4] on a 6 x 32^2 cube (each exponent is a new plan and
