@@ -32,6 +32,7 @@ import argparse
 import datetime as dt
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -130,6 +131,15 @@ def part1(runs: int) -> dict:
     return out
 
 
+def _refs():
+    """``tests/reference/make_mitsuba_refs.py``, which defines the references' scene."""
+    if str(ROOT / "tests") not in sys.path:
+        sys.path.insert(0, str(ROOT / "tests"))
+    from reference import make_mitsuba_refs
+
+    return make_mitsuba_refs
+
+
 def _interior_rms(img, ref, mask):
     return float(np.sqrt(np.mean((np.asarray(img) - ref)[mask] ** 2)) / np.mean(ref[mask]))
 
@@ -137,14 +147,9 @@ def _interior_rms(img, ref, mask):
 def part2(runs: int, mitsuba_spp) -> dict:
     from scipy.ndimage import binary_erosion
 
+    refs = _refs()
     meta = json.loads((DATA / "scenes.json").read_text())
-    m = meta["camera"]
-    cam = C.Camera.look_at(
-        m["origin"], m["target"], m["up"], fov_y=math.radians(m["fov_deg"]), near=0.5, far=10
-    )
-    res = (meta["film"]["height"], meta["film"]["width"])
-    sphere = mesh.uv_sphere(meta["mesh"]["n_lat"], meta["mesh"]["n_lon"])
-    env_map = fio.read_envmap(DATA / meta["envmap"]["file"], convention="mitsuba")
+    cam, res, sphere, env_map = refs.fresnelfit_view(meta, DATA)
     env = shading.Environment(env_map)
     mirror = shading.Material(0.0, 1.0, None, shading.ConstantFresnel(1.0))
     scene = render.Scene(sphere, shading.Coated(mirror, env))
@@ -162,13 +167,6 @@ def part2(runs: int, mitsuba_spp) -> dict:
     except ImportError:
         mi = None
     if mi is not None:
-        import importlib.util
-
-        spec = importlib.util.spec_from_file_location(
-            "refs", ROOT / "tests" / "reference" / "make_mitsuba_refs.py"
-        )
-        refs = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(refs)
         mi.set_variant(refs.VARIANT)
         mscene = mi.load_dict(refs.scene_dict(mi, refs.RENDERS["mirror"][0]))
         refs.timed_render(mi, mscene, 1)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -53,16 +54,19 @@ def shading_figure() -> np.ndarray:
     return np.concatenate([exact, schlick, 10 * np.abs(exact - schlick), mirror], axis=1)
 
 
+def _refs():
+    """``tests/reference/make_mitsuba_refs.py``, which defines the references' scene."""
+    if str(ROOT / "tests") not in sys.path:
+        sys.path.insert(0, str(ROOT / "tests"))
+    from reference import make_mitsuba_refs
+
+    return make_mitsuba_refs
+
+
 def mitsuba_figure() -> np.ndarray:
     data = ROOT / "tests" / "data" / "mitsuba"
     meta = json.loads((data / "scenes.json").read_text())
-    m = meta["camera"]
-    cam = C.Camera.look_at(
-        m["origin"], m["target"], m["up"], fov_y=math.radians(m["fov_deg"]), near=0.5, far=10
-    )
-    res = (meta["film"]["height"], meta["film"]["width"])
-    sphere = mesh.uv_sphere(meta["mesh"]["n_lat"], meta["mesh"]["n_lon"])
-    env_map = fio.read_envmap(data / meta["envmap"]["file"], convention="mitsuba")
+    cam, res, sphere, env_map = _refs().fresnelfit_view(meta, data)
     env = shading.Environment(env_map, irradiance="brute")
     ours = []
     for shader, k in (

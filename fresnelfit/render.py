@@ -335,7 +335,8 @@ def _shade(scene: Scene, fragments, view, rays, bg, k: int, buffers: bool):
         return _box(x * m[..., None], k) / safe[..., None]
 
     def unit_mean(x):
-        return _unit_or(mean(x), jnp.zeros_like(mean(x)), count > 0)
+        x = mean(x)
+        return _unit_or(x, jnp.zeros_like(x), count > 0)
 
     reflection = fresnel = None
     if normal is not None:
@@ -347,7 +348,7 @@ def _shade(scene: Scene, fragments, view, rays, bg, k: int, buffers: bool):
         coverage=count,
         position=mean(position),
         normal=None if normal is None else unit_mean(normal),
-        depth=jnp.where(count > 0, _box(fragments.depth * m, k) / safe, 1.0),
+        depth=jnp.where(count > 0, mean(fragments.depth[..., None])[..., 0], 1.0),
         view=unit_mean(view),
         reflection=reflection,
         fresnel=fresnel,
@@ -555,5 +556,4 @@ def _paraboloid_rays(n: int) -> jax.Array:
     """``[2, n, n, 3]`` world directions of a world-aligned dual paraboloid's texel centres
     (the map's own inverse lookup, continued outside the disk)."""
     zeros = jnp.zeros((n, n, 1), jnp.float32)
-    d = DualParaboloid(zeros, zeros).texel_directions()
-    return _unit_or(d, jnp.asarray([0.0, 0.0, 1.0]), jnp.all(jnp.isfinite(d), -1))
+    return DualParaboloid(zeros, zeros).texel_directions()

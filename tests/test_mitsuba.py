@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from reference.make_mitsuba_refs import fresnelfit_view
 from scipy.ndimage import binary_erosion
 
-from fresnelfit import camera as C
 from fresnelfit import io as fio
 from fresnelfit import mesh, render, shading
 
@@ -42,25 +42,14 @@ def meta():
 def setup(meta):
     cam_m = meta["camera"]
     assert cam_m["fov_axis"] == "x" and meta["film"]["width"] == meta["film"]["height"]
-    res = (meta["film"]["height"], meta["film"]["width"])
+    assert meta["envmap"]["grid"] == "mitsuba"
     # A square film: Mitsuba's horizontal field of view is also the vertical one.
-    cam = C.Camera.look_at(
-        cam_m["origin"],
-        cam_m["target"],
-        cam_m["up"],
-        fov_y=math.radians(cam_m["fov_deg"]),
-        near=0.5,
-        far=10.0,
-    )
-    m = meta["mesh"]
-    sphere = mesh.uv_sphere(m["n_lat"], m["n_lon"], m["radius"])
+    cam, res, sphere, env_map = fresnelfit_view(meta, DATA)
     # The same triangles Mitsuba rendered (positions bit for bit; the file's normals are the
     # generator's, which Mitsuba was checked to use).
-    ply = mesh.load(DATA / m["file"])
+    ply = mesh.load(DATA / meta["mesh"]["file"])
     np.testing.assert_array_equal(np.asarray(ply.vertices), np.asarray(sphere.vertices))
     np.testing.assert_array_equal(np.asarray(ply.faces), np.asarray(sphere.faces))
-    assert meta["envmap"]["grid"] == "mitsuba"
-    env_map = fio.read_envmap(DATA / meta["envmap"]["file"], convention="mitsuba")
     return cam, res, sphere, env_map
 
 

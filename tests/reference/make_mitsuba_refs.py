@@ -41,6 +41,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import math
 import os
 import platform
 import sys
@@ -72,35 +73,28 @@ CAMERA = {
 SPHERE = {"generator": "fresnelfit.mesh.uv_sphere", "n_lat": 64, "n_lon": 128, "radius": 1.0}
 MAX_DEPTH = 2  # camera ray + one bounce: enough for a convex object lit by an environment
 
+
+def _plastic(kd: float) -> dict:
+    """Mitsuba's ``plastic`` with both IORs explicit (its defaults are 1.49 and 1.000277)."""
+    return {
+        "type": "plastic",
+        "int_ior": 1.5,
+        "ext_ior": 1.0,
+        "diffuse_reflectance": {"type": "rgb", "value": [kd, kd, kd]},
+        "specular_reflectance": {"type": "rgb", "value": [1.0, 1.0, 1.0]},
+        "nonlinear": False,
+    }
+
+
 # name -> (Mitsuba BSDF dict, samples per pixel)
 RENDERS = {
     "mirror": ({"type": "conductor", "material": "none"}, 1024),
-    "fresnel": (
-        {
-            "type": "plastic",
-            "int_ior": 1.5,
-            "ext_ior": 1.0,
-            "diffuse_reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]},
-            "specular_reflectance": {"type": "rgb", "value": [1.0, 1.0, 1.0]},
-            "nonlinear": False,
-        },
-        1024,
-    ),
+    "fresnel": (_plastic(0.0), 1024),
     "diffuse": (
         {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.5, 0.5, 0.5]}},
         4096,
     ),
-    "plastic": (
-        {
-            "type": "plastic",
-            "int_ior": 1.5,
-            "ext_ior": 1.0,
-            "diffuse_reflectance": {"type": "rgb", "value": [0.5, 0.5, 0.5]},
-            "specular_reflectance": {"type": "rgb", "value": [1.0, 1.0, 1.0]},
-            "nonlinear": False,
-        },
-        4096,
-    ),
+    "plastic": (_plastic(0.5), 4096),
 }
 NOISE = {
     "mirror": "none but pixel anti-aliasing (the delta lobe is sampled exactly)",
@@ -114,6 +108,31 @@ NOISE = {
 #: Independent re-renders (another sampler seed) that measure the references' noise.
 TWINS = {"plastic_seed1": ("plastic", 1)}
 BENCH_SPP = [16, 64, 256, 1024, 4096]
+
+
+def fresnelfit_view(meta: dict, data: Path = OUT):
+    """The references' camera, film resolution, sphere and map rebuilt in fresnelfit from
+    ``scenes.json``: ``(Camera, (H, W), Mesh, LatLong in Mitsuba's grid)``."""
+    from fresnelfit import camera, io, mesh
+
+    cam, film, sphere = meta["camera"], meta["film"], meta["mesh"]
+    if cam["fov_axis"] != "x" or film["width"] != film["height"]:
+        raise ValueError("expected a square film with fov_axis 'x' (then fov_x = fov_y)")
+    if meta["envmap"]["grid"] != "mitsuba":
+        raise ValueError(f"expected the envmap in Mitsuba's grid; got {meta['envmap']['grid']!r}")
+    return (
+        camera.Camera.look_at(
+            cam["origin"],
+            cam["target"],
+            cam["up"],
+            fov_y=math.radians(cam["fov_deg"]),
+            near=0.5,
+            far=10.0,
+        ),
+        (film["height"], film["width"]),
+        mesh.uv_sphere(sphere["n_lat"], sphere["n_lon"], sphere["radius"]),
+        io.read_envmap(data / meta["envmap"]["file"], convention="mitsuba"),
+    )
 
 
 def make_envmap(path: Path) -> dict:
