@@ -1,8 +1,9 @@
 """The ``fresnelfit`` command line.
 
 ``fresnelfit demo`` runs the main job; ``fresnelfit study ...`` runs one accuracy study;
-``convert`` and ``prefilter`` work on environment-map files.  Heavy imports (JAX, matplotlib)
-happen inside the commands so that ``--help`` is instant.
+``convert`` and ``prefilter`` work on environment-map files; ``crosscheck`` compares the JAX
+results with the OpenGL reference (exit status 1 when a check fails).  Heavy imports (JAX,
+matplotlib) happen inside the commands so that ``--help`` is instant.
 
 Every command writes its files all or nothing (:func:`fresnelfit._files.transaction`): they go
 to temporary names and are renamed into place only when every one of them was written, so a
@@ -13,7 +14,8 @@ and requests too large for the machine; 1 for any other failure; 130 when interr
 ``--debug`` or ``FRESNELFIT_DEBUG=1`` shows the traceback instead.
 
 This module holds the parser and :func:`main`; each command lives in its own module
-(:mod:`~fresnelfit.cli.convert`, :mod:`~fresnelfit.cli.prefilter`, :mod:`~fresnelfit.cli.study`,
+(:mod:`~fresnelfit.cli.convert`, :mod:`~fresnelfit.cli.crosscheck`,
+:mod:`~fresnelfit.cli.prefilter`, :mod:`~fresnelfit.cli.study`,
 :mod:`~fresnelfit.cli.demo`), and the helpers they share in ``fresnelfit.cli._common``.
 """
 
@@ -28,6 +30,7 @@ from pathlib import Path
 
 from ._common import _FORMATS, _MADE_DIRS, _remove_made_dirs
 from .convert import _run_convert
+from .crosscheck import _run_crosscheck
 from .demo import _run_demo
 from .prefilter import _run_prefilter
 from .study import _run_study
@@ -145,6 +148,17 @@ def _build_parser() -> argparse.ArgumentParser:
         help="output folder (created if missing; default: ./fresnelfit-demo)",
     )
     demo.add_argument("--samples", type=_positive_int, default=20001, help=argparse.SUPPRESS)
+
+    cross = subcommand(
+        "crosscheck",
+        help="compare every JAX result that has an OpenGL counterpart against it (needs EGL)",
+    )
+    cross.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="folder for the GL, JAX and difference images of failed checks (default: none)",
+    )
 
     conv = subcommand(
         "convert", help="convert an environment map into another parameterization or layout"
@@ -305,6 +319,8 @@ def _dispatch(args) -> int:
         return _run_demo(args)
     if args.command == "convert":
         return _run_convert(args)
+    if args.command == "crosscheck":
+        return _run_crosscheck(args)
     if args.command == "prefilter":
         return _run_prefilter(args)
     return _run_study(args)

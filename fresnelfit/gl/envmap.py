@@ -51,7 +51,7 @@ import numpy as np
 
 from .context import GLError, check_gl_error
 from .fresnel import _bound_framebuffer, _check_context, _is_live, _transform_feedback
-from .shaders import assemble_shader
+from .shaders import assemble_shader, load_shader_source
 
 if TYPE_CHECKING:
     import moderngl
@@ -63,6 +63,7 @@ __all__ = [
     "FragmentPass",
     "GLCubeMap",
     "sample_cube",
+    "sample_map",
     "texcoords",
 ]
 
@@ -615,6 +616,8 @@ TEXCOORD_KINDS = {
     "cube": ("cubemap.glsl", "cubemap_st(r)"),
     "latlong": ("latlong.glsl", "vec3(latlong_st(r), 0.0)"),
     "sphere": ("sphere.glsl", "vec3(spheremap_st(r), 0.0)"),
+    "hemisphere": ("hemisphere.glsl", "vec3(hemisphere_st(r), 0.0)"),
+    "dual_paraboloid": ("paraboloid.glsl", "paraboloid_st(r)"),
 }
 
 
@@ -623,10 +626,12 @@ def texcoords(ctx: moderngl.Context, directions, kind: str = "cube") -> np.ndarr
 
     **Arguments:** ``directions`` real ``[..., 3]``, non-zero, rounded to float32 (not rescaled:
     the functions normalize); ``kind``: ``"cube"`` (``cubemap_st`` of ``cubemap.glsl``: the face
-    as GL's sampler chooses it on llvmpipe), ``"latlong"`` (``latlong_st``) or ``"sphere"``
-    (``spheremap_st``).
+    as GL's sampler chooses it on llvmpipe), ``"latlong"`` (``latlong_st``), ``"sphere"``
+    (``spheremap_st``), ``"hemisphere"`` (``hemisphere_st``) or ``"dual_paraboloid"``
+    (``paraboloid_st``).
 
-    **Returns:** float32 ``[..., 3]``: ``s``, ``t`` and the layer (the cube face 0..5, else 0),
+    **Returns:** float32 ``[..., 3]``: ``s``, ``t`` and the layer (the cube face 0..5, the
+    paraboloid half 0 or 1, else 0),
     to compare with :meth:`fresnelfit.envmap.AbstractEnvMap.to_texcoords`.
     """
     _check_context(ctx)
@@ -653,6 +658,89 @@ def texcoords(ctx: moderngl.Context, directions, kind: str = "cube") -> np.ndarr
         what=f"evaluating {kind} texture coordinates at {d.size // 3} directions",
     )
     return values.reshape(*batch, 3)
+
+
+# --------------------------------------------------------------------------------------------
+# Lookups of every map kind
+
+_FRAGMENT_FLAT = """
+uniform sampler2DArray image;
+uniform sampler2D input0;  // map-frame directions
+out vec4 out_value;
+void main() {
+    vec3 r = texelFetch(input0, ivec2(gl_FragCoord.xy), 0).xyz;
+    vec3 stl = %s;
+    out_value = textureLod(image, stl, 0.0);
+}
+"""
+
+
+def sample_map(ctx: moderngl.Context, envmap, directions, *, filter: str = "linear") -> np.ndarray:
+    """Any :mod:`fresnelfit.envmap` map's level 0 sampled by GL at world ``directions``.
+
+    A :class:`~fresnelfit.envmap.CubeMap` goes through :func:`sample_cube` (``samplerCube``,
+    seamless); the other kinds are uploaded as a float32 2D texture array (a layer per
+    paraboloid half) and sampled with ``textureLod`` at the texture coordinates of their GLSL
+    library (:data:`TEXCOORD_KINDS`): ``GL_REPEAT`` across a lat-long map's seam,
+    ``GL_CLAMP_TO_EDGE`` elsewhere, as :meth:`fresnelfit.envmap.AbstractEnvMap.sample`.  The
+    directions are turned into the map's frame (``d R``) in float64 first.  Lat-long maps must
+    use fresnelfit's grid (``convention="fresnelfit"``).
+
+    **Returns:** float32 ``[..., C]`` (C in 1..4).
+    """
+    import moderngl
+
+    from .. import envmap as _envmap
+    from .framebuffer import fragment_pass
+
+    _check_context(ctx)
+    _check_choice(filter, "filter", FILTERS)
+    if not isinstance(envmap, _envmap.AbstractEnvMap):
+        raise TypeError(f"envmap must be a fresnelfit environment map; got {type(envmap).__name__}")
+    d = _check_directions(directions)
+    batch = d.shape[:-1]
+    local = d.reshape(-1, 3).astype(np.float64) @ np.asarray(envmap.rotation, np.float64)
+    local /= np.linalg.norm(local, axis=-1, keepdims=True)
+    if isinstance(envmap, _envmap.CubeMap):
+        return sample_cube(ctx, np.asarray(envmap.faces), local, filter=filter).reshape(
+            *batch, envmap.channels
+        )
+    if getattr(envmap, "convention", "fresnelfit") != "fresnelfit":
+        raise ValueError(
+            "GL samples lat-long maps on fresnelfit's grid; resample a "
+            f"{envmap.convention!r} map first (envmap.resample)"
+        )
+    level = np.asarray(envmap.levels[0], np.float32)  # [L, H, W, C]
+    layers, h, w, c = level.shape
+    if not 1 <= c <= 4:
+        raise ValueError(f"envmap must have 1 to 4 channels; got {c}")
+    library, expression = TEXCOORD_KINDS[envmap.kind]
+    source = load_shader_source(library) + _FRAGMENT_FLAT % expression
+    packed = np.zeros((local.shape[0], 4), np.float32)
+    packed[:, :3] = local
+    texture = ctx.texture_array(
+        (w, h, layers), c, np.ascontiguousarray(level).tobytes(), dtype="f4"
+    )
+    try:
+        near = filter == "nearest"
+        texture.filter = (moderngl.NEAREST, moderngl.NEAREST) if near else (moderngl.LINEAR,) * 2
+        texture.repeat_x = envmap.kind == "latlong"
+        texture.repeat_y = False
+
+        def setup(program):
+            program["image"].value = 0
+            texture.use(0)
+
+        values = fragment_pass(
+            ctx,
+            assemble_shader(source),
+            [packed],
+            f"sampling a {envmap.kind} map at {packed.shape[0]} directions ({filter})",
+            setup=setup,
+        )
+    finally:
+        texture.release()
+    return values[:, :c].reshape(*batch, c)
 
 
 # --------------------------------------------------------------------------------------------

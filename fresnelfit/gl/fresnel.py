@@ -1,9 +1,15 @@
 """Fresnel reflectance evaluated in GLSL on the GPU: the OpenGL reference for fresnelfit.fresnel.
 
 The GLSL functions of ``shaders/fresnel.glsl`` mirror :mod:`fresnelfit.fresnel` operation for
-operation.  Here they are evaluated through transform feedback: each input element becomes one
-point whose vertex shader calls the GLSL function and writes the result to an ``out`` varying,
-which GL captures into a buffer; nothing is rasterized.  The results are what a shader using the
+operation.  They are evaluated by one of two paths (``method=``):
+
+* ``"transform_feedback"`` (the default): each input element becomes one point whose vertex
+  shader calls the GLSL function and writes the result to an ``out`` varying, which GL captures
+  into a buffer; nothing is rasterized;
+* ``"fragment"``: the arguments go into a float32 RGBA texture (one texel per element, up to
+  four arguments), one full-screen triangle is drawn into a float32 framebuffer of the same
+  size, and each fragment calls the function on its own texel (``texelFetch``): the path a
+  shading fragment shader takes.  The results are what a shader using the
 same functions would compute on this driver, so comparing them with the JAX versions checks both
 the GLSL port and the JAX code.
 
@@ -38,6 +44,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "FUNCTIONS",
+    "METHODS",
     "GLSLFunction",
     "Param",
     "assemble_shader",
@@ -48,6 +55,9 @@ __all__ = [
     "load_shader_source",
     "schlick",
 ]
+
+#: Evaluation paths of :func:`evaluate`; the first is the default.
+METHODS = ("transform_feedback", "fragment")
 
 # A cosine computed in float32 can come out a few ulps outside [0, 1]; as fresnelfit.fresnel,
 # accept 8 float32 ulps and let the shader clamp.
@@ -255,7 +265,34 @@ def _transform_feedback(
 # Public API
 
 
-def evaluate(ctx: moderngl.Context, function_name: str, cos_theta, *params) -> np.ndarray:
+def _fragment_shader(fn: GLSLFunction) -> str:
+    """Fragment shader: the arguments from the texel's channels, the result into out_value."""
+    args = ", ".join(f"a.{'xyzw'[i]}" for i in range(len(fn.params)))
+    pad = {1: "{}, 0.0, 0.0, 0.0", 2: "{}, 0.0, 0.0"}.get(fn.components, "{}")
+    body = (
+        "uniform sampler2D input0;\nout vec4 out_value;\nvoid main() {\n"
+        "    vec4 a = texelFetch(input0, ivec2(gl_FragCoord.xy), 0);\n"
+        f"    out_value = vec4({pad.format(f'{fn.glsl_name}({args})')});\n}}\n"
+    )
+    return assemble_shader(body, includes=("fresnel.glsl",))
+
+
+def _fragment_evaluation(ctx, fn: GLSLFunction, data: np.ndarray, what: str) -> np.ndarray:
+    """Evaluate ``fn`` on the rows of ``data`` (``[n, len(params)]`` float32) per fragment."""
+    from .framebuffer import fragment_pass
+
+    packed = np.zeros((data.shape[0], 4), np.float32)
+    packed[:, : data.shape[1]] = data
+    return fragment_pass(ctx, _fragment_shader(fn), [packed], what)[:, : fn.components]
+
+
+def evaluate(
+    ctx: moderngl.Context,
+    function_name: str,
+    cos_theta,
+    *params,
+    method: str = "transform_feedback",
+) -> np.ndarray:
     """Evaluate the GLSL version of ``fresnelfit.fresnel.<function_name>`` on the GPU.
 
     **Arguments:** ``ctx``: a context from :func:`fresnelfit.gl.create_context`;
@@ -265,13 +302,16 @@ def evaluate(ctx: moderngl.Context, function_name: str, cos_theta, *params) -> n
     ``eta, k, ior_outside``), array-like and broadcasting together to ``batch``.
 
     **Returns:** float32 of shape ``batch`` for a float result, ``(*batch, N)`` for a vecN
-    result (``exact_sp``: ``[..., 0]`` = rs, ``[..., 1]`` = rp).
+    result (``exact_sp``: ``[..., 0]`` = rs, ``[..., 1]`` = rp).  ``method``: a
+    :data:`METHODS` entry (module docstring); both give the same values on llvmpipe.
 
-    **Raises:** ``ValueError`` for an unknown name, values out of range or shapes that do not
-    broadcast; ``TypeError`` for a wrong number of arguments or non-real input;
+    **Raises:** ``ValueError`` for an unknown name or method, values out of range or shapes
+    that do not broadcast; ``TypeError`` for a wrong number of arguments or non-real input;
     :class:`~fresnelfit.gl.context.GLError` if GL reports an error.
     """
     fn = _lookup(function_name)
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}; got {method!r}")
     args = (cos_theta, *params)
     if len(args) != len(fn.params):
         expected = ", ".join(p.name for p in fn.params)
@@ -287,13 +327,16 @@ def evaluate(ctx: moderngl.Context, function_name: str, cos_theta, *params) -> n
     if count == 0:
         return np.zeros(out_shape, dtype=np.float32)
     data = np.stack([np.broadcast_to(a, shape).ravel() for a in arrays], axis=-1)
+    what = f"evaluating {fn.glsl_name} at {count} points ({method})"
+    if method == "fragment":
+        return _fragment_evaluation(ctx, fn, data, what).reshape(out_shape)
     values = _transform_feedback(
         ctx,
         _evaluation_shader(fn),
         [p.name for p in fn.params],
         data,
         fn.components,
-        what=f"evaluating {fn.glsl_name} at {count} points",
+        what=what,
     )
     return values.reshape(out_shape)
 
