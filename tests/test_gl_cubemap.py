@@ -597,6 +597,8 @@ def test_jax_texcoords_match_glsl(ctx, rng):
         "cube": envmap.CubeMap(np.zeros((6, 4, 4, 1), np.float32)),
         "latlong": envmap.LatLong(np.zeros((4, 8, 1), np.float32)),
         "sphere": envmap.SphereMap(np.zeros((4, 4, 1), np.float32)),
+        "hemisphere": envmap.Hemisphere(np.zeros((4, 4, 1), np.float32)),
+        "dual_paraboloid": envmap.DualParaboloid(*(np.zeros((4, 4, 1), np.float32),) * 2),
     }
     for kind, m in maps.items():
         tc = m.to_texcoords(d)
@@ -607,6 +609,43 @@ def test_jax_texcoords_match_glsl(ctx, rng):
         if kind == "latlong":
             ds[:, 0] = np.minimum(ds[:, 0], 1 - ds[:, 0])
         assert ds.max() <= 2e-6, f"{kind}: max |GLSL - JAX| = {ds.max():.3g}"
+
+
+@pytest.mark.gl
+def test_every_map_kind_samples_as_in_jax(ctx, rng):
+    """GL lookups of every kind (sample_map: samplerCube, or sampler2DArray at the GLSL
+    libraries' coordinates) against fresnelfit's, nearest and linear, rotated maps too.
+
+    Nearest lookups pick the same texel (exactly equal values) except within float32 rounding
+    of a texel boundary (at most 0.1% of random directions); linear ones agree to 1e-4 of the
+    map's range (llvmpipe filters with float weights: ~1e-5 observed).
+    """
+    envmap = jax_envmap()
+    d = random_directions(rng, 3000)
+    src = envmap.CubeMap(rng.uniform(0, 1, (6, 8, 8, 3)).astype(np.float32))
+    turn = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    for kind, res in (
+        ("latlong", (12, 24)),
+        ("cube", 10),
+        ("dual_paraboloid", 12),
+        ("sphere", 12),
+        ("hemisphere", 12),
+    ):
+        for m in (envmap.resample(src, kind, res), envmap.resample(src, kind, res).rotate(turn)):
+            near = glenv.sample_map(ctx, m, d, filter="nearest")
+            assert near.shape == (3000, 3) and near.dtype == np.float32
+            assert np.mean(np.any(near != np.asarray(m.sample(d, filter="nearest")), -1)) <= 1e-3
+            lin = glenv.sample_map(ctx, m, d)
+            np.testing.assert_allclose(
+                lin, np.asarray(m.sample(d)), rtol=0, atol=1e-4, err_msg=kind
+            )
+    with pytest.raises(ValueError, match="fresnelfit's grid"):
+        mitsuba = envmap.LatLong(np.ones((4, 8, 3), np.float32), convention="mitsuba")
+        glenv.sample_map(ctx, mitsuba, d)
+    with pytest.raises(ValueError, match="filter"):
+        glenv.sample_map(ctx, src, d, filter="cubic")
+    with pytest.raises(TypeError, match="environment map"):
+        glenv.sample_map(ctx, np.ones((6, 4, 4, 3)), d)
 
 
 def test_cubemap_library_has_no_version_line():

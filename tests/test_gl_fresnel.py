@@ -397,6 +397,27 @@ def test_evaluate_matches_wrappers(ctx):
 
 
 @pytest.mark.gl
+def test_fragment_path_equals_transform_feedback(ctx):
+    """The fragment-shader path runs the same GLSL on the same float32 inputs: on llvmpipe the
+    two stages round identically here, so the values are equal (shape and padding included:
+    3001 elements fill two 2048-wide rows, the second partly)."""
+    cos = np.linspace(0, 1, 3001, dtype=np.float32)
+    for name, params in (
+        ("exact", (1.5, 1.0)),
+        ("exact", (1.0, 1.33)),  # total internal reflection
+        ("exact_sp", (1.7, 1.0)),
+        ("schlick", (0.04,)),
+        ("conductor", (0.18, 3.42, 1.0)),
+    ):
+        a = evaluate(ctx, name, cos, *params, method="fragment")
+        b = evaluate(ctx, name, cos, *params)
+        assert a.shape == b.shape
+        np.testing.assert_array_equal(a, b, err_msg=name)
+    with pytest.raises(ValueError, match="method must be one of"):
+        evaluate(ctx, "exact", cos, 1.5, 1.0, method="compute")
+
+
+@pytest.mark.gl
 def test_bad_function_name_raises(ctx):
     with pytest.raises(ValueError, match="function_name must be one of"):
         evaluate(ctx, "fresnel_exact", 0.5, 1.5, 1.0)

@@ -1,6 +1,8 @@
 """GL rendering (fresnelfit.gl.render, fresnelfit.gl.framebuffer): render to texture by both of
 the lecture's methods, the paraboloid vertex shader, GL mipmaps, the feedback-loop guard, the
-completeness check, state restoration, and camera views against fresnelfit.render.
+completeness check, state restoration, and camera views against fresnelfit.render.  (The
+cube, paraboloid and dynamic-reflection comparisons with the JAX renderer are rows of
+``fresnelfit crosscheck``, run by tests/test_gl_crosscheck.py.)
 
 Independent references: a "direction-coded" sphere around the centre (each vertex's attribute
 is its own unit direction from the centre), so a correct reflection map holds, at every texel,
@@ -64,17 +66,6 @@ def test_fbo_and_copy_give_the_same_texels(ctx, room):
     np.testing.assert_array_equal(a, b)
 
 
-def test_cube_matches_the_jax_renderer(ctx, room):
-    n = 48
-    got = glr.render_cube(ctx, room.scene, CENTRE, n)
-    want = np.asarray(render.render_cube(room.scene, CENTRE, n).faces)
-    err = np.abs(got - want).max(-1)
-    # Identical except texels whose ray passes within rounding of an edge, where the two
-    # rasterizers' fill rules may pick the other triangle (measured: 0.02% of the texels).
-    assert np.mean(err > 1e-3) < 5e-3
-    assert np.median(err) < 1e-6
-
-
 def test_dual_paraboloid_holds_its_texel_directions(ctx, coded):
     n = 48
     halves = glr.render_dual_paraboloid(ctx, coded, CENTRE, n)
@@ -89,15 +80,6 @@ def test_dual_paraboloid_holds_its_texel_directions(ctx, coded):
     # Rim clipping: nothing drawn outside the disk but the background (0).
     outside = (u[:, None] ** 2 + u[None, :] ** 2) > 1.1**2
     assert np.all(halves[:, outside] == 0)
-
-
-def test_dual_paraboloid_matches_the_jax_renderer(ctx, room):
-    n = 48
-    got = glr.render_dual_paraboloid(ctx, room.scene, CENTRE, n)
-    want = np.asarray(render.render_dual_paraboloid(room.scene, CENTRE, n).levels[0])
-    err = np.abs(got - want).max(-1)
-    # The same per-vertex transform in both; edges may differ by the fill rule only.
-    assert np.mean(err > 1e-3) < 5e-3
 
 
 def test_gl_mipmaps_are_box_averages(ctx, room):
@@ -127,28 +109,6 @@ def test_feedback_loop_is_refused_before_drawing(ctx, room):
     finally:
         tex.release()
     assert ctx.error == "GL_NO_ERROR"
-
-
-def test_dynamic_reflection_samples_the_rendered_cube(ctx, room):
-    """The lecture's dynamic reflection: a cube rendered by GL, sampled by GL's mirror."""
-    with glr.GLRenderer(ctx, room.scene) as r:
-        tex = r.render_cube_texture(CENTRE, 32)
-    try:
-        faces = glr.read_cube(tex, 3)[0]
-        env = shading.Environment(envmap.CubeMap(faces))
-        material = shading.Material(0.0, 1.0, None, shading.Schlick(1.0))  # F = 1: a mirror
-        scene = render.Scene(mesh.uv_sphere(24, 48), shading.Coated(material, env))
-        cam = camera.Camera(
-            camera.look_at((0, 0.2, 3), (0, 0, 0), (0, 1, 0)), camera.perspective(0.7, 1, 0.1, 10)
-        )
-        with glr.GLRenderer(ctx, scene, environment=tex) as m:
-            got = m.render(cam, (48, 48))
-    finally:
-        tex.release()
-    want = np.asarray(render.render(scene, cam, (48, 48)))
-    err = np.abs(got - want).max(-1) / 20  # the room's radiance reaches 20
-    assert np.mean(err > 1e-2) < 1e-2  # silhouette pixels only
-    assert np.median(err) < 1e-5
 
 
 def test_camera_view_with_supersampling_and_background(ctx):

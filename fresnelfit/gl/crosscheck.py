@@ -375,7 +375,7 @@ def _shaded_scenes(probe):
     cube = envmap.resample(probe, "cube", 32, supersample=2)
     env_mirror = shading.Environment(cube)
     env_glossy = shading.Environment(cube, specular="chain", chain_levels=5)
-    sphere = mesh.uv_sphere(48, 96)
+    sphere = mesh.uv_sphere(32, 64)
     kd = jnp.array([0.6, 0.35, 0.2])
     models = {
         "exact": shading.Dielectric(1.5),
@@ -383,10 +383,16 @@ def _shaded_scenes(probe):
         "conductor": shading.Conductor(jnp.array([0.2, 0.9, 1.1]), jnp.array([3.9, 2.5, 2.3])),
     }
     scenes = {}
-    for fname, model in models.items():
-        for gloss, exponent, env in (("mirror", None, env_mirror), ("glossy", 48.0, env_glossy)):
-            material = shading.Material(kd, 1.0, exponent, model)
-            scenes[f"Coated {fname} {gloss}"] = render.Scene(sphere, shading.Coated(material, env))
+    # Exact Fresnel mirror and glossy; Schlick and the conductor glossy (their mirror images
+    # differ from these only in the Fresnel function, checked per pixel above and below).
+    for fname, gloss, exponent, env in (
+        ("exact", "mirror", None, env_mirror),
+        ("exact", "glossy", 48.0, env_glossy),
+        ("Schlick", "glossy", 48.0, env_glossy),
+        ("conductor", "glossy", 48.0, env_glossy),
+    ):
+        material = shading.Material(kd, 1.0, exponent, models[fname])
+        scenes[f"Coated {fname} {gloss}"] = render.Scene(sphere, shading.Coated(material, env))
     plastic = shading.Material(kd, 1.0, None, shading.Dielectric(1.49, 1.000277))
     scenes["Plastic exact mirror"] = render.Scene(sphere, shading.Plastic(plastic, env_mirror))
     return scenes, cube
@@ -400,7 +406,7 @@ def _check_shading(ctx, col: _Collector, probe) -> None:
     cam = camera.Camera(
         camera.look_at((0.3, 0.5, 2.6), (0, 0, 0), (0, 1, 0)), camera.perspective(0.8, 1.0, 0.1, 10)
     )
-    res = (96, 96)
+    res = (64, 64)
     for name, scene in scenes.items():
         for k in (1, 2) if name.endswith("exact mirror") else (2,):
             got = glrender.render(ctx, scene, cam, res, supersample=k, background=cube)
