@@ -15,7 +15,7 @@ at given normals and view directions, pixel by pixel, as ``shader(normal, view)`
 (any rotation; 1 to 4 channels), its irradiance ``"sh"`` with at most 8 bands (the map's SH
 coefficients, projected by JAX, go into a uniform block; the Funk-Hecke factors of the cosine
 kernel, or of ``(1 - F) cos`` for ``Plastic``, are integrated in GLSL by 64-point
-Gauss-Legendre quadrature), and its specular term a mirror (``exponent=None``) or
+Gauss-Legendre quadrature, once per shader in a pass of their own), and its specular term a mirror (``exponent=None``) or
 ``specular="chain"`` (the exact per-texel sum has no GL counterpart here: it costs a loop over
 every texel per pixel).  The Fresnel model must be ``Dielectric``, ``Schlick`` or
 ``Conductor`` (``shaders/fresnel.glsl``).  Anything else raises ``ValueError`` naming it.
@@ -176,6 +176,15 @@ class GLShading:
         self._sh_buffer = ctx.buffer(self._program.sh_block)
         self._owned.append(self._sh_buffer)
         self.textures = (self.texture,)
+        # The band factors are the same at every pixel: GLSL integrates them once, here.
+        factors = fragment_pass(
+            ctx,
+            self.fragment_shader(_FRAGMENT_FACTORS),
+            [np.zeros((env.bands + 1, 4), np.float32)],
+            "integrating the SH band factors",
+            setup=self.apply,
+        )
+        self._program.uniforms["sh_factors"] = factors
 
     @property
     def source(self) -> str:
@@ -220,6 +229,13 @@ class GLShading:
     def __exit__(self, *exc) -> None:
         self.release()
 
+
+_FRAGMENT_FACTORS = """
+out vec4 out_value;
+void main() {
+    out_value = shading_band_factor(int(gl_FragCoord.x));
+}
+"""
 
 _FRAGMENT_SHADE = """
 uniform sampler2D input0;  // normals

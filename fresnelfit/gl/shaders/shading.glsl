@@ -68,11 +68,12 @@ float shading_diffuse_reflectance(float eta) {
     return 0.919317 + x * (-3.4793 + x * (6.75335 + x * (-7.80989 + x * (4.98554 + x * -1.36881))));
 }
 
-// The SH irradiance-like integral int k(n . l) L(l) dl with the kernel k(t) = w(t) max(t, 0),
-// w = 1 (Coated) or 1 - F(t) (Plastic), at unit n.
-vec4 shading_irradiance(vec3 n) {
-    vec4 factors[SH_MAX_BANDS + 1];
-    for (int l = 0; l <= SH_MAX_BANDS; ++l) factors[l] = vec4(0.0);
+// The Funk-Hecke factor of band l for the kernel k(t) = w(t) max(t, 0), w = 1 (Coated) or
+// 1 - F(t) (Plastic), per channel: 2 pi sum_q w_q k(t_q) P_l(t_q).  It is the same for every
+// pixel, so fresnelfit.gl.shading evaluates it once per shader in a pass of its own (one
+// fragment per band) and hands the results to the shading pass as sh_factors.
+vec4 shading_band_factor(int l) {
+    vec4 factor = vec4(0.0);
     float p[SH_MAX_BANDS + 1];
     for (int q = 0; q < SHADING_QUAD_NODES; ++q) {
         float t = quad_nodes[q];
@@ -82,14 +83,20 @@ vec4 shading_irradiance(vec3 n) {
         vec4 k = vec4(t);
 #endif
         sh_legendre(t, sh_bands, p);
-        for (int l = 0; l <= sh_bands; ++l) {
-            factors[l] += (2.0 * SH_PI * quad_weights[q] * p[l]) * k;
-        }
+        factor += (2.0 * SH_PI * quad_weights[q] * p[l]) * k;
     }
+    return factor;
+}
+
+uniform vec4 sh_factors[SH_MAX_BANDS + 1];  // shading_band_factor(0 .. bands)
+
+// The SH irradiance-like integral int k(n . l) L(l) dl at unit n: each band of the map's
+// coefficients scaled by its factor, summed.
+vec4 shading_irradiance(vec3 n) {
     vec4 scaled[SH_MAX_COEFFS];
     for (int l = 0; l <= sh_bands; ++l) {
         for (int m = -l; m <= l; ++m) {
-            scaled[l * (l + 1) + m] = sh_coefficients[l * (l + 1) + m] * factors[l];
+            scaled[l * (l + 1) + m] = sh_coefficients[l * (l + 1) + m] * sh_factors[l];
         }
     }
     return sh_evaluate(scaled, n, sh_bands);
