@@ -45,9 +45,8 @@ import numpy as np
 import data_synth
 from fresnelfit import camera as C
 from fresnelfit import envmap as E
-from fresnelfit import gl
+from fresnelfit import gl, mesh, render, shading
 from fresnelfit import io as fio
-from fresnelfit import mesh, render, shading
 from fresnelfit.gl import render as glr
 from fresnelfit.raster.rasterize import _default_capacity
 
