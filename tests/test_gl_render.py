@@ -136,7 +136,9 @@ def test_camera_view_with_supersampling_and_background(ctx):
 def test_gl_state_is_restored(ctx, room):
     import moderngl
 
-    from fresnelfit.gl.raster import _fixed_state
+    from fresnelfit.gl.raster import _fixed_state, _is_enabled
+
+    gl_blend, gl_depth_test, gl_clip_distance0 = 0x0BE2, 0x0B71, 0x3000
 
     marker = ctx.simple_framebuffer((4, 4))
     try:
@@ -147,6 +149,8 @@ def test_gl_state_is_restored(ctx, room):
         glr.render_dual_paraboloid(ctx, room.scene, CENTRE, 8)
         assert ctx.fbo is marker
         assert _fixed_state() == state
+        assert _is_enabled(gl_blend)
+        assert not _is_enabled(gl_depth_test) and not _is_enabled(gl_clip_distance0)
         assert ctx.error == "GL_NO_ERROR"
     finally:
         ctx.enable_only(moderngl.NOTHING)

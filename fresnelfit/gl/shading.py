@@ -15,10 +15,11 @@ at given normals and view directions, pixel by pixel, as ``shader(normal, view)`
 (any rotation; 1 to 4 channels), its irradiance ``"sh"`` with at most 8 bands (the map's SH
 coefficients, projected by JAX, go into a uniform block; the Funk-Hecke factors of the cosine
 kernel, or of ``(1 - F) cos`` for ``Plastic``, are integrated in GLSL by 64-point
-Gauss-Legendre quadrature, once per shader in a pass of their own), and its specular term a mirror (``exponent=None``) or
-``specular="chain"`` (the exact per-texel sum has no GL counterpart here: it costs a loop over
-every texel per pixel).  The Fresnel model must be ``Dielectric``, ``Schlick`` or
-``Conductor`` (``shaders/fresnel.glsl``).  Anything else raises ``ValueError`` naming it.
+Gauss-Legendre quadrature, once per shader in a pass of their own), and its specular term a
+mirror (``exponent=None``) or ``specular="chain"`` (the exact per-texel sum has no GL
+counterpart here: it costs a loop over every texel per pixel).  The Fresnel model must be
+``Dielectric``, ``Schlick`` or ``Conductor`` (``shaders/fresnel.glsl``).  Anything else raises
+``ValueError`` naming it.
 """
 
 from __future__ import annotations
@@ -74,7 +75,8 @@ class GLShading:
     :class:`~fresnelfit.shading.Plastic` (see the module docstring for what GL supports);
     ``environment``: optional ``moderngl.TextureCube`` to sample instead of uploading the
     shader's map (for instance a cube map GL has just rendered: the lecture's dynamic
-    reflections; a mirror only).
+    reflections; a mirror only: the specular term reads this texture, while the diffuse term
+    keeps the SH coefficients of the shader's own Environment).
 
     :attr:`source` is the GLSL to paste before a fragment shader's ``main`` (it declares
     ``vec4 shade(vec3 n, vec3 v)``); :meth:`apply` sets a program's uniforms and binds the
