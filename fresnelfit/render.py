@@ -43,7 +43,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, ArrayLike, Bool, Float
 
 from . import camera as _camera
 from . import raster
@@ -57,10 +57,13 @@ __all__ = [
     "RenderOutput",
     "Scene",
     "ShadingInputs",
+    "ViewSamples",
     "render",
     "render_buffers",
     "render_cube",
     "render_dual_paraboloid",
+    "shade_samples",
+    "view_samples",
 ]
 
 
@@ -417,6 +420,70 @@ def render_buffers(
     (coverage, position, normal, depth, view and reflection directions, the Fresnel term).
     Arguments and errors as :func:`render`."""
     return _camera_view(scene, camera, resolution, supersample, background, True, kw)
+
+
+class ViewSamples(eqx.Module):
+    """What an environment shader needs of one camera view, for a fixed geometry: the unit
+    ``normal`` and ``view`` direction of every sample ``[kH, kW, 3]``, the coverage ``mask``
+    ``[kH, kW]`` and the ``background`` radiance of every sample ``[kH, kW, C]``
+    (``supersample`` = k).  Made by :func:`view_samples`, shaded by :func:`shade_samples`;
+    a pytree, so it is passed through ``jit``/``vmap`` as data."""
+
+    normal: Float[Array, "kH kW 3"]
+    view: Float[Array, "kH kW 3"]
+    mask: Bool[Array, "kH kW"]
+    background: Float[Array, "kH kW C"]
+    supersample: int = eqx.field(static=True)
+
+
+def view_samples(
+    mesh: Mesh,
+    camera: _camera.Camera,
+    resolution: tuple[int, int],
+    *,
+    channels: int,
+    supersample: int = 1,
+    background=0.0,
+    **kw,
+) -> ViewSamples:
+    """Rasterize ``mesh`` (with normals) once for ``camera`` and keep what shading needs
+    (:class:`ViewSamples`), so that many materials can be shaded on the same view without
+    rasterizing again: ``shade_samples(view_samples(mesh, ...), shader)`` equals
+    ``render(Scene(mesh, shader), ...)`` for an environment shader.  ``channels`` is the
+    shader's output channel count (for a constant ``background``); the other arguments are
+    :func:`render`'s."""
+    if not isinstance(mesh, Mesh):
+        raise TypeError(f"mesh must be a fresnelfit.mesh.Mesh; got {type(mesh).__name__}")
+    if mesh.normals is None:
+        raise ValueError("mesh needs normals to be shaded (mesh.vertex_normals)")
+    _check_camera(camera)
+    if isinstance(channels, bool) or not isinstance(channels, int | np.integer) or channels < 1:
+        raise ValueError(f"channels must be a positive int; got {channels!r}")
+    h, w = check_resolution(resolution)
+    k = _check_supersample(supersample)
+    fine = check_resolution((k * h, k * w))
+    bg = _as_background(background)
+    fragments = raster.rasterize(camera.project(mesh.vertices), mesh.faces, fine, **kw)
+    rays = camera.ray_directions(fine)
+    view = -rays
+    normal = raster.interpolate(mesh.normals, fragments, mesh.faces)
+    normal = _unit_or(normal, view, fragments.mask)
+    placeholder = jnp.zeros((*fine, int(channels)), jnp.float32)
+    return ViewSamples(normal, view, fragments.mask, _background(bg, rays, placeholder, k), k)
+
+
+def shade_samples(samples: ViewSamples, shader: AbstractShader) -> Float[Array, "H W C"]:
+    """``shader(normal, view)`` at every sample of ``samples``, the background where nothing
+    is covered, averaged over each pixel's ``k x k`` samples: ``[H, W, C]`` (as
+    :func:`render`).  Differentiable in the shader's leaves."""
+    colour = shader(samples.normal, samples.view)
+    if colour.shape[-1] != samples.background.shape[-1]:
+        raise ValueError(
+            f"the shader returns {colour.shape[-1]} channels; the samples were made for "
+            f"{samples.background.shape[-1]}"
+        )
+    image = jnp.where(samples.mask[..., None], colour, samples.background.astype(colour.dtype))
+    return _box(image, samples.supersample)
 
 
 def _cube_face_view(face: int, center) -> np.ndarray:

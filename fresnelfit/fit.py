@@ -1,0 +1,807 @@
+r"""Fitting a material to images with optimistix: Fresnel (IOR, R0, conductor eta and k), the
+Phong exponent and the albedos, with uncertainties.
+
+    result = fit.fit(images, mesh, cameras, environment, guess, free=("ior", "exponent", "kd"))
+    result.params["ior"], result.stderr["ior"], result.converged
+
+**The model.**  Each view's image is :func:`fresnelfit.render.shade_samples` of the view's
+samples (rasterized once: the geometry and cameras are known, only the material is fitted) with
+a ``Coated`` or ``Plastic`` shader of the material; ``environment`` is a
+:class:`~fresnelfit.shading.Environment`.  The residual is
+``sqrt(weight) * (image - observed)`` over every pixel, channel and view (pixels outside the
+mask have weight 0), or its Huber version ``sign(r) sqrt(2 huber(r))`` with ``loss="huber"``.
+
+**Parameters.**  ``free`` names leaves of the initial ``material``: ``"kd"``, ``"ks"``,
+``"exponent"`` (the material must be glossy), and those of its Fresnel model: ``"ior"``
+(``Dielectric``, ``SchlickTransmitted``), ``"r0"`` (``Schlick``), ``"eta"`` and ``"k"``
+(``Conductor``).  Each is optimised through a bijection onto its valid range and reported in
+natural units: ``ior = ior_outside + e^u`` (so ``ior > ior_outside``), ``r0``, ``kd`` and
+``ks`` in ``(0, 1)`` by a logistic, ``exponent``, ``eta``, ``k`` ``= e^u``.  A per-channel leaf
+(``kd`` of shape ``[C]``) is fitted per channel.
+
+**Solvers.**  The residual follows optimistix's contract, ``fn(params, args)`` with the data in
+``args``.  The default is ``optimistix.LevenbergMarquardt``; any optimistix least-squares
+solver (``Dogleg``, ``GaussNewton``, ...) or minimiser (``BFGS``, ...; it minimises half the
+sum of squares) can be passed.  Iterations run one compiled step at a time, so the loss of
+every iteration is kept and ``progress`` can show it.
+
+**Uncertainty.**  At the solution, with ``J`` the Jacobian of the residual in the unconstrained
+parameters and ``s^2 = RSS / (n - p)`` the residual variance (``n`` residuals of non-zero
+weight, ``p`` parameters), ``Cov_u = s^2 (J^T J)^{-1}`` (Gauss-Newton), mapped to natural units
+through the bijections' derivatives ``D``: ``Cov = D Cov_u D``.  ``stderr`` is the square root
+of its diagonal.  The intervals are first-order: they are right when the noise is Gaussian, the
+model is right and the fit is well determined (tests check their coverage).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jax.flatten_util import ravel_pytree
+
+from . import render as _render
+from . import shading as _shading
+from .camera import Camera
+from .mesh import Mesh
+
+__all__ = ["FREE", "STATIONARY_COSINE", "BatchFitResult", "FitResult", "fit", "fit_batch"]
+
+#: The names ``free`` accepts, by where they live.
+FREE = ("kd", "ks", "exponent", "ior", "r0", "eta", "k")
+_SHADERS = {"coated": _shading.Coated, "plastic": _shading.Plastic}
+_LOSSES = ("l2", "huber")
+
+
+# --------------------------------------------------------------------------------------------
+# Parameters and their bijections
+
+
+@dataclasses.dataclass(frozen=True)
+class _Param:
+    """A fitted leaf: where it is in a Material and its bijection ``x = lo + (hi - lo) s(u)``
+    (``hi`` finite: logistic) or ``x = lo + e^u`` (``hi`` None)."""
+
+    name: str
+    where: Callable[[_shading.Material], Any]
+    lo: Callable[[_shading.Material], Any]
+    hi: float | None
+
+    def forward(self, u, m):
+        lo = self.lo(m)
+        if self.hi is None:
+            return lo + jnp.exp(u)
+        return lo + (self.hi - lo) * jax.nn.sigmoid(u)
+
+    def derivative(self, u, m):
+        lo = self.lo(m)
+        if self.hi is None:
+            return jnp.exp(u)
+        s = jax.nn.sigmoid(u)
+        return (self.hi - lo) * s * (1 - s)
+
+    def inverse(self, x, m) -> np.ndarray:
+        lo = np.asarray(self.lo(m), np.float64)
+        x = np.asarray(x, np.float64)
+        if self.hi is None:
+            if np.any(x <= lo):
+                raise ValueError(
+                    f"the initial {self.name} must be > {lo.tolist()} (its valid range); got "
+                    f"{x.tolist()}"
+                )
+            return np.log(x - lo)
+        if np.any(x <= lo) or np.any(x >= self.hi):
+            raise ValueError(
+                f"the initial {self.name} must be strictly inside ({lo.tolist()}, {self.hi}) to "
+                f"be fitted; got {x.tolist()}"
+            )
+        t = (x - lo) / (self.hi - lo)
+        return np.log(t) - np.log1p(-t)
+
+
+def _zero(m):
+    return 0.0
+
+
+def _params_of(material: _shading.Material) -> dict[str, _Param]:
+    """The fittable leaves of ``material`` (by its Fresnel model)."""
+    out = {
+        "kd": _Param("kd", lambda m: m.kd, _zero, 1.0),
+        "ks": _Param("ks", lambda m: m.ks, _zero, 1.0),
+    }
+    if material.exponent is not None:
+        out["exponent"] = _Param("exponent", lambda m: m.exponent, _zero, None)
+    f = material.fresnel
+    if isinstance(f, _shading.Dielectric | _shading.SchlickTransmitted):
+        out["ior"] = _Param("ior", lambda m: m.fresnel.ior, lambda m: m.fresnel.ior_outside, None)
+    elif isinstance(f, _shading.Schlick):
+        out["r0"] = _Param("r0", lambda m: m.fresnel.r0, _zero, 1.0)
+    elif isinstance(f, _shading.Conductor):
+        out["eta"] = _Param("eta", lambda m: m.fresnel.eta, _zero, None)
+        out["k"] = _Param("k", lambda m: m.fresnel.k, _zero, None)
+    return out
+
+
+def _check_free(free, material) -> tuple[_Param, ...]:
+    if isinstance(free, str):
+        free = tuple(s.strip() for s in free.split(",") if s.strip())
+    free = tuple(free)
+    if not free:
+        raise ValueError("free must name at least one parameter")
+    available = _params_of(material)
+    unknown = [n for n in free if n not in available]
+    if unknown:
+        what = type(material.fresnel).__name__
+        hint = "" if material.exponent is not None else "; a mirror (exponent=None) has no exponent"
+        raise ValueError(
+            f"free names {unknown} that the material does not have: a Material with a {what} "
+            f"has {sorted(available)}{hint}"
+        )
+    if len(set(free)) != len(free):
+        raise ValueError(f"free names a parameter twice: {list(free)}")
+    return tuple(available[n] for n in free)
+
+
+def _with(material, params: Sequence[_Param], values: dict) -> _shading.Material:
+    """``material`` with the leaves of ``params`` replaced by ``values`` (natural units)."""
+    for p in params:
+        old = p.where(material)
+        material = eqx.tree_at(p.where, material, jnp.broadcast_to(values[p.name], jnp.shape(old)))
+    return material
+
+
+def _natural(u: dict, params, material) -> dict:
+    return {p.name: p.forward(u[p.name], material) for p in params}
+
+
+# --------------------------------------------------------------------------------------------
+# Inputs
+
+
+def _as_list(x, name: str) -> list:
+    if isinstance(x, list | tuple):
+        if not x:
+            raise ValueError(f"{name} must not be empty")
+        return list(x)
+    return [x]
+
+
+def _check_images(observed, cameras, environment, mask, weights):
+    images = _as_list(observed, "observed")
+    if len(images) == 1 and np.ndim(images[0]) == 4:
+        images = list(images[0])
+    cams = _as_list(cameras, "cameras")
+    if len(cams) != len(images):
+        raise ValueError(
+            f"observed has {len(images)} images and cameras {len(cams)}: give one camera per image"
+        )
+    for i, c in enumerate(cams):
+        if not isinstance(c, Camera):
+            raise TypeError(
+                f"cameras[{i}] must be a fresnelfit.camera.Camera; got {type(c).__name__}"
+            )
+    channels = environment.channels
+    out = []
+    for i, img in enumerate(images):
+        a = np.asarray(img, np.float64)
+        if a.ndim != 3 or a.shape[-1] != channels:
+            raise ValueError(
+                f"observed[{i}] must be an image [H, W, C] with C = {channels} (the "
+                f"environment's channels); got shape {list(a.shape)}"
+            )
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"observed[{i}] has {int(np.sum(~np.isfinite(a)))} NaN or Inf values")
+        if a.shape != np.shape(images[0]):
+            raise ValueError(
+                f"observed[{i}] has shape {list(a.shape)}; observed[0] has "
+                f"{list(np.shape(images[0]))}: every view must have the same size"
+            )
+        out.append(a.astype(np.float32))
+    h, w = out[0].shape[:2]
+
+    def per_view(x, name, shapes):
+        if x is None:
+            return [None] * len(out)
+        xs = _as_list(x, name)
+        if len(xs) == 1 and len(out) > 1:
+            xs = xs * len(out)
+        if len(xs) != len(out):
+            raise ValueError(
+                f"{name} must be one array or one per image ({len(out)}); got {len(xs)}"
+            )
+        arrays = []
+        for i, a in enumerate(xs):
+            a = np.asarray(a)
+            if a.shape not in shapes:
+                raise ValueError(
+                    f"{name}[{i}] must have shape {' or '.join(str(list(s)) for s in shapes)}; got "
+                    f"{list(a.shape)}"
+                )
+            arrays.append(a)
+        return arrays
+
+    masks = per_view(mask, "mask", [(h, w)])
+    masks = [None if m is None else m.astype(bool) for m in masks]
+    wts = per_view(weights, "weights", [(h, w), (h, w, channels)])
+    for i, wt in enumerate(wts):
+        if wt is not None and (not np.all(np.isfinite(wt)) or np.any(wt < 0)):
+            raise ValueError(f"weights[{i}] must be finite and >= 0")
+    return out, cams, masks, wts
+
+
+# --------------------------------------------------------------------------------------------
+# Results
+
+
+@dataclasses.dataclass
+class FitResult:
+    """What :func:`fit` found.
+
+    ``params``, ``stderr``: ``{name: value}`` in natural units (floats, or arrays for
+    per-channel leaves); ``material``: the fitted Material; ``labels``: the flat parameter
+    names (``"kd[0]"``, ...) that index ``covariance`` and ``correlation``; ``residuals``: the
+    final ``image - observed`` of each view (0 outside the mask); ``loss``: half the sum of
+    squared residuals; ``loss_history``: the loss after each iteration (the first entry is
+    the start); ``iterations``, ``converged``, ``result`` (optimistix's result message),
+    ``wall_time`` (s, compilation included); with several starts, ``starts``: each start's
+    ``(params, loss, converged)`` and ``spread``: the standard deviation of each parameter
+    over the starts that converged to the best loss's neighbourhood.
+    """
+
+    params: dict
+    stderr: dict
+    material: _shading.Material
+    labels: list[str]
+    covariance: np.ndarray
+    correlation: np.ndarray
+    residuals: list[np.ndarray]
+    loss: float
+    loss_history: list[float]
+    iterations: int
+    converged: bool
+    result: str
+    wall_time: float
+    starts: list = dataclasses.field(default_factory=list)
+    spread: dict = dataclasses.field(default_factory=dict)
+
+    def interval(self, name: str, level: float = 0.95):
+        """The two-sided ``level`` interval of parameter ``name`` (normal approximation)."""
+        from scipy.stats import norm
+
+        z = float(norm.ppf(0.5 + level / 2))
+        v, s = np.asarray(self.params[name]), np.asarray(self.stderr[name])
+        return v - z * s, v + z * s
+
+
+def _to_py(x):
+    a = np.asarray(x, np.float64)
+    return float(a) if a.ndim == 0 else a
+
+
+def _labels(params, u) -> list[str]:
+    out = []
+    for p in params:
+        shape = np.shape(u[p.name])
+        if shape == ():
+            out.append(p.name)
+        else:
+            out.extend(f"{p.name}[{i}]" for i in range(int(np.prod(shape))))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# The problem
+
+
+class _Problem(eqx.Module):
+    """The data of one fit: samples per view, targets, sqrt weights, environment and base
+    material (the ``args`` of the residual)."""
+
+    samples: tuple
+    observed: jax.Array  # [V, H, W, C]
+    sqrt_w: jax.Array  # [V, H, W, C]
+    environment: _shading.Environment
+    material: _shading.Material
+    huber_delta: jax.Array | None
+
+
+def _residual_fn(params: tuple[_Param, ...], shader_cls):
+    def residual(u, problem: _Problem):
+        material = _with(problem.material, params, _natural(u, params, problem.material))
+        shader = shader_cls(material, problem.environment)
+        images = jnp.stack([_render.shade_samples(s, shader) for s in problem.samples])
+        r = problem.sqrt_w * (images - problem.observed)
+        if problem.huber_delta is not None:
+            d = problem.huber_delta
+            a = jnp.abs(r)
+            huber = jnp.where(a <= d, 0.5 * r * r, d * (a - 0.5 * d))
+            r = jnp.sign(r) * jnp.sqrt(2 * huber)
+        return r
+
+    return residual
+
+
+def _prepare(
+    observed,
+    mesh,
+    cameras,
+    environment,
+    material,
+    free,
+    shader,
+    mask,
+    weights,
+    loss,
+    supersample,
+    huber_delta,
+):
+    if not isinstance(mesh, Mesh):
+        raise TypeError(f"mesh must be a fresnelfit.mesh.Mesh; got {type(mesh).__name__}")
+    if not isinstance(environment, _shading.Environment):
+        raise TypeError(
+            "environment must be a fresnelfit.shading.Environment; got "
+            f"{type(environment).__name__}"
+        )
+    if not isinstance(material, _shading.Material):
+        raise TypeError(
+            f"material must be a fresnelfit.shading.Material; got {type(material).__name__}"
+        )
+    if shader not in _SHADERS:
+        raise ValueError(f"shader must be one of {tuple(_SHADERS)}; got {shader!r}")
+    if loss not in _LOSSES:
+        raise ValueError(f"loss must be one of {_LOSSES}; got {loss!r}")
+    params = _check_free(free, material)
+    shader_cls = _SHADERS[shader]
+    shader_cls(material, environment)  # checks the material suits the shader (Plastic: IOR)
+    images, cams, masks, wts = _check_images(observed, cameras, environment, mask, weights)
+    h, w, c = images[0].shape
+    samples, sqrt_w = [], []
+    for i, cam in enumerate(cams):
+        s = _render.view_samples(
+            mesh, cam, (h, w), channels=c, supersample=supersample, background=0.0
+        )
+        samples.append(s)
+        k = s.supersample
+        covered = np.asarray(s.mask).reshape(h, k, w, k).all(axis=(1, 3))
+        m = covered if masks[i] is None else masks[i]
+        wt = (
+            np.ones((h, w, c))
+            if wts[i] is None
+            else np.broadcast_to(wts[i].reshape(h, w, -1), (h, w, c))
+        )
+        wt = wt * m[..., None]
+        if not np.any(wt > 0):
+            raise ValueError(
+                f"view {i} has no pixel to fit: its mask (or weights) is all zero"
+                + (
+                    " (the default mask keeps the pixels the mesh covers fully)"
+                    if masks[i] is None
+                    else ""
+                )
+            )
+        sqrt_w.append(np.sqrt(wt))
+    delta = None
+    if loss == "huber":
+        delta = (
+            0.01 * float(np.mean(np.abs(np.stack(images)))) if huber_delta is None else huber_delta
+        )
+        if not (np.isfinite(delta) and delta > 0):
+            raise ValueError(f"huber_delta must be a positive number; got {huber_delta!r}")
+        delta = jnp.float32(delta)
+    problem = _Problem(
+        tuple(samples),
+        jnp.asarray(np.stack(images)),
+        jnp.asarray(np.stack(sqrt_w), jnp.float32),
+        environment,
+        material,
+        delta,
+    )
+    return params, shader_cls, problem
+
+
+def _default_solver():
+    return optx.LevenbergMarquardt(rtol=1e-5, atol=1e-7)
+
+
+def _check_solver(solver):
+    if solver is None:
+        return _default_solver()
+    if not isinstance(solver, optx.AbstractLeastSquaresSolver | optx.AbstractMinimiser):
+        raise TypeError(
+            "solver must be an optimistix least-squares solver or minimiser (e.g. "
+            "optimistix.Dogleg(rtol, atol), optimistix.BFGS(rtol, atol)); got "
+            f"{type(solver).__name__}"
+        )
+    return solver
+
+
+def _objective(residual, solver):
+    """``fn(y, args) -> (out, aux)`` as ``solver`` wants it: the residual for least squares,
+    half its sum of squares for a minimiser; aux is the loss."""
+
+    def fn(u, problem):
+        r = residual(u, problem)
+        loss = 0.5 * jnp.sum(r * r)
+        return (loss if isinstance(solver, optx.AbstractMinimiser) else r), loss
+
+    return fn
+
+
+class _Stepper:
+    """One compiled init/step/terminate of ``solver`` on ``fn``: iterations from Python."""
+
+    def __init__(self, fn, solver, problem, u0):
+        self.fn, self.solver = fn, solver
+        f_struct, aux_struct = jax.eval_shape(fn, u0, problem)
+        self._structs = (f_struct, aux_struct)
+        tags = frozenset()
+
+        @eqx.filter_jit
+        def init(u, problem):
+            return solver.init(fn, u, problem, {}, f_struct, aux_struct, tags)
+
+        @eqx.filter_jit
+        def step(u, state, problem):
+            u, state, aux = solver.step(fn, u, problem, {}, state, tags)
+            done, result = solver.terminate(fn, u, problem, {}, state, tags)
+            return u, state, aux, done, result
+
+        self.init, self.step = init, step
+        self.loss = eqx.filter_jit(lambda u, problem: fn(u, problem)[1])
+
+    def run(self, u, problem, max_steps: int, progress=None):
+        state = self.init(u, problem)
+        history = [float(self.loss(u, problem))]
+        result = optx.RESULTS.nonlinear_max_steps_reached
+        steps = 0
+        for steps in range(1, max_steps + 1):
+            u, state, _, done, res = self.step(u, state, problem)
+            history.append(float(self.loss(u, problem)))
+            if progress is not None:
+                progress(steps, history[-1])
+            if bool(done):
+                result = res
+                break
+        converged = result == optx.RESULTS.successful
+        return u, history, steps, bool(converged), _message(result)
+
+
+def _message(result) -> str:
+    for name in ("successful", "nonlinear_max_steps_reached", "nonlinear_divergence", "singular"):
+        r = getattr(optx.RESULTS, name, None)
+        if r is not None and result == r:
+            return name
+    return str(result)
+
+
+def _flat(u: dict, params) -> tuple[jax.Array, Callable]:
+    """``u`` as one vector in the order of ``params`` (the order of ``labels``; a dict would
+    ravel in sorted-key order), and the map back to a dict."""
+    flat, unravel = ravel_pytree([u[p.name] for p in params])
+    return flat, lambda v: dict(zip((p.name for p in params), unravel(v), strict=True))
+
+
+#: A stalled solve (no accepted step to stop on, as happens at a float32 minimum) counts as
+#: converged when the residual is orthogonal to every Jacobian column to this cosine: the
+#: first-order optimality condition J^T r = 0 up to float32 rounding.  At a cosine c the
+#: parameter is about c sqrt(n) standard errors from the stationary point (n residuals).
+STATIONARY_COSINE = 1e-4
+
+
+def _terms_fn(residual, params, material):
+    """``terms(u, problem) -> (r, J, D)``: the flat residual, its Jacobian in the flat
+    unconstrained parameters (in ``params`` order) and the bijections' derivatives."""
+
+    def terms(u, problem):
+        flat, unravel = _flat(u, params)
+        r_of = lambda v: residual(unravel(v), problem).ravel()  # noqa: E731
+        d = _flat({q.name: q.derivative(u[q.name], material) for q in params}, params)[0]
+        return r_of(flat), jax.jacfwd(r_of)(flat), d
+
+    return terms
+
+
+def _stationary(r, jac) -> bool:
+    r, jac = np.asarray(r, np.float64), np.asarray(jac, np.float64)
+    g = np.abs(jac.T @ r)
+    scale = np.linalg.norm(jac, axis=0) * np.linalg.norm(r)
+    return bool(np.all(g <= STATIONARY_COSINE * scale))
+
+
+def _covariance(r, jac, d, n: int):
+    """Gauss-Newton covariance in natural units, correlation and standard errors (module
+    docstring) from the flat residual ``r``, Jacobian ``jac`` and bijection derivatives ``d``;
+    ``n`` residuals of non-zero weight."""
+    r, jac, d = (np.asarray(x, np.float64) for x in (r, jac, d))
+    p = jac.shape[1]
+    s2 = float(r @ r) / max(n - p, 1)
+    cov = s2 * np.linalg.pinv(jac.T @ jac) * np.outer(d, d)
+    sd = np.sqrt(np.maximum(np.diag(cov), 0))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(sd, sd)
+    return cov, corr, sd
+
+
+def _split(flat_values, params, u) -> dict:
+    """A flat vector (``params`` order) as ``{name: float or array}`` shaped as ``u``."""
+    out, offset = {}, 0
+    for p in params:
+        shape = np.shape(u[p.name])
+        size = int(np.prod(shape))
+        block = np.asarray(flat_values[offset : offset + size])
+        out[p.name] = float(block[0]) if shape == () else block.reshape(shape)
+        offset += size
+    return out
+
+
+def _random_start(params, material, rng) -> dict:
+    out = {}
+    for p in params:
+        shape = np.shape(p.where(material))
+        lo = np.asarray(p.lo(material), np.float64)
+        if p.name == "ior":
+            x = lo * rng.uniform(1.1, 3.0, shape)
+        elif p.name == "exponent":
+            x = np.exp(rng.uniform(math.log(2.0), math.log(1e3), shape))
+        elif p.name in ("eta", "k"):
+            x = rng.uniform(0.1, 4.0, shape)
+        else:  # kd, ks, r0 in (0, 1)
+            x = rng.uniform(0.05, 0.95, shape)
+        out[p.name] = p.inverse(x, material)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Public API
+
+
+def fit(
+    observed,
+    mesh: Mesh,
+    cameras,
+    environment: _shading.Environment,
+    material: _shading.Material,
+    *,
+    free=("ior", "exponent", "kd"),
+    shader: str = "coated",
+    mask=None,
+    weights=None,
+    loss: str = "l2",
+    huber_delta: float | None = None,
+    supersample: int = 1,
+    solver=None,
+    max_steps: int = 100,
+    starts: int = 1,
+    key=None,
+    progress: Callable[[int, float], None] | None = None,
+) -> FitResult:
+    """Fit the ``free`` parameters of ``material`` to ``observed`` (module docstring).
+
+    **Arguments:** ``observed``: an image ``[H, W, C]`` or a list (or ``[V, H, W, C]``), with
+    ``cameras`` one :class:`~fresnelfit.camera.Camera` or a list of the same length; ``mesh``
+    (with normals); ``environment``; ``material``: the initial guess, whose Fresnel model says
+    what ``"ior"``/``"r0"``/``"eta"``/``"k"`` mean; ``shader``: ``"coated"`` or
+    ``"plastic"``; ``mask``: ``[H, W]`` bool per view (default: the pixels the mesh covers
+    fully); ``weights``: ``[H, W]`` or ``[H, W, C]`` per view; ``loss``: ``"l2"`` or
+    ``"huber"`` (``huber_delta``, default 1% of the mean observed value); ``supersample``:
+    as :func:`fresnelfit.render.render`; ``solver``: an optimistix least-squares solver or
+    minimiser (default Levenberg-Marquardt, rtol 1e-5, atol 1e-7: float32 residuals); ``max_steps``;
+    ``starts``: the number of starts (the first is ``material``, the others drawn from
+    ``key``, a JAX PRNG key, across the parameters' valid ranges: IOR 1.1 to 3 times
+    ``ior_outside``, exponent 2 to 1000 log-uniformly, albedos and R0 0.05 to 0.95);
+    ``progress(iteration, loss)`` is called after each iteration.
+
+    **Returns:** a :class:`FitResult` (the best start's).
+
+    **Raises** ``ValueError``/``TypeError`` before any solving for mismatched image and
+    camera counts, images of the wrong size or with NaN, an all-zero mask, unknown free names,
+    an initial value outside a parameter's valid range, bad options.
+    """
+    t0 = time.perf_counter()
+    if isinstance(starts, bool) or not isinstance(starts, int) or starts < 1:
+        raise ValueError(f"starts must be a positive int; got {starts!r}")
+    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
+        raise ValueError(f"max_steps must be a positive int; got {max_steps!r}")
+    solver = _check_solver(solver)
+    params, shader_cls, problem = _prepare(
+        observed,
+        mesh,
+        cameras,
+        environment,
+        material,
+        free,
+        shader,
+        mask,
+        weights,
+        loss,
+        supersample,
+        huber_delta,
+    )
+    residual = _residual_fn(params, shader_cls)
+    u0 = {p.name: jnp.asarray(p.inverse(p.where(material), material), jnp.float32) for p in params}
+    fn = _objective(residual, solver)
+    stepper = _Stepper(fn, solver, problem, u0)
+    rng = np.random.default_rng(
+        None if key is None else np.asarray(jax.random.key_data(key)).ravel().tolist()
+    )
+    runs = []
+    for i in range(starts):
+        u = (
+            u0
+            if i == 0
+            else {
+                k: jnp.asarray(v, jnp.float32)
+                for k, v in _random_start(params, material, rng).items()
+            }
+        )
+        runs.append(stepper.run(u, problem, max_steps, progress if i == 0 else None))
+    best = min(
+        range(starts), key=lambda i: runs[i][1][-1] if np.isfinite(runs[i][1][-1]) else np.inf
+    )
+    u, history, steps, converged, message = runs[best]
+    natural = _natural(u, params, material)
+    fitted = _with(material, params, natural)
+    r, jac, d = eqx.filter_jit(_terms_fn(residual, params, material))(u, problem)
+    if not converged and _stationary(r, jac):
+        converged, message = True, f"stationary ({message}: no accepted step to stop on)"
+    cov, corr, sd = _covariance(r, jac, d, int(jnp.sum(problem.sqrt_w > 0)))
+    stderr = _split(sd, params, u)
+    images = eqx.filter_jit(
+        lambda m, problem: jnp.stack(
+            [_render.shade_samples(s, shader_cls(m, problem.environment)) for s in problem.samples]
+        )
+    )(fitted, problem)
+    residuals = list(np.asarray((images - problem.observed) * (problem.sqrt_w > 0)))
+    start_info, spread = [], {}
+    if starts > 1:
+        for uu, hist, _, conv, _ in runs:
+            start_info.append(
+                ({k: _to_py(v) for k, v in _natural(uu, params, material).items()}, hist[-1], conv)
+            )
+        best_loss = history[-1]
+        near = [s for s in start_info if s[1] <= best_loss * 1.01 + 1e-12]
+        for p in params:
+            spread[p.name] = _to_py(np.std([np.asarray(s[0][p.name]) for s in near], axis=0))
+    return FitResult(
+        params={k: _to_py(v) for k, v in natural.items()},
+        stderr=stderr,
+        material=fitted,
+        labels=_labels(params, u),
+        covariance=cov,
+        correlation=corr,
+        residuals=residuals,
+        loss=history[-1],
+        loss_history=history,
+        iterations=steps,
+        converged=converged,
+        result=message,
+        wall_time=time.perf_counter() - t0,
+        starts=start_info,
+        spread=spread,
+    )
+
+
+@dataclasses.dataclass
+class BatchFitResult:
+    """What :func:`fit_batch` found for ``B`` observations: ``params`` and ``stderr``
+    ``{name: [B, ...]}`` (natural units), ``loss`` ``[B]``, ``iterations`` ``[B]``,
+    ``converged`` ``[B]`` bool (the solver's test, or :data:`STATIONARY_COSINE` when it
+    stalled: then ``stalled`` is True), ``devices`` (how many the batch was sharded over) and
+    ``wall_time`` (s, compilation included)."""
+
+    params: dict
+    stderr: dict
+    loss: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    stalled: np.ndarray
+    devices: int
+    wall_time: float
+
+
+def fit_batch(
+    observed,
+    mesh: Mesh,
+    camera: Camera,
+    environment: _shading.Environment,
+    material: _shading.Material,
+    *,
+    free=("ior", "exponent", "kd"),
+    shader: str = "coated",
+    mask=None,
+    weights=None,
+    loss: str = "l2",
+    huber_delta: float | None = None,
+    supersample: int = 1,
+    solver=None,
+    max_steps: int = 100,
+    devices=None,
+) -> BatchFitResult:
+    """Fit each of ``B`` observations ``[B, H, W, C]`` (one view each, all seen by
+    ``camera``) from the same initial ``material``: one ``vmap``-ed solve, its batch sharded
+    over ``devices`` (default ``jax.devices()``) with :mod:`jax.sharding`, so the same call
+    runs on several CPU devices, GPUs or hosts (with :func:`jax.distributed.initialize`).  The
+    batch is padded to a multiple of the device count (the padding is dropped).  Arguments as
+    :func:`fit` (``mask`` and ``weights`` shared by every observation); results equal fitting
+    each observation alone with :func:`fit`.
+    """
+    t0 = time.perf_counter()
+    obs = np.asarray(observed, np.float64)
+    if obs.ndim != 4:
+        raise ValueError(
+            f"observed must be a batch of images [B, H, W, C]; got shape {list(obs.shape)}"
+        )
+    if not np.all(np.isfinite(obs)):
+        bad = sorted({int(i) for i in np.nonzero(~np.isfinite(obs))[0]})[:5]
+        raise ValueError(f"observed has NaN or Inf values (in batch entries {bad})")
+    if not isinstance(camera, Camera):
+        raise TypeError(f"camera must be one fresnelfit.camera.Camera; got {type(camera).__name__}")
+    solver = _check_solver(solver)
+    params, shader_cls, problem = _prepare(
+        obs[0],
+        mesh,
+        camera,
+        environment,
+        material,
+        free,
+        shader,
+        mask,
+        weights,
+        loss,
+        supersample,
+        huber_delta,
+    )
+    residual = _residual_fn(params, shader_cls)
+    u0 = {p.name: jnp.asarray(p.inverse(p.where(material), material), jnp.float32) for p in params}
+    fn = _objective(residual, solver)
+    devs = list(jax.devices() if devices is None else devices)
+    b = obs.shape[0]
+    pad = (-b) % len(devs)
+    batch = np.concatenate([obs, np.repeat(obs[:1], pad, axis=0)]) if pad else obs
+    mesh_ = jax.sharding.Mesh(np.array(devs), ("batch",))
+    sharding = jax.sharding.NamedSharding(mesh_, jax.sharding.PartitionSpec("batch"))
+    batch = jax.device_put(jnp.asarray(batch, jnp.float32)[:, None], sharding)  # [B, 1, H, W, C]
+    terms = _terms_fn(residual, params, material)
+
+    def solve_one(target):
+        prob = eqx.tree_at(lambda q: q.observed, problem, target)
+        solve = optx.minimise if isinstance(solver, optx.AbstractMinimiser) else optx.least_squares
+        sol = solve(fn, solver, u0, prob, has_aux=True, max_steps=max_steps, throw=False)
+        u, steps = sol.value, sol.stats["num_steps"]
+        r, jac, d = terms(u, prob)
+        return (
+            _natural(u, params, material),
+            r,
+            jac,
+            d,
+            steps,
+            sol.result == optx.RESULTS.successful,
+        )
+
+    out = jax.jit(jax.vmap(solve_one))(batch)
+    natural, r, jac, d, steps, success = jax.tree_util.tree_map(lambda x: np.asarray(x)[:b], out)
+    n = int(jnp.sum(problem.sqrt_w > 0))
+    stationary = np.array([_stationary(r[i], jac[i]) for i in range(b)])
+    sds = [_covariance(r[i], jac[i], d[i], n)[2] for i in range(b)]
+    per = [_split(sd, params, u0) for sd in sds]
+    stderr = {q.name: np.stack([np.asarray(s[q.name]) for s in per]) for q in params}
+    losses = 0.5 * np.einsum("bi,bi->b", r.astype(np.float64), r.astype(np.float64))
+    converged = success | stationary
+    return BatchFitResult(
+        params={k: np.asarray(v, np.float64) for k, v in natural.items()},
+        stderr=stderr,
+        loss=np.asarray(losses, np.float64),
+        iterations=np.asarray(steps),
+        converged=np.asarray(converged),
+        stalled=np.asarray(converged & ~success),
+        devices=len(devs),
+        wall_time=time.perf_counter() - t0,
+    )
