@@ -8,8 +8,9 @@ from a guess 30% off by:
   (rtol 1e-7, atol 1e-9), wall time of the whole call, compilation included ("first"), and of
   a second identical call (steady: compiled), and per iteration;
 * the peer, measured in the same run: ``scipy.optimize.least_squares`` (trust-region
-  reflective, 2-point finite differences) on the same residual (the same jitted fresnelfit
-  forward model, in the same unconstrained parameters), to the same accuracy.
+  reflective, 2-point finite differences with a relative step of 1e-3: the residual is
+  float32, whose rounding swamps SciPy's default step of 1.5e-8) on the same residual (the
+  same jitted fresnelfit forward model, in the same unconstrained parameters).
 
 Targets: under 10 s including compilation, and at least 5x faster than the SciPy path at equal
 accuracy.  Each steady timing is the median of ``--runs`` calls.
@@ -119,13 +120,15 @@ def run_scipy(problem, runs, target_error):
         }
 
     t0 = time.perf_counter()
-    sol = scipy.optimize.least_squares(fun, u0, method="trf", xtol=1e-10, ftol=1e-12, gtol=1e-12)
+    sol = scipy.optimize.least_squares(
+        fun, u0, method="trf", diff_step=1e-3, xtol=1e-10, ftol=1e-12, gtol=1e-12
+    )
     first_s = time.perf_counter() - t0
     steady = []
     for _ in range(runs):
         t0 = time.perf_counter()
         sol = scipy.optimize.least_squares(
-            fun, u0, method="trf", xtol=1e-10, ftol=1e-12, gtol=1e-12
+            fun, u0, method="trf", diff_step=1e-3, xtol=1e-10, ftol=1e-12, gtol=1e-12
         )
         steady.append(time.perf_counter() - t0)
     return {

@@ -111,22 +111,29 @@ def _zero(m):
     return 0.0
 
 
+# Module-level, so that a parameter is the same (hashable, equal) object in every call: the
+# compiled solver steps are cached on them (see _Spec).
+_KD = _Param("kd", lambda m: m.kd, _zero, 1.0)
+_KS = _Param("ks", lambda m: m.ks, _zero, 1.0)
+_EXPONENT = _Param("exponent", lambda m: m.exponent, _zero, None)
+_IOR = _Param("ior", lambda m: m.fresnel.ior, lambda m: m.fresnel.ior_outside, None)
+_R0 = _Param("r0", lambda m: m.fresnel.r0, _zero, 1.0)
+_ETA = _Param("eta", lambda m: m.fresnel.eta, _zero, None)
+_K = _Param("k", lambda m: m.fresnel.k, _zero, None)
+
+
 def _params_of(material: _shading.Material) -> dict[str, _Param]:
     """The fittable leaves of ``material`` (by its Fresnel model)."""
-    out = {
-        "kd": _Param("kd", lambda m: m.kd, _zero, 1.0),
-        "ks": _Param("ks", lambda m: m.ks, _zero, 1.0),
-    }
+    out = {"kd": _KD, "ks": _KS}
     if material.exponent is not None:
-        out["exponent"] = _Param("exponent", lambda m: m.exponent, _zero, None)
+        out["exponent"] = _EXPONENT
     f = material.fresnel
     if isinstance(f, _shading.Dielectric | _shading.SchlickTransmitted):
-        out["ior"] = _Param("ior", lambda m: m.fresnel.ior, lambda m: m.fresnel.ior_outside, None)
+        out["ior"] = _IOR
     elif isinstance(f, _shading.Schlick):
-        out["r0"] = _Param("r0", lambda m: m.fresnel.r0, _zero, 1.0)
+        out["r0"] = _R0
     elif isinstance(f, _shading.Conductor):
-        out["eta"] = _Param("eta", lambda m: m.fresnel.eta, _zero, None)
-        out["k"] = _Param("k", lambda m: m.fresnel.k, _zero, None)
+        out["eta"], out["k"] = _ETA, _K
     return out
 
 
@@ -423,55 +430,82 @@ def _check_solver(solver):
     return solver
 
 
-def _objective(residual, solver):
-    """``fn(y, args) -> (out, aux)`` as ``solver`` wants it: the residual for least squares,
-    half its sum of squares for a minimiser; aux is the loss."""
+@dataclasses.dataclass(frozen=True)
+class _Spec:
+    """What a fit's compiled functions depend on besides the data: the free parameters, the
+    shader class and the solver.  Hashable and equal across calls, so ``eqx.filter_jit``
+    (which treats it as static) compiles each structure once per process."""
 
-    def fn(u, problem):
-        r = residual(u, problem)
-        loss = 0.5 * jnp.sum(r * r)
-        return (loss if isinstance(solver, optx.AbstractMinimiser) else r), loss
+    params: tuple[_Param, ...]
+    shader_cls: type
+    solver: Any
 
-    return fn
+    def residual(self):
+        return _residual_fn(self.params, self.shader_cls)
+
+    def objective(self):
+        """``fn(y, args) -> (out, aux)`` as the solver wants it: the residual for least
+        squares, half its sum of squares for a minimiser; aux is the loss."""
+        residual, minimiser = self.residual(), isinstance(self.solver, optx.AbstractMinimiser)
+
+        def fn(u, problem):
+            r = residual(u, problem)
+            loss = 0.5 * jnp.sum(r * r)
+            return (loss if minimiser else r), loss
+
+        return fn
 
 
-class _Stepper:
-    """One compiled init/step/terminate of ``solver`` on ``fn``: iterations from Python."""
+_TAGS = frozenset()
 
-    def __init__(self, fn, solver, problem, u0):
-        self.fn, self.solver = fn, solver
-        f_struct, aux_struct = jax.eval_shape(fn, u0, problem)
-        self._structs = (f_struct, aux_struct)
-        tags = frozenset()
 
-        @eqx.filter_jit
-        def init(u, problem):
-            return solver.init(fn, u, problem, {}, f_struct, aux_struct, tags)
+@eqx.filter_jit
+def _init(spec: _Spec, u, problem):
+    fn = spec.objective()
+    f_struct, aux_struct = jax.eval_shape(fn, u, problem)
+    return spec.solver.init(fn, u, problem, {}, f_struct, aux_struct, _TAGS)
 
-        @eqx.filter_jit
-        def step(u, state, problem):
-            u, state, aux = solver.step(fn, u, problem, {}, state, tags)
-            done, result = solver.terminate(fn, u, problem, {}, state, tags)
-            return u, state, aux, done, result
 
-        self.init, self.step = init, step
-        self.loss = eqx.filter_jit(lambda u, problem: fn(u, problem)[1])
+@eqx.filter_jit
+def _step(spec: _Spec, u, state, problem):
+    fn = spec.objective()
+    u, state, aux = spec.solver.step(fn, u, problem, {}, state, _TAGS)
+    done, result = spec.solver.terminate(fn, u, problem, {}, state, _TAGS)
+    return u, state, aux, done, result
 
-    def run(self, u, problem, max_steps: int, progress=None):
-        state = self.init(u, problem)
-        history = [float(self.loss(u, problem))]
-        result = optx.RESULTS.nonlinear_max_steps_reached
-        steps = 0
-        for steps in range(1, max_steps + 1):
-            u, state, _, done, res = self.step(u, state, problem)
-            history.append(float(self.loss(u, problem)))
-            if progress is not None:
-                progress(steps, history[-1])
-            if bool(done):
-                result = res
-                break
-        converged = result == optx.RESULTS.successful
-        return u, history, steps, bool(converged), _message(result)
+
+@eqx.filter_jit
+def _loss(spec: _Spec, u, problem):
+    return spec.objective()(u, problem)[1]
+
+
+@eqx.filter_jit
+def _terms(spec: _Spec, u, problem, material):
+    return _terms_fn(spec.residual(), spec.params, material)(u, problem)
+
+
+@eqx.filter_jit
+def _images(spec: _Spec, material, problem):
+    shaders = spec.shader_cls(material, problem.environment)
+    return jnp.stack([_render.shade_samples(s, shaders) for s in problem.samples])
+
+
+def _run(spec: _Spec, u, problem, max_steps: int, progress=None):
+    """Iterate ``spec.solver`` from ``u`` one compiled step at a time, keeping the loss."""
+    state = _init(spec, u, problem)
+    history = [float(_loss(spec, u, problem))]
+    result = optx.RESULTS.nonlinear_max_steps_reached
+    steps = 0
+    for steps in range(1, max_steps + 1):
+        u, state, _, done, res = _step(spec, u, state, problem)
+        history.append(float(_loss(spec, u, problem)))
+        if progress is not None:
+            progress(steps, history[-1])
+        if bool(done):
+            result = res
+            break
+    converged = bool(result == optx.RESULTS.successful)
+    return u, history, steps, converged, _message(result)
 
 
 def _message(result) -> str:
@@ -625,10 +659,8 @@ def fit(
         supersample,
         huber_delta,
     )
-    residual = _residual_fn(params, shader_cls)
+    spec = _Spec(params, shader_cls, solver)
     u0 = {p.name: jnp.asarray(p.inverse(p.where(material), material), jnp.float32) for p in params}
-    fn = _objective(residual, solver)
-    stepper = _Stepper(fn, solver, problem, u0)
     rng = np.random.default_rng(
         None if key is None else np.asarray(jax.random.key_data(key)).ravel().tolist()
     )
@@ -642,23 +674,19 @@ def fit(
                 for k, v in _random_start(params, material, rng).items()
             }
         )
-        runs.append(stepper.run(u, problem, max_steps, progress if i == 0 else None))
+        runs.append(_run(spec, u, problem, max_steps, progress if i == 0 else None))
     best = min(
         range(starts), key=lambda i: runs[i][1][-1] if np.isfinite(runs[i][1][-1]) else np.inf
     )
     u, history, steps, converged, message = runs[best]
     natural = _natural(u, params, material)
     fitted = _with(material, params, natural)
-    r, jac, d = eqx.filter_jit(_terms_fn(residual, params, material))(u, problem)
+    r, jac, d = _terms(spec, u, problem, material)
     if not converged and _stationary(r, jac):
         converged, message = True, f"stationary ({message}: no accepted step to stop on)"
     cov, corr, sd = _covariance(r, jac, d, int(jnp.sum(problem.sqrt_w > 0)))
     stderr = _split(sd, params, u)
-    images = eqx.filter_jit(
-        lambda m, problem: jnp.stack(
-            [_render.shade_samples(s, shader_cls(m, problem.environment)) for s in problem.samples]
-        )
-    )(fitted, problem)
+    images = _images(spec, fitted, problem)
     residuals = list(np.asarray((images - problem.observed) * (problem.sqrt_w > 0)))
     start_info, spread = [], {}
     if starts > 1:
@@ -759,9 +787,9 @@ def fit_batch(
         supersample,
         huber_delta,
     )
-    residual = _residual_fn(params, shader_cls)
+    spec = _Spec(params, shader_cls, solver)
+    residual, fn = spec.residual(), spec.objective()
     u0 = {p.name: jnp.asarray(p.inverse(p.where(material), material), jnp.float32) for p in params}
-    fn = _objective(residual, solver)
     devs = list(jax.devices() if devices is None else devices)
     b = obs.shape[0]
     pad = (-b) % len(devs)
