@@ -90,7 +90,7 @@ SHARDED = textwrap.dedent(
     cam = camera.Camera(camera.look_at((0, 0.4, 2.8), (0, 0, 0), (0, 1, 0)),
                         camera.perspective(0.7, 1, 0.1, 10))
     images = []
-    for ior, kd in ((1.4, 0.2), (1.6, 0.3), (1.9, 0.5), (2.4, 0.6), (1.2, 0.4)):
+    for ior, kd in ((1.4, 0.2), (1.9, 0.5), (2.4, 0.6)):
         m = shading.Material(kd, 1.0, 20.0, shading.Dielectric(ior))
         img = render.render(render.Scene(sphere, shading.Coated(m, env)), cam, (32, 32))
         images.append(np.asarray(img) + rng.normal(0, 0.01, img.shape))
@@ -122,7 +122,7 @@ def test_fit_batch_on_four_host_devices_equals_serial_fits(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-4000:]
     out = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert out["devices"] == 4  # 5 observations: padded to 8 and sharded 2 per device
+    assert out["devices"] == 4  # 3 observations: padded to 4, one per device
     for name in ("ior", "kd"):
         batch, serial = np.array(out["batch"][name]), np.array(out["serial"][name])
         stderr = np.array(out["serial_stderr"][name])

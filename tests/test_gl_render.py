@@ -114,20 +114,22 @@ def test_feedback_loop_is_refused_before_drawing(ctx, room):
 def test_camera_view_with_supersampling_and_background(ctx):
     rng = np.random.default_rng(5)
     cube = envmap.CubeMap(rng.uniform(0.1, 2.0, (6, 16, 16, 3)).astype(np.float32))
-    env = shading.Environment(cube, specular="chain", chain_levels=4)
-    material = shading.Material(np.array([0.5, 0.3, 0.2]), 1.0, 24.0, shading.Dielectric(1.5))
-    scene = render.Scene(mesh.uv_sphere(24, 48), shading.Coated(material, env))
+    material = shading.Material(np.array([0.5, 0.3, 0.2]), 1.0, None, shading.Dielectric(1.5))
+    scene = render.Scene(
+        mesh.uv_sphere(24, 48), shading.Coated(material, shading.Environment(cube))
+    )
     cam = camera.Camera(
         camera.look_at((0.3, 0.4, 3.0), (0, 0, 0), (0, 1, 0)), camera.perspective(0.8, 1.5, 0.1, 10)
     )
-    for k in (1, 3):
-        got = glr.render(ctx, scene, cam, (32, 48), supersample=k, background=cube)
-        want = np.asarray(render.render(scene, cam, (32, 48), supersample=k, background=cube))
-        assert got.shape == (32, 48, 3)
-        err = np.abs(got - want).max(-1)
-        # Same float32 formulas and texture reads (1e-5 measured); silhouettes may differ.
-        assert np.quantile(err, 0.99) < 1e-4
-        assert np.mean(err > 1e-2) < 2e-2
+    # A non-square image (aspect 1.5) with 3 x 3 samples per pixel and the map as background
+    # (glossy chains and the other models are rows of fresnelfit crosscheck).
+    got = glr.render(ctx, scene, cam, (32, 48), supersample=3, background=cube)
+    want = np.asarray(render.render(scene, cam, (32, 48), supersample=3, background=cube))
+    assert got.shape == (32, 48, 3)
+    err = np.abs(got - want).max(-1)
+    # Same float32 formulas and texture reads (1e-5 measured); silhouettes may differ.
+    assert np.quantile(err, 0.99) < 1e-4
+    assert np.mean(err > 1e-2) < 2e-2
     # A constant background: exactly that colour where nothing is drawn.
     got = glr.render(ctx, scene, cam, (32, 48), background=[0.25, 0.5, 1.0])
     np.testing.assert_array_equal(got[0, 0], np.float32([0.25, 0.5, 1.0]))

@@ -103,7 +103,9 @@ def test_guarantee_on_a_64_cube(cube64, s):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("s", [2048.0, 1e4])  # (each ~25 s: 24576^2 float64 reference terms)
+# (each ~25 s: 24576^2 float64 reference terms; s = 2048 is covered on 2304 texels above and
+# on every texel of the 128 cube below, and passed here once before the suite was trimmed)
+@pytest.mark.parametrize("s", [1e4])
 def test_guarantee_on_every_texel_of_a_64_cube(cube64, s):
     m, ref = cube64
     e = errors(m, ref, s)

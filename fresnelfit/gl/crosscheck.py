@@ -310,7 +310,8 @@ def _check_raster(ctx, col: _Collector) -> None:
 
     cases = {
         "sphere": (mesh.uv_sphere(24, 48), ((0.4, 0.7, 2.6), (0, 0, 0)), (96, 128)),
-        "torus": (mesh.torus(1.0, 0.35, 24, 48), ((0.0, 2.2, 2.2), (0, 0, 0)), (128, 96)),
+        # (the same resolution as the sphere: the JAX rasterizer compiles once per size)
+        "torus": (mesh.torus(1.0, 0.35, 24, 48), ((0.0, 2.2, 2.2), (0, 0, 0)), (96, 128)),
     }
     for name, (m, (eye, target), res) in cases.items():
         cam = camera.Camera(
@@ -408,7 +409,7 @@ def _check_shading(ctx, col: _Collector, probe) -> None:
     )
     res = (64, 64)
     for name, scene in scenes.items():
-        for k in (1, 2) if name.endswith("exact mirror") else (2,):
+        for k in (1, 2) if name == "Coated exact mirror" else (2,):
             got = glrender.render(ctx, scene, cam, res, supersample=k, background=cube)
             ref = np.asarray(render.render(scene, cam, res, supersample=k, background=cube))
             mean = float(np.mean(np.abs(ref)))
