@@ -137,3 +137,19 @@ def test_bad_input_is_refused_before_solving(setup):
         fit.fit(image, sphere, cam, env, guess, shader="phong")
     with pytest.raises(TypeError, match="solver"):
         fit.fit(image, sphere, cam, env, guess, solver="lm")
+
+
+def test_view_samples_then_shade_samples_is_render(setup):
+    """What fitting shades (the view rasterized once, then shaded) is what render draws."""
+    env, sphere, cam, _ = setup
+    guess = _guess(1.3)
+    shader = shading.Coated(guess, env)
+    for k in (1, 2):
+        samples = render.view_samples(sphere, cam, RES, channels=3, supersample=k, background=0.25)
+        got = np.asarray(render.shade_samples(samples, shader))
+        want = np.asarray(
+            render.render(render.Scene(sphere, shader), cam, RES, supersample=k, background=0.25)
+        )
+        # The same operations on the same samples (float32; separately compiled programs may
+        # fuse differently: a few ulps).
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
