@@ -23,6 +23,7 @@ __all__ = [
     "Timing",
     "cpu_counters",
     "describe_contention",
+    "first_and_runs",
     "format_ms",
     "git_info",
     "git_lines",
@@ -74,6 +75,22 @@ def timed(fn: Callable[[], object]) -> float:
     start = time.perf_counter()
     fn()
     return time.perf_counter() - start
+
+
+def first_and_runs(fn: Callable[[], object], runs: int) -> tuple[float, Timing]:
+    """The first call of ``fn`` (compilation included) and ``runs`` more: ``(first seconds,
+    Timing)``.  JAX results are waited for (``block_until_ready`` on every leaf; JAX is
+    imported here, not at module level)."""
+    import jax
+
+    def call():
+        out = fn()
+        jax.tree_util.tree_map(
+            lambda a: a.block_until_ready() if hasattr(a, "block_until_ready") else a, out
+        )
+
+    first = timed(call)
+    return first, Timing.of([timed(call) for _ in range(runs)])
 
 
 def format_ms(s: float) -> str:

@@ -92,7 +92,8 @@ def run_optimistix(name, solver, problem, runs):
 def run_scipy(problem, runs, target_error):
     """scipy least_squares, 2-point finite differences, on the same jitted residual."""
     env, sphere, cam, image, guess = problem
-    params, shader_cls, prob = fit._prepare(
+    spec, prob, _ = fit._prepare(
+        None,
         image,
         sphere,
         cam,
@@ -106,7 +107,7 @@ def run_scipy(problem, runs, target_error):
         1,
         None,
     )
-    residual = fit._residual_fn(params, shader_cls)
+    params, residual = spec.params, spec.residual()
     names = [p.name for p in params]
     r_jit = jax.jit(lambda v: residual(dict(zip(names, v, strict=True)), prob).ravel())
     u0 = np.array([float(p.inverse(p.where(guess), guess)) for p in params])

@@ -31,10 +31,24 @@ import warnings
 from pathlib import Path
 
 try:
-    from ._common import Contention, Timing, git_info, git_lines, machine_info, machine_line
+    from ._common import (
+        Contention,
+        first_and_runs,
+        git_info,
+        git_lines,
+        machine_info,
+        machine_line,
+    )
     from ._common import write_section as _write_section
 except ImportError:
-    from _common import Contention, Timing, git_info, git_lines, machine_info, machine_line
+    from _common import (
+        Contention,
+        first_and_runs,
+        git_info,
+        git_lines,
+        machine_info,
+        machine_line,
+    )
     from _common import write_section as _write_section
 
 import equinox as eqx
@@ -56,24 +70,6 @@ PROBE = ROOT / "fresnelfit" / "data" / "courtyard.exr"
 CENTRE = (0.5, -0.5, 0.3)
 
 
-def _block(x):
-    return jax.tree_util.tree_map(
-        lambda a: a.block_until_ready() if hasattr(a, "block_until_ready") else a, x
-    )
-
-
-def _time(fn, runs):
-    t0 = time.perf_counter()
-    _block(fn())
-    first = time.perf_counter() - t0
-    out = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        _block(fn())
-        out.append(time.perf_counter() - t0)
-    return first, Timing.of(out)
-
-
 def part1(ctx, runs: int, n: int) -> dict:
     room = data_synth.room(tessellation=8)
     out = {"triangles": int(room.scene.mesh.faces.shape[0]), "size": n}
@@ -86,13 +82,13 @@ def part1(ctx, runs: int, n: int) -> dict:
                     r.render_cube_texture(CENTRE, n, method=method, into=cube)
                     ctx.finish()
 
-                out[f"{method}_draw"] = _time(draw, runs)
-                out[f"{method}_read"] = _time(
+                out[f"{method}_draw"] = first_and_runs(draw, runs)
+                out[f"{method}_read"] = first_and_runs(
                     lambda method=method: r.render_cube(CENTRE, n, method=method), runs
                 )
         finally:
             cube.release()
-        out["jax"] = _time(lambda: render.render_cube(room.scene, CENTRE, n).faces, runs)
+        out["jax"] = first_and_runs(lambda: render.render_cube(room.scene, CENTRE, n).faces, runs)
         a = r.render_cube(CENTRE, n, method="fbo")
         b = r.render_cube(CENTRE, n, method="copy")
     out["identical"] = bool(np.array_equal(a, b))
@@ -137,11 +133,11 @@ def part2(ctx, runs: int, n: int) -> dict:
         image = renderer.render(cam, res)
         out["gl_first_s"] = time.perf_counter() - t0
         try:
-            out["gl"] = _time(lambda: renderer.render(cam, res), runs)[1]
+            out["gl"] = first_and_runs(lambda: renderer.render(cam, res), runs)[1]
         finally:
             renderer.release()
-        out["jax"] = _time(lambda: shaded_of(p0, sphere, env), runs)
-        out["grad"] = _time(lambda: grad_of(p0, sphere, env), runs)
+        out["jax"] = first_and_runs(lambda: shaded_of(p0, sphere, env), runs)
+        out["grad"] = first_and_runs(lambda: grad_of(p0, sphere, env), runs)
     ref = np.asarray(shaded_of(p0, sphere, env))
     out["p99_vs_jax"] = float(np.quantile(np.abs(image - ref).max(-1), 0.99) / np.mean(ref))
     out["contention"] = str(c)

@@ -37,10 +37,24 @@ import time
 from pathlib import Path
 
 try:
-    from ._common import Contention, Timing, git_info, git_lines, machine_info, machine_line
+    from ._common import (
+        Contention,
+        first_and_runs,
+        git_info,
+        git_lines,
+        machine_info,
+        machine_line,
+    )
     from ._common import write_section as _write_section
 except ImportError:
-    from _common import Contention, Timing, git_info, git_lines, machine_info, machine_line
+    from _common import (
+        Contention,
+        first_and_runs,
+        git_info,
+        git_lines,
+        machine_info,
+        machine_line,
+    )
     from _common import write_section as _write_section
 
 import equinox as eqx
@@ -60,24 +74,6 @@ DATA = ROOT / "tests" / "data" / "mitsuba"
 PROBE = ROOT / "tests" / "data" / "envmaps" / "courtyard.exr"
 
 
-def _block(x):
-    return jax.tree_util.tree_map(
-        lambda a: a.block_until_ready() if hasattr(a, "block_until_ready") else a, x
-    )
-
-
-def _time(fn, runs):
-    t0 = time.perf_counter()
-    _block(fn())
-    first = time.perf_counter() - t0
-    out = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        _block(fn())
-        out.append(time.perf_counter() - t0)
-    return first, Timing.of(out)
-
-
 def part1(runs: int) -> dict:
     sphere = mesh.icosphere(5)
     cam = C.Camera.look_at((0.0, 0.0, 3.0), (0, 0, 0), fov_y=math.radians(45), near=0.5, far=10)
@@ -86,7 +82,7 @@ def part1(runs: int) -> dict:
     cube = E.resample(probe, "cube", 128)
     t0 = time.perf_counter()
     env = shading.Environment(cube, specular="chain")
-    _block(env)
+    jax.block_until_ready(env)
     precompute = time.perf_counter() - t0
     clip = cam.project(sphere.vertices)
     capacity = _default_capacity(clip, sphere.faces, res)  # the exact (triangle, tile) pairs
@@ -122,11 +118,11 @@ def part1(runs: int) -> dict:
 
     out = {"triangles": int(sphere.faces.shape[0]), "resolution": res, "precompute_s": precompute}
     with Contention() as c:
-        out["raster"] = _time(
+        out["raster"] = first_and_runs(
             lambda: raster_only(sphere.vertices, sphere.normals, sphere.faces), runs
         )
-        out["render"] = _time(lambda: shaded(p0), runs)
-        out["grad"] = _time(lambda: grad(p0), runs)
+        out["render"] = first_and_runs(lambda: shaded(p0), runs)
+        out["grad"] = first_and_runs(lambda: grad(p0), runs)
     out["contention"] = str(c)
     return out
 
@@ -159,7 +155,7 @@ def part2(runs: int, mitsuba_spp) -> dict:
     ours = {}
     for k in (1, 2, 4, 8, 16):
         fn = lambda k=k: render.render(scene, cam, res, supersample=k, background=env_map)  # noqa: E731
-        first, t = _time(fn, runs)
+        first, t = first_and_runs(fn, runs)
         ours[k] = {"first_s": first, "time": t, "rms": _interior_rms(fn(), ref, mask)}
     theirs = {}
     try:

@@ -155,6 +155,7 @@ def _residual_fn(params: tuple[_Param, ...], shader_cls):
 
 
 def _prepare(
+    solver,
     observed,
     mesh,
     cameras,
@@ -229,7 +230,9 @@ def _prepare(
         material,
         delta,
     )
-    return params, shader_cls, problem
+    spec = _Spec(params, shader_cls, _check_solver(solver))
+    u0 = {p.name: jnp.asarray(p.inverse(p.where(material), material), jnp.float32) for p in params}
+    return spec, problem, u0
 
 
 def _default_solver():
@@ -462,8 +465,8 @@ def fit(
         raise ValueError(f"starts must be a positive int; got {starts!r}")
     if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
         raise ValueError(f"max_steps must be a positive int; got {max_steps!r}")
-    solver = _check_solver(solver)
-    params, shader_cls, problem = _prepare(
+    spec, problem, u0 = _prepare(
+        solver,
         observed,
         mesh,
         cameras,
@@ -477,8 +480,7 @@ def fit(
         supersample,
         huber_delta,
     )
-    spec = _Spec(params, shader_cls, solver)
-    u0 = {p.name: jnp.asarray(p.inverse(p.where(material), material), jnp.float32) for p in params}
+    params = spec.params
     rng = np.random.default_rng(
         None if key is None else np.asarray(jax.random.key_data(key)).ravel().tolist()
     )
@@ -590,8 +592,8 @@ def fit_batch(
         raise ValueError(f"observed has NaN or Inf values (in batch entries {bad})")
     if not isinstance(camera, Camera):
         raise TypeError(f"camera must be one fresnelfit.camera.Camera; got {type(camera).__name__}")
-    solver = _check_solver(solver)
-    params, shader_cls, problem = _prepare(
+    spec, problem, u0 = _prepare(
+        solver,
         obs[0],
         mesh,
         camera,
@@ -605,9 +607,8 @@ def fit_batch(
         supersample,
         huber_delta,
     )
-    spec = _Spec(params, shader_cls, solver)
+    params, solver = spec.params, spec.solver
     residual, fn = spec.residual(), spec.objective()
-    u0 = {p.name: jnp.asarray(p.inverse(p.where(material), material), jnp.float32) for p in params}
     devs = list(jax.devices() if devices is None else devices)
     b = obs.shape[0]
     pad = (-b) % len(devs)

@@ -213,11 +213,9 @@ class RenderTarget:
             return "each attachment alone is complete: their sizes or formats do not match"
         return "the attachment at fault: " + " and ".join(bad)
 
-    def attach_cube_face(self, cube: moderngl.TextureCube, face: int, level: int = 0) -> None:
-        """Make face ``face`` (0..5, GL order +X, -X, +Y, -Y, +Z, -Z) at mip ``level`` of the
-        float cube texture ``cube`` colour attachment 0 (``glFramebufferTexture2D``), and
-        check the framebuffer complete (:class:`GLError` naming the status and the attachment
-        otherwise).  The face at that level must be ``N x N``."""
+    def _check_face(self, cube, face, level) -> int:
+        """Check ``face`` (0..5), ``level`` (>= 0) and that face at that level of the live
+        ``cube`` is this target's size; return its side."""
         self._check_live()
         if isinstance(face, bool) or not isinstance(face, int | np.integer) or not 0 <= face < 6:
             raise ValueError(f"face must be an int from 0 to 5 (GL face order); got {face!r}")
@@ -231,6 +229,14 @@ class RenderTarget:
                 f"cube face at level {level} is {side}x{side}; the render target is "
                 f"{self.height}x{self.width} (its depth buffer must match)"
             )
+        return side
+
+    def attach_cube_face(self, cube: moderngl.TextureCube, face: int, level: int = 0) -> None:
+        """Make face ``face`` (0..5, GL order +X, -X, +Y, -Y, +Z, -Z) at mip ``level`` of the
+        float cube texture ``cube`` colour attachment 0 (``glFramebufferTexture2D``), and
+        check the framebuffer complete (:class:`GLError` naming the status and the attachment
+        otherwise).  The face at that level must be ``N x N``."""
+        side = self._check_face(cube, face, level)
         check_gl_error(
             self.ctx, "was pending before attaching a cube face (left by earlier GL work)"
         )
@@ -258,17 +264,7 @@ class RenderTarget:
         """Copy the target's colour image into face ``face`` at mip ``level`` of ``cube`` on the
         GPU (``glCopyTexSubImage2D`` from this framebuffer's colour attachment 0; the lecture's
         copy-to-texture method).  The face at that level must be ``N x N``."""
-        self._check_live()
-        if isinstance(face, bool) or not isinstance(face, int | np.integer) or not 0 <= face < 6:
-            raise ValueError(f"face must be an int from 0 to 5 (GL face order); got {face!r}")
-        if not _is_live(cube):
-            raise ValueError("cube has been released")
-        side = max(1, cube.size[0] >> int(level))
-        if (side, side) != (self.height, self.width):
-            raise ValueError(
-                f"cube face at level {level} is {side}x{side}; the render target is "
-                f"{self.height}x{self.width}"
-            )
+        side = self._check_face(cube, face, level)
         ctx = self.ctx
         check_gl_error(ctx, "was pending before copying to a cube face (left by earlier GL work)")
         _unbind_released_framebuffer(ctx)
@@ -323,13 +319,6 @@ class RenderTarget:
 # --------------------------------------------------------------------------------------------
 # One fragment per element
 
-_VERTEX_FULLSCREEN = """
-// One triangle covering the viewport: (-1, -1), (3, -1), (-1, 3).
-void main() {
-    vec2 p = vec2((gl_VertexID << 1) & 2, gl_VertexID & 2);
-    gl_Position = vec4(2.0 * p - 1.0, 0.0, 1.0);
-}
-"""
 _FIRST_INPUT_UNIT = 4  # units 0..3 are left to the caller's textures
 
 
@@ -349,7 +338,7 @@ def fragment_pass(ctx: moderngl.Context, fragment_shader: str, inputs, what: str
     """
     import contextlib
 
-    from .envmap import _build_program, _drawing_into
+    from .envmap import _VERTEX_FULLSCREEN, _build_program, _drawing_into
     from .shaders import assemble_shader
 
     n = inputs[0].shape[0]

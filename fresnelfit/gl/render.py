@@ -70,7 +70,7 @@ from .. import render as _render
 from .. import shading as _shading
 from .._validate import check_resolution
 from .context import check_gl_error
-from .envmap import GLCubeMap, _build_program
+from .envmap import _VERTEX_FULLSCREEN, GLCubeMap, _build_program
 from .framebuffer import RenderTarget, check_no_feedback
 from .fresnel import _check_context, _is_live
 from .raster import _drawing_into
@@ -159,13 +159,6 @@ void main() {
     vec3 v = view_direction();
     vec3 n = dot(v_normal, v_normal) > 0.0 ? normalize(v_normal) : v;
     out_value = shade(n, v);
-}
-"""
-
-_VERTEX_FULLSCREEN = """
-void main() {
-    vec2 p = vec2((gl_VertexID << 1) & 2, gl_VertexID & 2);
-    gl_Position = vec4(2.0 * p - 1.0, 1.0, 1.0);
 }
 """
 
