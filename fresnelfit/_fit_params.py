@@ -185,6 +185,9 @@ def _check_images(observed, cameras, environment, mask, weights):
             )
         arrays = []
         for i, a in enumerate(xs):
+            if a is None:  # this view keeps the default
+                arrays.append(None)
+                continue
             a = np.asarray(a)
             if a.shape not in shapes:
                 raise ValueError(

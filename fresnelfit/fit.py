@@ -54,7 +54,15 @@ from ._fit_params import _check_free, _check_images, _natural, _Param, _with
 from .camera import Camera
 from .mesh import Mesh
 
-__all__ = ["FREE", "STATIONARY_COSINE", "BatchFitResult", "FitResult", "fit", "fit_batch"]
+__all__ = [
+    "FREE",
+    "STATIONARY_COSINE",
+    "TABLE_BYTES",
+    "BatchFitResult",
+    "FitResult",
+    "fit",
+    "fit_batch",
+]
 
 #: The names ``free`` accepts, by where they live.
 FREE = ("kd", "ks", "exponent", "ior", "r0", "eta", "k")
@@ -127,22 +135,44 @@ def _labels(params, u) -> list[str]:
 
 
 class _Problem(eqx.Module):
-    """The data of one fit: samples per view, targets, sqrt weights, environment and base
-    material (the ``args`` of the residual)."""
+    """The data of one fit (the ``args`` of the residual): the ``M`` samples the mesh covers,
+    all views together (unit ``normal`` and ``view`` ``[M, 3]``, their flat ``index`` into
+    ``background`` ``[V, kH, kW, C]``, the radiance of the uncovered samples), targets
+    ``[V, H, W, C]``, sqrt weights, environment (tabulated at the samples' reflection
+    directions when its specular is the exact Phong sum) and base material."""
 
-    samples: tuple
+    normal: jax.Array
+    view: jax.Array
+    index: jax.Array
+    background: jax.Array
     observed: jax.Array  # [V, H, W, C]
     sqrt_w: jax.Array  # [V, H, W, C]
     environment: _shading.Environment
     material: _shading.Material
     huber_delta: jax.Array | None
+    supersample: int = eqx.field(static=True)
+
+    def images(self, shader) -> jax.Array:
+        """``shader`` at the covered samples, the background elsewhere, box-filtered:
+        ``[V, H, W, C]`` (what :func:`fresnelfit.render.shade_samples` gives per view, for
+        the covered samples' cost only)."""
+        colour = shader(self.normal, self.view)
+        bg = self.background
+        flat = bg.reshape(-1, bg.shape[-1]).astype(colour.dtype).at[self.index].set(colour)
+        k = self.supersample
+        v, kh, kw, c = bg.shape
+        return flat.reshape(v, kh // k, k, kw // k, k, c).mean(axis=(2, 4))
+
+
+#: The largest Phong table (``PhongTable``, bytes) a fit makes; above it, the exact Phong sum
+#: is evaluated afresh at each iteration (slower, bounded memory).
+TABLE_BYTES = 1 << 30
 
 
 def _residual_fn(params: tuple[_Param, ...], shader_cls):
     def residual(u, problem: _Problem):
         material = _with(problem.material, params, _natural(u, params, problem.material))
-        shader = shader_cls(material, problem.environment)
-        images = jnp.stack([_render.shade_samples(s, shader) for s in problem.samples])
+        images = problem.images(shader_cls(material, problem.environment))
         r = problem.sqrt_w * (images - problem.observed)
         if problem.huber_delta is not None:
             d = problem.huber_delta
@@ -152,6 +182,24 @@ def _residual_fn(params: tuple[_Param, ...], shader_cls):
         return r
 
     return residual
+
+
+def _tabulated(environment, material, normal, view):
+    """``environment`` with its exact Phong sum tabulated at the samples' reflection
+    directions (:meth:`~fresnelfit.shading.Environment.with_lookups`) when that is what the
+    shader evaluates and the table fits in :data:`TABLE_BYTES`; else as it is."""
+    if environment.specular_method != "exact" or material.exponent is None:
+        return environment
+    texels = int(np.count_nonzero(np.asarray(environment.map.solid_angles()) > 0))
+    if 8.0 * normal.shape[0] * texels > TABLE_BYTES:
+        return environment
+    # r = reflect(v, n) as the shaders compute it, in NumPy (eager JAX would compile each
+    # operation; the table needs the directions, not the shader's rounding of them).
+    n, v = (np.asarray(x, np.float64) for x in (normal, view))
+    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    r = 2 * np.sum(n * v, axis=-1, keepdims=True) * n - v
+    return environment.with_lookups(r.astype(np.float32))
 
 
 def _prepare(
@@ -222,13 +270,26 @@ def _prepare(
         if not (np.isfinite(delta) and delta > 0):
             raise ValueError(f"huber_delta must be a positive number; got {huber_delta!r}")
         delta = jnp.float32(delta)
+    covered = np.concatenate([np.asarray(s.mask).ravel() for s in samples])
+    index = np.flatnonzero(covered)
+    normal, view = (
+        jnp.asarray(
+            np.concatenate([np.asarray(getattr(s, a)).reshape(-1, 3) for s in samples])[index]
+        )
+        for a in ("normal", "view")
+    )
+    environment = _tabulated(environment, material, normal, view)
     problem = _Problem(
-        tuple(samples),
+        normal,
+        view,
+        jnp.asarray(index, jnp.int32),
+        jnp.stack([s.background for s in samples]),
         jnp.asarray(np.stack(images)),
         jnp.asarray(np.stack(sqrt_w), jnp.float32),
         environment,
         material,
         delta,
+        samples[0].supersample,
     )
     spec = _Spec(params, shader_cls, _check_solver(solver))
     u0 = {p.name: jnp.asarray(p.inverse(p.where(material), material), jnp.float32) for p in params}
@@ -307,8 +368,7 @@ def _terms(spec: _Spec, u, problem, material):
 
 @eqx.filter_jit
 def _images(spec: _Spec, material, problem):
-    shaders = spec.shader_cls(material, problem.environment)
-    return jnp.stack([_render.shade_samples(s, shaders) for s in problem.samples])
+    return problem.images(spec.shader_cls(material, problem.environment))
 
 
 def _run(spec: _Spec, u, problem, max_steps: int, progress=None):
@@ -317,9 +377,12 @@ def _run(spec: _Spec, u, problem, max_steps: int, progress=None):
     history = [float(_loss(spec, u, problem))]
     result = optx.RESULTS.nonlinear_max_steps_reached
     steps = 0
+    # A Gauss-Newton-family state holds the aux (the loss) at the point its step returns
+    # (the last accepted one), so the history costs no extra evaluation; others recompute it.
+    aux_is_loss = isinstance(spec.solver, optx.AbstractGaussNewton)
     for steps in range(1, max_steps + 1):
         u, state, _, done, res = _step(spec, u, state, problem)
-        history.append(float(_loss(spec, u, problem)))
+        history.append(float(state.aux if aux_is_loss else _loss(spec, u, problem)))
         if progress is not None:
             progress(steps, history[-1])
         if bool(done):

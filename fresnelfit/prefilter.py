@@ -57,6 +57,7 @@ from .envmap import AbstractEnvMap
 
 __all__ = [
     "MAX_EXPONENT",
+    "PhongTable",
     "PrefilteredChain",
     "blinn_phong",
     "blinn_phong_at",
@@ -66,6 +67,7 @@ __all__ = [
     "irradiance_at",
     "phong",
     "phong_at",
+    "phong_table",
 ]
 
 #: The largest Phong exponent prefiltering accepts (the range its accuracy guarantee covers).
@@ -195,6 +197,22 @@ def _pairwise_sum(parts: jax.Array, axis: int) -> jax.Array:
     return parts[0]
 
 
+def _log_cosines(q, chunks):
+    """``(pos, log c, top)`` between one lookup direction ``q[3]`` (nearly unit) and the texel
+    ``chunks`` of :func:`_sum_chunks`: ``pos`` marks the texels with ``c > 0`` (and weight),
+    ``log c`` is 0 elsewhere (sanitised before the log so that values and gradients in the
+    exponent stay finite where ``c <= 0``: the "double where"), ``top`` is the largest
+    ``log c`` (0 when no texel is above the horizon).  ``x = 1 - c`` comes from the chord with
+    the vectors' lengths divided out (see :func:`fresnelfit._lobes._chord`)."""
+    (dx, dy, dz, rd), omega, _ = chunks
+    rq = 0.5 * jax.lax.rsqrt(jnp.sum(q * q))
+    x = sum((q[j] - dj) ** 2 for j, dj in enumerate((dx, dy, dz))) * (rq * rd)  # [G, T]
+    pos = (x < 1) & (omega > 0)
+    logc = jnp.log1p(-jnp.where(pos, x, 0.0))
+    top = jnp.max(jnp.where(pos, logc, -jnp.inf))
+    return pos, logc, jnp.where(jnp.isfinite(top), top, 0.0)
+
+
 def _phong_rows(q, chunks, exponent):
     """``P_s`` at one lookup direction ``q[3]`` (nearly unit) over the texel ``chunks`` of
     :func:`_sum_chunks`: the definition, in float32 with the accuracy of ``_lobes``.
@@ -203,15 +221,8 @@ def _phong_rows(q, chunks, exponent):
     :func:`fresnelfit._lobes._chord`), each chunk is summed on its own and the chunks in a
     tree; ``w = Omega exp(s (log c - log c_max))`` (the shift cancels in the normalization and
     keeps huge exponents from underflowing)."""
-    (dx, dy, dz, rd), omega, radiance = chunks
-    rq = 0.5 * jax.lax.rsqrt(jnp.sum(q * q))
-    x = sum((q[j] - dj) ** 2 for j, dj in enumerate((dx, dy, dz))) * (rq * rd)  # [G, T]
-    pos = (x < 1) & (omega > 0)
-    # Sanitised before the log and the exp so that values and gradients in s stay finite
-    # where c <= 0 (the "double where").
-    logc = jnp.log1p(-jnp.where(pos, x, 0.0))
-    top = jnp.max(jnp.where(pos, logc, -jnp.inf))
-    top = jnp.where(jnp.isfinite(top), top, 0.0)
+    _, omega, radiance = chunks
+    pos, logc, top = _log_cosines(q, chunks)
     w = jnp.where(pos, omega * jnp.exp(exponent * (jnp.where(pos, logc, top) - top)), 0.0)
     num = _pairwise_sum(jnp.einsum("gt,gtc->gc", w, radiance), axis=0)
     den = _pairwise_sum(jnp.sum(w, axis=1), axis=0)
@@ -241,6 +252,110 @@ def phong_at(
     s = _traced_exponent(exponent)
     out = _chunked(lambda q: _phong_rows(q, chunks, s), r, rows)
     return out.reshape(*shape, envmap.channels)
+
+
+_OFF = -1e30  # a PhongTable's log cosine for a texel below the horizon (weight 0)
+_MIN_TABLE_EXPONENT = 1e-6  # a PhongTable treats smaller exponents as this (see _table_sums)
+
+
+class PhongTable(eqx.Module):
+    """:func:`phong_at` at fixed lookup directions, for any exponent (:func:`phong_table`).
+
+    Fitting an exponent to images of known geometry looks up the same reflection directions
+    at every iteration; the table holds what does not depend on the exponent, the log cosines
+    between each lookup direction and each texel (less their row's largest, the shift
+    :func:`phong_at` also makes), so ``table(s)`` costs one ``exp`` per pair instead of a dot
+    product, a log and an exp, and its derivative in ``s`` comes from the same pass (a custom
+    JVP: a Jacobian column costs a few operations per lookup, not a second sum).  Values equal
+    :func:`phong_at` ``(map, directions, s)`` to float32 rounding (exponents below ``1e-6``
+    are taken as ``1e-6``).  Differentiable in the exponent only (the map and the directions
+    are fixed when the table is made).
+
+    ``shape``: the lookup directions' batch shape; ``table(s)`` is ``[*shape, C]``.
+    """
+
+    logc: Float[Array, "N T"]
+    omega: Float[Array, " T"]
+    radiance: Float[Array, "T C"]
+    shape: tuple[int, ...] = eqx.field(static=True)
+
+    def __call__(self, exponent: Float[ArrayLike, ""]) -> Float[Array, "*shape C"]:
+        _check_exponent(exponent)
+        fixed = jax.lax.stop_gradient((self.logc, self.omega, self.radiance))
+        out = _table_values(*fixed, _traced_exponent(exponent))
+        return out.reshape(*self.shape, self.radiance.shape[-1])
+
+
+def _table_sums(logc, omega, radiance1, s, times_log: bool = False):
+    """``[sum_j w_j L_j, sum_j w_j]`` per row (``radiance1`` is ``[L, 1]``), or with
+    ``w_j log c_j`` for ``times_log``.  Written as a broadcast product reduced over the texels,
+    which XLA's CPU backend fuses into one vectorized loop (a ``w @ L`` matmul materializes
+    ``w`` and is 4x slower here)."""
+    # Texels below the horizon hold log c = _OFF: exp(s _OFF) is exactly 0 for s >= 1e-6, and
+    # so is w log c (no select: a mask makes XLA's CPU loop 5x slower here).
+    s = jnp.maximum(s, _MIN_TABLE_EXPONENT)
+    w = omega * jnp.exp(s * logc)  # [N, T]
+    if times_log:
+        w = w * logc
+    return jnp.sum(w[:, :, None] * radiance1[None], axis=1)  # [N, C + 1]
+
+
+def _with_ones(radiance):
+    return jnp.concatenate([radiance, jnp.ones_like(radiance[:, :1])], axis=1)
+
+
+def _ratio(sums):
+    den = sums[:, -1:]
+    den = jnp.where(den > 0, den, 1.0)
+    return sums[:, :-1] / den, den
+
+
+@jax.custom_jvp
+def _table_values(logc, omega, radiance, s):
+    return _ratio(_table_sums(logc, omega, _with_ones(radiance), s))[0]
+
+
+@_table_values.defjvp
+def _table_values_jvp(primals, tangents):
+    # d/ds (sum w L / sum w) = (sum w ell L - P sum w ell) / sum w, with w' = w ell; the
+    # table's arrays enter stop_gradient-ed (PhongTable.__call__), so only s has a tangent.
+    logc, omega, radiance, s = primals
+    radiance1 = _with_ones(radiance)
+    p, den = _ratio(_table_sums(logc, omega, radiance1, s))
+    # The barrier keeps XLA from fusing the two reductions into one multi-output loop,
+    # which its CPU backend runs 20x slower than the two apart (measured: 410 ms vs 21 ms
+    # for 11k x 1536 pairs).
+    p, logc, omega, radiance1, s = jax.lax.optimization_barrier((p, logc, omega, radiance1, s))
+    d = _table_sums(logc, omega, radiance1, s, times_log=True)
+    dp = (d[:, :-1] - p * d[:, -1:]) / den
+    return p, dp * tangents[3]
+
+
+def phong_table(envmap: AbstractEnvMap, directions: Float[ArrayLike, "*batch 3"]) -> PhongTable:
+    """The :class:`PhongTable` of ``envmap`` at the lookup ``directions`` (as
+    :func:`phong_at` takes them).  It holds ``4 N T`` bytes for ``N`` directions and ``T``
+    texels; larger than the machine's memory raises
+    :class:`~fresnelfit._validate.RequestTooLargeError` before allocating."""
+    _check_map(envmap)
+    r = _lookup_rows(directions)
+    shape = tuple(np.shape(directions)[:-1])
+    d, omega, radiance = _texels(envmap)
+    n, t = r.shape[0], d.shape[0]
+    rows = _check_brute_memory(n, t, envmap.channels, f"phong_table of {n} directions")
+    check_memory(4.0 * n * t * 2, f"phong_table of {n} directions x {t} texels")
+    return PhongTable(_table_logc(r, d, omega, rows), omega, radiance, shape)
+
+
+@functools.partial(jax.jit, static_argnums=3)
+def _table_logc(r, d, omega, rows):
+    chunks = _sum_chunks(d, omega, jnp.zeros((d.shape[0], 1), omega.dtype))
+    t = d.shape[0]
+
+    def row(q):
+        pos, logc, top = _log_cosines(q, chunks)
+        return jnp.where(pos, logc - top, _OFF).reshape(-1)[:t]  # the padding dropped
+
+    return _chunked(row, r, rows)
 
 
 _METHODS = ("auto", "fast", "brute")

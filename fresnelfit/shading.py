@@ -390,6 +390,7 @@ class Environment(eqx.Module):
     map: AbstractEnvMap
     coefficients: Float[Array, "K C"] | None
     chain: prefilter.PrefilteredChain | None
+    table: prefilter.PhongTable | None
     irradiance_method: str = eqx.field(static=True)
     specular_method: str = eqx.field(static=True)
     bands: int = eqx.field(static=True)
@@ -417,6 +418,21 @@ class Environment(eqx.Module):
         self.bands = int(bands)
         self.coefficients = sh.project(map, self.bands) if irradiance == "sh" else None
         self.chain = prefilter.chain(map, levels=chain_levels) if specular == "chain" else None
+        self.table = None
+
+    def with_lookups(self, r: Float[ArrayLike, "*batch 3"]) -> Environment:
+        """This environment with :meth:`specular` precomputed at the reflection directions
+        ``r`` for every exponent (a :class:`~fresnelfit.prefilter.PhongTable`; ``"exact"``
+        specular only): what fitting an exponent to images of fixed geometry wants, since
+        every iteration looks up the same directions.  Its :meth:`specular` must then be
+        called with these directions (same shape; their values are assumed, not checked)."""
+        if self.specular_method != "exact":
+            raise ValueError(
+                "with_lookups tabulates the exact Phong sum; this environment's specular is "
+                f"{self.specular_method!r}, which is cheap already"
+            )
+        table = prefilter.phong_table(self.map, r)
+        return eqx.tree_at(lambda e: e.table, self, table, is_leaf=lambda x: x is None)
 
     @property
     def channels(self) -> int:
@@ -437,6 +453,13 @@ class Environment(eqx.Module):
         if self.specular_method == "chain":
             check_directions(r, "r")
             return self.chain.sample(r, exponent)
+        if self.table is not None:
+            if tuple(jnp.shape(r)[:-1]) != self.table.shape:
+                raise ValueError(
+                    f"r must be the {list(self.table.shape)} directions this environment was "
+                    f"tabulated at (with_lookups); got shape {list(jnp.shape(r))}"
+                )
+            return self.table(exponent)
         return prefilter.phong_at(self.map, r, exponent)
 
     def irradiance(self, n: Float[ArrayLike, "*batch 3"]) -> Float[Array, "*batch C"]:

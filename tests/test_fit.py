@@ -139,17 +139,24 @@ def test_bad_input_is_refused_before_solving(setup):
         fit.fit(image, sphere, cam, env, guess, solver="lm")
 
 
-def test_view_samples_then_shade_samples_is_render(setup):
-    """What fitting shades (the view rasterized once, then shaded) is what render draws."""
-    env, sphere, cam, _ = setup
+def test_what_fitting_shades_is_what_render_draws(setup):
+    """The view rasterized once (view_samples), then shaded: by shade_samples, and as fitting
+    does it (only the covered samples, the exact Phong sum from a PhongTable at their
+    reflection directions), equals render."""
+    env, sphere, cam, image = setup
     guess = _guess(1.3)
     shader = shading.Coated(guess, env)
-    for k in (1, 2):
-        samples = render.view_samples(sphere, cam, RES, channels=3, supersample=k, background=0.25)
-        got = np.asarray(render.shade_samples(samples, shader))
-        want = np.asarray(
-            render.render(render.Scene(sphere, shader), cam, RES, supersample=k, background=0.25)
-        )
-        # The same operations on the same samples (float32; separately compiled programs may
-        # fuse differently: a few ulps).
-        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
+    k = 2
+    want = np.asarray(render.render(render.Scene(sphere, shader), cam, RES, supersample=k))
+    samples = render.view_samples(sphere, cam, RES, channels=3, supersample=k)
+    got = np.asarray(render.shade_samples(samples, shader))
+    # The same operations on the same samples (float32; separately compiled programs may
+    # fuse differently: a few ulps).
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
+    _, problem, _ = fit._prepare(
+        None, image, sphere, cam, env, guess, ("ior",), "coated", None, None, "l2", k, None
+    )
+    assert problem.environment.table is not None  # the exact sum, tabulated
+    fitted = np.asarray(problem.images(shading.Coated(guess, problem.environment)))[0]
+    # The table sums the same weights in another order (float32: ~1e-6 of the value).
+    np.testing.assert_allclose(fitted, want, rtol=2e-5, atol=2e-5)

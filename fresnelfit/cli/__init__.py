@@ -1,6 +1,7 @@
 """The ``fresnelfit`` command line.
 
 ``fresnelfit demo`` runs the main job; ``fresnelfit study ...`` runs one accuracy study;
+``fit`` fits a material to a dataset folder (:mod:`fresnelfit.dataset`);
 ``convert`` and ``prefilter`` work on environment-map files; ``crosscheck`` compares the JAX
 results with the OpenGL reference (exit status 1 when a check fails).  Heavy imports (JAX,
 matplotlib) happen inside the commands so that ``--help`` is instant.
@@ -14,7 +15,7 @@ and requests too large for the machine; 1 for any other failure; 130 when interr
 ``--debug`` or ``FRESNELFIT_DEBUG=1`` shows the traceback instead.
 
 This module holds the parser and :func:`main`; each command lives in its own module
-(:mod:`~fresnelfit.cli.convert`, :mod:`~fresnelfit.cli.crosscheck`,
+(:mod:`~fresnelfit.cli.convert`, :mod:`~fresnelfit.cli.crosscheck`, :mod:`~fresnelfit.cli.fit`,
 :mod:`~fresnelfit.cli.prefilter`, :mod:`~fresnelfit.cli.study`,
 :mod:`~fresnelfit.cli.demo`), and the helpers they share in ``fresnelfit.cli._common``.
 """
@@ -32,6 +33,7 @@ from ._common import _FORMATS, _MADE_DIRS, _remove_made_dirs
 from .convert import _run_convert
 from .crosscheck import _run_crosscheck
 from .demo import _run_demo
+from .fit import _run_fit
 from .prefilter import _run_prefilter
 from .study import _run_study
 
@@ -159,6 +161,38 @@ def _build_parser() -> argparse.ArgumentParser:
         default=None,
         help="folder for the GL, JAX and difference images of failed checks (default: none)",
     )
+
+    fitp = subcommand(
+        "fit",
+        help="fit a material (IOR or R0, exponent, albedo) to a dataset's images",
+        description="Fit a material to the images of a dataset folder (fresnelfit.dataset: "
+        "scene.json, EXR views, the environment map) and write report.json and PNG images of "
+        "the observed, fitted and residual images.  Exit status 1 when the fit does not "
+        "converge.",
+    )
+    fitp.add_argument("dataset", type=Path, help="dataset folder (holding scene.json)")
+    fitp.add_argument(
+        "--free",
+        default="ior,exponent,kd",
+        help="parameters to fit, comma-separated, from ior, r0, exponent, kd, ks "
+        "(default: ior,exponent,kd; ior and r0 name the same one)",
+    )
+    fitp.add_argument(
+        "--model",
+        choices=("exact", "schlick"),
+        default="exact",
+        help="the Fresnel model fitted: exact dielectric (IOR) or Schlick's (R0); default exact",
+    )
+    fitp.add_argument(
+        "--guess",
+        default=None,
+        metavar="NAME=VALUE,...",
+        help="starting values (default: the dataset's guess, else ior 1.5, exponent 30, kd 0.5)",
+    )
+    fitp.add_argument(
+        "--max-steps", type=_resolution, default=100, help="iterations at most (default 100)"
+    )
+    fitp.add_argument("--out", type=Path, default=None, help="output folder (default: DATASET/fit)")
 
     conv = subcommand(
         "convert", help="convert an environment map into another parameterization or layout"
@@ -321,6 +355,8 @@ def _dispatch(args) -> int:
         return _run_convert(args)
     if args.command == "crosscheck":
         return _run_crosscheck(args)
+    if args.command == "fit":
+        return _run_fit(args)
     if args.command == "prefilter":
         return _run_prefilter(args)
     return _run_study(args)

@@ -1,0 +1,230 @@
+"""``fresnelfit fit DATASET_DIR``: fit a material to a dataset (:mod:`fresnelfit.dataset`) and
+write a JSON report and PNG images of the residuals."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+_NAMES = ("ior", "r0", "exponent", "kd", "ks")
+
+
+def _parse_free(text: str) -> tuple[str, ...]:
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    if not names:
+        raise ValueError(f"--free must name at least one parameter; got {text!r}")
+    bad = [n for n in names if n not in _NAMES]
+    if bad:
+        raise ValueError(f"--free: unknown parameter(s) {bad}; choose from {list(_NAMES)}")
+    return names
+
+
+def _parse_guess(text: str | None) -> dict:
+    out = {}
+    for item in (text or "").split(","):
+        if not item.strip():
+            continue
+        name, sep, value = item.partition("=")
+        name = name.strip()
+        if not sep or name not in _NAMES:
+            raise ValueError(
+                f"--guess takes NAME=VALUE pairs with NAME in {list(_NAMES)}; got {item!r}"
+            )
+        try:
+            out[name] = float(value)
+        except ValueError:
+            raise ValueError(f"--guess {name}: expected a number, got {value!r}") from None
+        if not math.isfinite(out[name]):
+            raise ValueError(f"--guess {name}: expected a finite number, got {value!r}")
+    return out
+
+
+def _start(ds, model: str, free: tuple[str, ...], overrides: dict):
+    """The initial Material: the dataset's guess (or kd 0.5, ks 1, exponent 30, IOR 1.5), with
+    ``--guess`` overrides, its Fresnel model made ``model``'s; and the fit's free names."""
+    import numpy as np
+
+    from .. import shading
+
+    base = ds.guess
+    if base is None:
+        exponent = 30.0 if "exponent" in free else None
+        base = shading.Material(0.5, 1.0, exponent, shading.Dielectric(1.5))
+    f = base.fresnel
+    if isinstance(f, shading.Dielectric):
+        ior, outside = np.asarray(f.ior), np.asarray(f.ior_outside)
+    elif isinstance(f, shading.Schlick):
+        s = np.sqrt(np.asarray(f.r0))
+        ior, outside = (1 + s) / (1 - s), np.asarray(1.0)
+    else:
+        raise ValueError(
+            "fresnelfit fit fits a dielectric coating; the dataset's guess has a "
+            f"{type(f).__name__}"
+        )
+    if "r0" in overrides:
+        s = math.sqrt(overrides["r0"])
+        ior = np.asarray((1 + s) / (1 - s))
+    ior = np.asarray(overrides.get("ior", ior))
+    if model == "exact":
+        fresnel = shading.Dielectric(ior, outside)
+        free = tuple("ior" if n == "r0" else n for n in free)
+    else:
+        fresnel = shading.Schlick.from_ior(ior, outside)
+        free = tuple("r0" if n == "ior" else n for n in free)
+    exponent = overrides.get("exponent", base.exponent)
+    material = shading.Material(
+        overrides.get("kd", base.kd), overrides.get("ks", base.ks), exponent, fresnel
+    )
+    return material, tuple(dict.fromkeys(free))
+
+
+def _ior_r0(material) -> dict:
+    """Both descriptions of the fitted Fresnel model: IOR and R0."""
+    import numpy as np
+
+    from .. import shading
+
+    f = material.fresnel
+    if isinstance(f, shading.Schlick):
+        s = np.sqrt(np.asarray(f.r0, np.float64))
+        return {"r0": f.r0, "ior": (1 + s) / (1 - s)}
+    eta = np.asarray(f.ior, np.float64) / np.asarray(f.ior_outside, np.float64)
+    return {"ior": f.ior, "r0": ((eta - 1) / (eta + 1)) ** 2}
+
+
+def _py(x):
+    import numpy as np
+
+    a = np.asarray(x, np.float64)
+    return float(a) if a.ndim == 0 else [float(v) for v in a.ravel()]
+
+
+def _residual_png(path: Path, residual) -> None:
+    """The residual's channel mean, blue (negative) to red (positive), symmetric limits."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.image
+    import numpy as np
+
+    r = np.asarray(residual, np.float64).mean(axis=-1)
+    v = float(np.max(np.abs(r))) or 1.0
+    matplotlib.image.imsave(path, r, cmap="RdBu_r", vmin=-v, vmax=v, format="png")
+
+
+def _run_fit(args) -> int:
+    import warnings
+
+    import numpy as np
+    from tqdm import tqdm
+
+    from .. import dataset
+    from .. import fit as _fit
+    from .._files import atomic_path, transaction, write_text_atomic
+    from ..io import NegativeRadianceWarning, write_png
+
+    free = _parse_free(args.free)
+    overrides = _parse_guess(args.guess)
+    out: Path = args.out if args.out is not None else Path(args.dataset) / "fit"
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"--out {out} exists and is not a folder")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NegativeRadianceWarning)  # probes hold a few
+        ds = dataset.read(args.dataset)
+    material, free = _start(ds, args.model, free, overrides)
+    env = ds.environment()
+    with tqdm(desc="fresnelfit fit", unit="iteration", file=sys.stderr) as bar:
+
+        def progress(step: int, loss: float) -> None:
+            bar.update()
+            bar.set_postfix(loss=f"{loss:.4g}")
+
+        result = _fit.fit(
+            ds.images,
+            ds.mesh,
+            ds.cameras,
+            env,
+            material,
+            free=free,
+            shader=ds.shader,
+            mask=ds.masks,
+            supersample=ds.supersample,
+            max_steps=args.max_steps,
+            progress=progress,
+        )
+    truth = (
+        None if ds.truth is None else {**_ior_r0(ds.truth), "kd": ds.truth.kd, "ks": ds.truth.ks}
+    )
+    if truth is not None and ds.truth.exponent is not None:
+        truth["exponent"] = ds.truth.exponent
+    fitted = {**_ior_r0(result.material), **result.params}
+    rows = []
+    report_params = {}
+    for name in result.params:
+        lo, hi = result.interval(name)
+        entry = {
+            "value": _py(result.params[name]),
+            "stderr": _py(result.stderr[name]),
+            "interval95": [_py(lo), _py(hi)],
+        }
+        if truth is not None and name in truth:
+            t = np.asarray(truth[name], np.float64)
+            entry["truth"] = _py(t)
+            entry["error"] = _py(np.asarray(result.params[name]) - t)
+        report_params[name] = entry
+        rows.append((name, entry))
+    derived = {
+        k: _py(v) for k, v in fitted.items() if k not in result.params and k in ("ior", "r0")
+    }
+    report = {
+        "dataset": str(Path(args.dataset).resolve()),
+        "model": args.model,
+        "shader": ds.shader,
+        "free": list(free),
+        "params": report_params,
+        "derived": derived,
+        "labels": result.labels,
+        "correlation": np.asarray(result.correlation, np.float64).tolist(),
+        "loss": result.loss,
+        "loss_history": result.loss_history,
+        "iterations": result.iterations,
+        "converged": result.converged,
+        "result": result.result,
+        "wall_time_s": result.wall_time,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    with transaction():
+        write_text_atomic(out / "report.json", json.dumps(report, indent=1) + "\n")
+        for i, res in enumerate(result.residuals):
+            with atomic_path(out / f"residual_{i:03d}.png") as tmp:
+                _residual_png(tmp, res)
+            write_png(out / f"observed_{i:03d}.png", ds.images[i])
+            write_png(out / f"fitted_{i:03d}.png", ds.images[i] + res)
+
+    def fmt(x):
+        a = np.asarray(x, np.float64)
+        return f"{float(a):.6g}" if a.ndim == 0 else "(" + ", ".join(f"{v:.4g}" for v in a) + ")"
+
+    print(f"fit of {len(ds.images)} view(s), {args.model} Fresnel, {ds.shader} shader")
+    print()
+    print("| parameter | fitted | stderr | 95% interval | truth |")
+    print("|---|---|---|---|---|")
+    for name, e in rows:
+        lo, hi = e["interval95"]
+        print(
+            f"| {name} | {fmt(e['value'])} | {fmt(e['stderr'])} | [{fmt(lo)}, {fmt(hi)}] | "
+            f"{fmt(e['truth']) if 'truth' in e else '-'} |"
+        )
+    for name, value in derived.items():
+        t = fmt(truth[name]) if truth is not None and name in truth else "-"
+        print(f"| {name} (derived) | {fmt(value)} | | | {t} |")
+    print()
+    state = "converged" if result.converged else "did NOT converge"
+    print(
+        f"{state} ({result.result}) in {result.iterations} iterations, "
+        f"{result.wall_time:.1f} s; loss {result.loss:.4g}"
+    )
+    print(f"report written to {(out / 'report.json').resolve()}")
+    return 0 if result.converged else 1
