@@ -55,6 +55,47 @@ def test_mitsuba_fresnel_only_sphere_gives_ior_1_5(mitsuba):
     assert abs(result.params["ior"] / 1.5 - 1) < 1e-3, result.params
 
 
+@pytest.mark.slow
+def test_mitsuba_plastic_sphere_fits_with_plastic_and_with_the_coated_model(mitsuba):
+    """Mitsuba's plastic (int_ior 1.5, ext_ior 1, kd 0.5, 4096 spp) fitted for IOR and kd
+    from IOR 1.3, kd 0.3: with shader="plastic" (Mitsuba's model) both within the issue's 1%;
+    with the lecture's coated model, the bias it gets, which must not beat the right model."""
+    meta, (cam, res, sphere, env_map) = mitsuba
+    image = _mitsuba_image(meta, "plastic")
+    # Eight SH bands for the Fresnel-weighted irradiance: the studio's small soft boxes need
+    # more than the usual three (tests/test_mitsuba.py: 9.4% RMS with three).
+    env = shading.Environment(env_map, bands=8)
+    k = 2  # the mirror part's reflected soft-box edges are anti-aliased by both renderers
+    covered = np.asarray(render.view_samples(sphere, cam, res, channels=3, supersample=k).mask)
+    mask = binary_erosion(covered.reshape(res[0], k, res[1], k).all(axis=(1, 3)), iterations=1)
+    guess = shading.Material(0.3, 1.0, None, shading.Dielectric(1.3))
+    results = {
+        shader: fit.fit(
+            image,
+            sphere,
+            cam,
+            env,
+            guess,
+            free=("ior", "kd"),
+            shader=shader,
+            mask=mask,
+            supersample=k,
+        )
+        for shader in ("plastic", "coated")
+    }
+    plastic, coated = results["plastic"], results["coated"]
+    assert plastic.converged and coated.converged
+    # Measured: IOR 1.4995 (-0.03%), kd 0.5005 (+0.09%); the issue's bound is 1%.
+    assert abs(plastic.params["ior"] / 1.5 - 1) < 1e-2, plastic.params
+    assert abs(plastic.params["kd"] / 0.5 - 1) < 1e-2, plastic.params
+    # The coated model's bias on this image (measured: IOR -0.02%, kd +0.04%: at IOR 1.5 the
+    # two diffuse scales nearly coincide, 1 / (eta^2 (1 - F_dr)) x (1 - F) G against
+    # (1 - F) E); it is reported, and the physically based model explains the image better.
+    print("coated-model bias:", {k: coated.params[k] - v for k, v in (("ior", 1.5), ("kd", 0.5))})
+    assert abs(coated.params["ior"] / 1.5 - 1) < 2e-2 and abs(coated.params["kd"] / 0.5 - 1) < 5e-2
+    assert plastic.loss < coated.loss, (plastic.loss, coated.loss)
+
+
 def test_gl_rendered_images_fit_to_the_ior(ctx):
     """Images drawn by GL (fresnelfit.gl.render, GLSL shading), not by JAX."""
     from fresnelfit.gl import render as glr

@@ -68,7 +68,8 @@ def definition_and_derivative(m, q, s):
     q = q / np.linalg.norm(q, axis=1, keepdims=True)
     c = q @ d.T
     logc = np.where(c > 0, np.log(np.where(c > 0, c, 1.0)), 0.0)
-    logw = np.where(c > 0, s * logc + np.log(omega), -np.inf)
+    with np.errstate(divide="ignore"):  # texels outside a disk kind's domain: Omega = 0
+        logw = np.where((c > 0) & (omega > 0), s * logc + np.log(omega), -np.inf)
     w = np.exp(logw - logw.max(axis=1, keepdims=True))
     value = (w @ radiance) / w.sum(axis=1, keepdims=True)
     dev = radiance[None, :, :] - value[:, None, :]
@@ -103,6 +104,52 @@ def test_phong_gradient_in_exponent(linear_field):
     assert float(jax.grad(f)(2e4)) == 0.0
     value, deriv = definition_and_derivative(linear_field, d, 1e4)
     assert float(jax.grad(f)(1e4)) == pytest.approx(deriv.sum(), rel=2e-3)
+
+
+@pytest.mark.parametrize("kind", ["cube", "dual_paraboloid"])
+def test_phong_table_is_the_definition_at_every_exponent(kind):
+    """PhongTable (what fitting evaluates) against the float64 definition and its exact
+    derivative in s, on an HDR map with detail at the texel scale (a disk kind too: texels
+    outside the disks drop out)."""
+    m = E.from_function(
+        kind,
+        lambda v: jnp.exp(
+            2 * jnp.stack([v[..., 0], jnp.sin(9 * v[..., 1] * v[..., 2]), -v[..., 2]], -1)
+        ),
+        16,
+    )
+    d = unit(40, 3).reshape(8, 5, 3)
+    table = P.phong_table(m, d)
+    assert table.shape == (8, 5)
+    for s in (0.5, 3.0, 40.0, 700.0, 1e4):
+        value, deriv = definition_and_derivative(m, d.reshape(-1, 3), s)
+        got = np.asarray(table(s)).reshape(-1, 3)
+        # float32 sums of up to 1536 positive terms: measured 6e-7 of the value.
+        np.testing.assert_allclose(got, value, rtol=5e-6)
+        np.testing.assert_allclose(got, np.asarray(P.phong_at(m, d, s)).reshape(-1, 3), rtol=5e-6)
+        # The custom JVP against the exact derivative (as test_phong_gradient_in_exponent:
+        # a difference of two sums that cancel to 2-3 digits, with the same float32 floor).
+        jac = np.asarray(jax.jacfwd(lambda e: table(e))(jnp.float32(s))).reshape(-1, 3)
+        scale = 2e-3 * np.abs(deriv) + 1e-6 * np.abs(value) / s
+        assert np.all(np.abs(jac - deriv) <= scale), (s, np.max(np.abs(jac - deriv) / scale))
+        grad = float(jax.grad(lambda e: table(e).sum())(jnp.float32(s)))
+        assert grad == pytest.approx(float(jac.sum()), rel=1e-5)
+    with pytest.raises(ValueError, match="exponent must be finite and > 0"):
+        table(0.0)
+
+
+def test_environment_with_lookups_keeps_its_directions():
+    from fresnelfit import shading
+
+    m = E.from_function("cube", lambda v: jnp.stack([1 + 0.5 * v[..., 0]] * 3, -1), 8)
+    env = shading.Environment(m)
+    d = unit(6, 1)
+    tab = env.with_lookups(d)
+    np.testing.assert_allclose(tab.specular(d, 12.0), env.specular(d, 12.0), rtol=5e-6)
+    with pytest.raises(ValueError, match=r"the \[6\] directions this environment was tabulated"):
+        tab.specular(d[:4], 12.0)
+    with pytest.raises(ValueError, match="cheap already"):
+        shading.Environment(m, specular="chain").with_lookups(d)
 
 
 @pytest.mark.parametrize("kind", ["latlong", "cube", "dual_paraboloid", "sphere"])
