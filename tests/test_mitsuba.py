@@ -81,12 +81,14 @@ def _render(setup, shader_fn, k, irradiance="brute"):
 def specular(setup):
     """Plastic with kd = 0 (Fresnel times the mirror), 16 x 16 samples per pixel."""
     mat = shading.Material(0.0, 1.0, None, shading.Dielectric(1.5))
-    return _render(setup, lambda env: shading.Plastic(mat, env), 16)
+    # kd = 0: the diffuse term is 0 whatever the irradiance method; SH's costs nothing, where
+    # brute force would sum 8192 texels for each of the 4M samples only to multiply by 0.
+    return _render(setup, lambda env: shading.Plastic(mat, env), 16, irradiance="sh")
 
 
 def test_mirror_sphere(meta, setup):
     mirror = shading.Material(0.0, 1.0, None, shading.ConstantFresnel(1.0))
-    out = _render(setup, lambda env: shading.Coated(mirror, env), 16)
+    out = _render(setup, lambda env: shading.Coated(mirror, env), 16, irradiance="sh")  # 1 - F = 0
     mask = _interior(out)
     assert mask.sum() > 5000
     median, p99, _ = _errors(out.image, _reference(meta, "mirror"), mask)

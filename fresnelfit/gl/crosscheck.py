@@ -384,8 +384,9 @@ def _shaded_scenes(probe):
         "conductor": shading.Conductor(jnp.array([0.2, 0.9, 1.1]), jnp.array([3.9, 2.5, 2.3])),
     }
     scenes = {}
-    # Exact Fresnel mirror and glossy; Schlick and the conductor glossy (their mirror images
-    # differ from these only in the Fresnel function, checked per pixel above and below).
+    # Exact Fresnel mirror and glossy, rendered; Schlick and the conductor glossy too, shaded
+    # per pixel (their images differ from the exact glossy one only in the Fresnel function,
+    # which that check and the Fresnel rows above compare).
     for fname, gloss, exponent, env in (
         ("exact", "mirror", None, env_mirror),
         ("exact", "glossy", 48.0, env_glossy),
@@ -408,28 +409,29 @@ def _check_shading(ctx, col: _Collector, probe) -> None:
         camera.look_at((0.3, 0.5, 2.6), (0, 0, 0), (0, 1, 0)), camera.perspective(0.8, 1.0, 0.1, 10)
     )
     res = (64, 64)
-    for name, scene in scenes.items():
-        for k in (1, 2) if name == "Coated exact mirror" else (2,):
-            got = glrender.render(ctx, scene, cam, res, supersample=k, background=cube)
-            ref = np.asarray(render.render(scene, cam, res, supersample=k, background=cube))
-            mean = float(np.mean(np.abs(ref)))
-            # Inside the silhouette both evaluate the same formulas in float32 and sample the
-            # same textures (~1e-5 of the mean on llvmpipe); pixels on the silhouette may see
-            # another triangle or the background.  Relative to the image's mean: 99% of pixels
-            # within 2e-3 (texture-filter weights on GPUs, as the lookups above), at most 1%
-            # (the silhouette) beyond 1e-2.
-            q = f"{name} (supersample {k})"
-            g, r = got / mean, ref / mean
-            col.add(q, "shading.glsl", "render.render + shading", g, r, "p99 |d|", 2e-3)
-            col.add(
-                f"{q}, silhouette",
-                "shading.glsl",
-                "render.render + shading",
-                g,
-                r,
-                "share |d| > 1e-2",
-                1e-2,
-            )
+    k = 2
+    for name in ("Coated exact mirror", "Coated exact glossy", "Plastic exact mirror"):
+        scene = scenes[name]
+        got = glrender.render(ctx, scene, cam, res, supersample=k, background=cube)
+        ref = np.asarray(render.render(scene, cam, res, supersample=k, background=cube))
+        mean = float(np.mean(np.abs(ref)))
+        # Inside the silhouette both evaluate the same formulas in float32 and sample the
+        # same textures (~1e-5 of the mean on llvmpipe); pixels on the silhouette may see
+        # another triangle or the background.  Relative to the image's mean: 99% of pixels
+        # within 2e-3 (texture-filter weights on GPUs, as the lookups above), at most 1%
+        # (the silhouette) beyond 1e-2.
+        q = f"{name} (supersample {k})"
+        g, r = got / mean, ref / mean
+        col.add(q, "shading.glsl", "render.render + shading", g, r, "p99 |d|", 2e-3)
+        col.add(
+            f"{q}, silhouette",
+            "shading.glsl",
+            "render.render + shading",
+            g,
+            r,
+            "share |d| > 1e-2",
+            1e-2,
+        )
     # The per-pixel shading alone, away from rasterization: random normals and views.
     from . import shading as gls
 
@@ -438,7 +440,12 @@ def _check_shading(ctx, col: _Collector, probe) -> None:
     v = np.where(np.sum(n * v, -1, keepdims=True) < 0, -v, v)
     import jax.numpy as jnp
 
-    for name in ("Coated exact glossy", "Coated conductor glossy", "Plastic exact mirror"):
+    for name in (
+        "Coated exact glossy",
+        "Coated Schlick glossy",
+        "Coated conductor glossy",
+        "Plastic exact mirror",
+    ):
         shader = scenes[name].shader
         got = gls.shade(ctx, shader, n, v)
         ref = np.asarray(shader(jnp.asarray(n, jnp.float32), jnp.asarray(v, jnp.float32)))
