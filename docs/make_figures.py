@@ -7,6 +7,9 @@
   a gold mirror torus (exact conductor Fresnel), each rendered by ``fresnelfit.render`` at 160^2
   with 4 x 4 samples per pixel (lighting: the probe as a 6 x 64^2 cube and its prefiltered
   chain; background: the probe itself).
+* ``room_cube.png``, ``room_dual_paraboloid.png``: ``data_synth.room`` baked from a reflector's
+  centre (0.5, -0.5, 0.3) into a 6 x 128^2 cube map and a 2 x 128^2 dual-paraboloid map by
+  ``fresnelfit.render`` (render to texture with the JAX rasterizer).
 * ``mitsuba.png``: the Mitsuba 3 comparison of ``tests/test_mitsuba.py``: top row Mitsuba's mirror
   sphere and plastic sphere (kd = 0.5), middle row fresnelfit's, bottom row |difference| x 10.
 
@@ -80,8 +83,23 @@ def mitsuba_figure() -> np.ndarray:
     return np.concatenate([np.concatenate(r, axis=1) for r in rows], axis=0)
 
 
+def room_figures() -> list[Path]:
+    import data_synth
+
+    room = data_synth.room(tessellation=8)
+    centre = (0.5, -0.5, 0.3)
+    cube = render.render_cube(room.scene, centre, 128)
+    paraboloid = render.render_dual_paraboloid(room.scene, centre, 128)
+    return [
+        fio.write_preview(OUT / "room_cube.png", cube),
+        fio.write_preview(OUT / "room_dual_paraboloid.png", paraboloid),
+    ]
+
+
 def main() -> None:
     OUT.mkdir(parents=True, exist_ok=True)
+    for path in room_figures():
+        print(path)
     print(fio.write_png(OUT / "shading.png", shading_figure(), exposure=0.0))
     print(fio.write_png(OUT / "mitsuba.png", mitsuba_figure(), exposure=1.0))
 

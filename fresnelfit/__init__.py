@@ -5,12 +5,20 @@ environment-map parameterizations), :mod:`~fresnelfit.io` (EXR/HDR/PNG files), :
 (spherical harmonics), :mod:`~fresnelfit.prefilter` (prefiltered and irradiance maps),
 :mod:`~fresnelfit.camera` and :mod:`~fresnelfit.mesh` (OpenGL cameras, triangle meshes),
 :mod:`~fresnelfit.raster` (the differentiable rasterizer), :mod:`~fresnelfit.render` (views and
-reflection maps), :mod:`~fresnelfit.study` (accuracy
-studies) and :mod:`~fresnelfit.gl` (the OpenGL reference, imported on demand).
+reflection maps), :mod:`~fresnelfit.shading` (per-pixel shading), :mod:`~fresnelfit.study`
+(accuracy studies), and, imported on demand, :mod:`~fresnelfit.fit` (fitting materials to
+images), :mod:`~fresnelfit.model_bias` (one Fresnel model fitted to another's images),
+:mod:`~fresnelfit.dataset` (fitting datasets on disk) and :mod:`~fresnelfit.gl` (the OpenGL
+reference).
+
+Importing fresnelfit turns on JAX's persistent compilation cache in a per-user folder
+(:mod:`fresnelfit._cache`: ``FRESNELFIT_CACHE_DIR`` moves it, ``FRESNELFIT_CACHE_DIR=off``
+disables it), so a new process or kernel reuses what an earlier one compiled.
 """
 
 from importlib.metadata import PackageNotFoundError, version
 
+from . import _cache
 from . import camera as camera
 from . import envmap as envmap
 from . import fresnel as fresnel
@@ -23,6 +31,8 @@ from . import sh as sh
 from . import shading as shading
 from . import study as study
 from ._validate import RequestTooLargeError as RequestTooLargeError
+
+_cache.enable()  # before anything is compiled (nothing is at import)
 
 try:
     __version__ = version("fresnelfit")

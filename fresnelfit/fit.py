@@ -56,6 +56,7 @@ from .mesh import Mesh
 
 __all__ = [
     "FREE",
+    "SAMPLE_BUCKET",
     "STATIONARY_COSINE",
     "TABLE_BYTES",
     "BatchFitResult",
@@ -158,11 +159,18 @@ class _Problem(eqx.Module):
         the covered samples' cost only)."""
         colour = shader(self.normal, self.view)
         bg = self.background
-        flat = bg.reshape(-1, bg.shape[-1]).astype(colour.dtype).at[self.index].set(colour)
-        k = self.supersample
         v, kh, kw, c = bg.shape
+        flat = bg.reshape(-1, c).astype(colour.dtype)
+        # Padding samples write to one scratch row past the end, dropped again.
+        flat = jnp.concatenate([flat, jnp.zeros((1, c), flat.dtype)])
+        flat = flat.at[self.index].set(colour)[:-1]
+        k = self.supersample
         return flat.reshape(v, kh // k, k, kw // k, k, c).mean(axis=(2, 4))
 
+
+#: The covered samples of a fit are padded to a multiple of this many: fits of other objects
+#: (or views) at the same image size then share one compilation.
+SAMPLE_BUCKET = 2048
 
 #: The largest Phong table (``PhongTable``, bytes) a fit makes; above it, the exact Phong sum
 #: is evaluated afresh at each iteration (slower, bounded memory).
@@ -272,12 +280,17 @@ def _prepare(
         delta = jnp.float32(delta)
     covered = np.concatenate([np.asarray(s.mask).ravel() for s in samples])
     index = np.flatnonzero(covered)
+    # Padded to a multiple of SAMPLE_BUCKET (copies of the first sample, written to a scratch
+    # row), so that views of other objects at the same image size reuse the compiled steps.
+    pad = (-index.size) % SAMPLE_BUCKET
+    picked = np.concatenate([index, np.full(pad, index[0])])
     normal, view = (
         jnp.asarray(
-            np.concatenate([np.asarray(getattr(s, a)).reshape(-1, 3) for s in samples])[index]
+            np.concatenate([np.asarray(getattr(s, a)).reshape(-1, 3) for s in samples])[picked]
         )
         for a in ("normal", "view")
     )
+    index = np.concatenate([index, np.full(pad, covered.size)])
     environment = _tabulated(environment, material, normal, view)
     problem = _Problem(
         normal,

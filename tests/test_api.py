@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
+import importlib
 import subprocess
 import sys
 
 import pytest
-
-import fresnelfit
 
 MODULES = [
     "fresnel",
@@ -21,12 +20,15 @@ MODULES = [
     "raster",
     "render",
     "study",
+    "fit",
+    "model_bias",
+    "dataset",
 ]
 
 
 @pytest.mark.parametrize("name", MODULES)
 def test_every_public_name_is_documented(name):
-    module = getattr(fresnelfit, name)
+    module = importlib.import_module(f"fresnelfit.{name}")
     assert module.__doc__, name
     for public in module.__all__:
         obj = getattr(module, public)

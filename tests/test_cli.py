@@ -38,18 +38,30 @@ def _console_script(name: str) -> Path:
 
 
 def test_demo_console_script_writes_results(tmp_path):
+    """The main job end to end, at a reduced size (one object, 48^2): the study, the maps, a
+    render fitted back with exact Fresnel and with Schlick's, and its JSON summary."""
     exe = _console_script("fresnelfit")
     out = tmp_path / "demo"
     proc = subprocess.run(
-        [exe, "demo", "--out", str(out)], capture_output=True, text=True, timeout=600, check=False
+        [exe, "demo", "--out", str(out), "--object", "sphere", "--resolution", "48"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
     )
     assert proc.returncode == 0, proc.stderr
     assert f"results written to {out.resolve()}" in proc.stdout
     names = sorted(p.name for p in out.iterdir() if p.is_file())
     assert names == sorted(
-        f"{s}_accuracy.{ext}"
-        for s in ("fresnel", "conductor")
-        for ext in ("md", "csv", "json", "png")
+        [
+            *(
+                f"{s}_accuracy.{ext}"
+                for s in ("fresnel", "conductor")
+                for ext in ("md", "csv", "json", "png")
+            ),
+            "fit.md",
+            "summary.json",
+        ]
     )
     # The bundled probe in all five parameterizations, and a cube cross that reads back.
     previews = sorted(p.name for p in (out / "envmaps").glob("*.png"))
@@ -64,9 +76,25 @@ def test_demo_console_script_writes_results(tmp_path):
     assert prefiltered == sorted(
         f"courtyard_{k}.png" for k in ("mirror", "phong256", "phong32", "phong4", "irradiance")
     )
-    rendered = sorted(p.name for p in (out / "render").iterdir())
-    assert rendered == ["room_cube.png", "room_cube_vcross.exr", "room_dual_paraboloid.png"]
-    # The demo's table is the study's table.
+    # The render (EXR and PNG) and each fit's residual image.
+    assert sorted(p.name for p in (out / "fit").iterdir()) == sorted(
+        ["sphere.exr", "sphere.png", "sphere_exact_residual.png", "sphere_schlick_residual.png"]
+    )
+    image, _ = ffio.read_exr(out / "fit" / "sphere.exr")
+    assert image.shape == (48, 48, 3) and image.max() > 0
+    # The summary: the exact model recovers the truth (the issue's noise-free bounds), Schlick
+    # is off by its bias (docs/model_bias.md: about +1.6% in the IOR at 1.6) and fits worse.
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["truth"] == {"ior": 1.6, "exponent": 40.0, "kd": 0.35}
+    fits = {r["model"]: r for r in summary["fits"]}
+    exact, schlick = fits["exact"], fits["schlick"]
+    assert exact["converged"] and schlick["converged"]
+    assert abs(exact["ior_error"]) < 1e-4 and abs(exact["exponent_error"]) < 1e-3
+    assert abs(exact["kd_error"]) < 1e-4
+    assert 2e-3 < abs(schlick["ior_error"]) < 5e-2
+    assert schlick["residual_rms_relative"] > 10 * exact["residual_rms_relative"]
+    assert "| sphere | Schlick |" in proc.stdout and "| sphere | exact |" in proc.stdout
+    # The demo's Fresnel table is the study's table.
     rows = list(csv.DictReader(io.StringIO((out / "fresnel_accuracy.csv").read_text())))
     want = study.fresnel_accuracy()
     assert [r["config"] for r in rows] == [r.config for r in want.rows]

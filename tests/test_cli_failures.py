@@ -132,7 +132,7 @@ def test_study_table_and_plot_are_written_together(tmp_path, monkeypatch, capsys
 
 
 def test_demo_failing_half_way_leaves_nothing(tmp_path, monkeypatch, capsys):
-    def failing():
+    def failing(path=None):
         raise MemoryError("Unable to allocate 35.5 PiB")
 
     monkeypatch.setattr(cli.demo, "_demo_probe", failing)  # after the tables and plots are made

@@ -149,6 +149,27 @@ def _build_parser() -> argparse.ArgumentParser:
         default=Path("fresnelfit-demo"),
         help="output folder (created if missing; default: ./fresnelfit-demo)",
     )
+    demo.add_argument(
+        "--probe",
+        type=Path,
+        default=None,
+        help="environment map file (.exr or .hdr) to render and fit under (default: the "
+        "bundled Courtyard probe)",
+    )
+    demo.add_argument(
+        "--object",
+        choices=("sphere", "torus", "both"),
+        default="both",
+        help="what to render and fit (default: both)",
+    )
+    demo.add_argument("--ior", type=_finite_float, default=1.6, help="true IOR (default 1.6)")
+    demo.add_argument(
+        "--exponent", type=_finite_float, default=40.0, help="true Phong exponent (default 40)"
+    )
+    demo.add_argument("--kd", type=_finite_float, default=0.35, help="true albedo (default 0.35)")
+    demo.add_argument(
+        "--resolution", type=_resolution, default=96, help="rendered view size N x N (default 96)"
+    )
     demo.add_argument("--samples", type=_positive_int, default=20001, help=argparse.SUPPRESS)
 
     cross = subcommand(

@@ -1,10 +1,13 @@
-"""``fresnelfit demo``: the main job, with its tables, plots, environment maps, prefiltered maps
-and renders written into one folder, all or nothing."""
+"""``fresnelfit demo``: the main job.  The Fresnel accuracy study (tables, plots), the probe in
+every map kind and prefiltered, and a coated sphere and torus of a known material rendered with
+exact Fresnel and fitted back with the exact model and with Schlick's
+(:mod:`~fresnelfit.cli.demo_fit`), written into one folder, all or nothing."""
 
 from __future__ import annotations
 
 import math
 import sys
+import time
 import warnings
 from pathlib import Path
 
@@ -13,11 +16,14 @@ from ._common import _FORMATS, _check_study_memory, _convert_map, _mkdir
 _SUFFIX = {"markdown": ".md", "csv": ".csv", "json": ".json"}
 
 
-def _demo_probe():
+def _demo_probe(path=None):
+    """The bundled probe, or the map file at ``path``."""
     from importlib.resources import as_file, files
 
     from .. import io
 
+    if path is not None:
+        return io.read_envmap(path)
     with as_file(files("fresnelfit").joinpath("data/courtyard.exr")) as probe_path:
         with warnings.catch_warnings():
             # The bundled probe's lossy (DWAB) compression leaves 12 pixels a hair below zero
@@ -64,66 +70,87 @@ def _demo_prefilter(out: Path, probe) -> list[Path]:
     return written
 
 
-def _demo_render(out: Path) -> list[Path]:
-    """A synthetic room baked from a reflector's centre into a cube map and a dual-paraboloid
-    map by the JAX rasterizer (render to texture), with previews and the cube as EXR."""
-    import data_synth
-
-    from .. import io, render
-
-    folder = out / "render"
-    _mkdir(folder)
-    room = data_synth.room(tessellation=8)
-    centre = (0.5, -0.5, 0.3)
-    cube = render.render_cube(room.scene, centre, 128)
-    paraboloid = render.render_dual_paraboloid(room.scene, centre, 128)
-    return [
-        io.write_preview(folder / "room_cube.png", cube),
-        io.write_preview(folder / "room_dual_paraboloid.png", paraboloid),
-        *io.write_envmap(folder / "room_cube_vcross.exr", cube, "cube_vcross"),
-    ]
-
-
 def _run_demo(args) -> int:
+    import json
+
     from tqdm import tqdm
 
     from .. import study
     from .._files import transaction, write_text_atomic
+    from . import demo_fit
 
     _check_study_memory(args.samples)
     out: Path = args.out
     if out.exists() and not out.is_dir():
         raise NotADirectoryError(f"--out {out} exists and is not a folder")
+    truth = {"ior": args.ior, "exponent": args.exponent, "kd": args.kd}
+    if not 1 < args.ior <= 4:
+        raise ValueError(f"--ior must be in (1, 4] (a dielectric coating); got {args.ior}")
+    if not 0 < args.exponent <= 1e4:
+        raise ValueError(f"--exponent must be in (0, 1e4]; got {args.exponent}")
+    if not 0 < args.kd < 1:
+        raise ValueError(f"--kd must be in (0, 1); got {args.kd}")
+    objects = demo_fit.OBJECTS if args.object == "both" else (args.object,)
     _mkdir(out)
     written: list[Path] = []
+    t0 = time.perf_counter()
     # The progress bar is a context manager: a failure ends its line before the error line.
     with (
-        tqdm(total=7, desc="fresnelfit demo", unit="step", file=sys.stderr) as steps,
+        tqdm(
+            total=5 + 3 * len(objects), desc="fresnelfit demo", unit="step", file=sys.stderr
+        ) as steps,
         transaction(),  # every result file, or none
     ):
+
+        def step(what: str) -> None:
+            steps.set_postfix_str(what)
+            steps.update()
+
         dielectric = study.fresnel_accuracy(n_samples=args.samples)
-        steps.update()
         conductors = study.conductor_accuracy(n_samples=args.samples)
-        steps.update()
+        step("Fresnel study")
         for name, result in (("fresnel", dielectric), ("conductor", conductors)):
             for fmt in _FORMATS:
                 written.append(
                     write_text_atomic(out / f"{name}_accuracy{_SUFFIX[fmt]}", result.render(fmt))
                 )
-        steps.update()
         written.append(study.plot(dielectric, out / "fresnel_accuracy.png"))
         written.append(study.plot(conductors, out / "conductor_accuracy.png"))
-        steps.update()
-        probe = _demo_probe()
+        step("plots")
+        probe = _demo_probe(args.probe)
         written.extend(_demo_envmaps(out, probe))
-        steps.update()
+        step("environment maps")
         written.extend(_demo_prefilter(out, probe))
-        steps.update()
-        written.extend(_demo_render(out))
-        steps.update()
+        step("prefiltered maps")
+        rows, files = demo_fit.run_fits(
+            out, probe, objects=objects, truth=truth, resolution=args.resolution, progress=step
+        )
+        written.extend(files)
+        fit_table = demo_fit.table(rows, truth)
+        written.append(write_text_atomic(out / "fit.md", fit_table + "\n"))
+        summary = {
+            "probe": str(args.probe) if args.probe is not None else "bundled courtyard.exr",
+            "truth": truth,
+            "guess": demo_fit.GUESS,
+            "fits": rows,
+            "fresnel_study": "fresnel_accuracy.json",
+            "conductor_study": "conductor_accuracy.json",
+            "seconds": time.perf_counter() - t0,
+        }
+        written.append(
+            write_text_atomic(out / "summary.json", json.dumps(summary, indent=1) + "\n")
+        )
+        step("report")
+    print("Fresnel accuracy (the study; every model against exact Fresnel):")
     print(dielectric.to_markdown())
-    print("Files:")
-    for p in written:
-        print(f"  {p}")
+    print()
+    print(
+        f"Fits ({args.resolution}^2 view under the probe, from IOR {demo_fit.GUESS['ior']}, "
+        f"exponent {demo_fit.GUESS['exponent']:g}, kd {demo_fit.GUESS['kd']}):"
+    )
+    print(fit_table)
+    print()
+    kinds = ", ".join(sorted({p.suffix for p in written}))
+    print(f"{len(written)} files ({kinds}); took {time.perf_counter() - t0:.0f} s")
     print(f"fresnelfit demo: results written to {out.resolve()}")
     return 0

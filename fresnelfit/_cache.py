@@ -1,0 +1,57 @@
+"""JAX's persistent compilation cache, on by default in a per-user folder.
+
+Every new Python process or Jupyter kernel would otherwise compile fresnelfit's programs again
+(seconds each on a laptop CPU).  Importing fresnelfit points JAX's persistent cache at
+``$FRESNELFIT_CACHE_DIR``, else ``$XDG_CACHE_HOME/fresnelfit/jax``, else
+``~/.cache/fresnelfit/jax``, and caches every compilation that took at least 0.2 s; a later
+process then loads the compiled program instead (a warm first call).
+
+* ``FRESNELFIT_CACHE_DIR=/some/folder`` moves the cache; ``FRESNELFIT_CACHE_DIR=off`` (or ``0``,
+  ``none``, an empty string) leaves JAX's configuration untouched.
+* A cache folder that the user already gave JAX (``jax.config.update("jax_compilation_cache_dir",
+  ...)`` before importing fresnelfit, or ``JAX_COMPILATION_CACHE_DIR``) is kept as it is.
+* Deleting the folder is always safe: it only holds compiled programs, keyed by JAX's version,
+  the program and the devices.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import jax
+
+__all__ = ["DISABLED", "MIN_COMPILE_SECONDS", "cache_dir", "enable"]
+
+#: The values of FRESNELFIT_CACHE_DIR that turn the cache off.
+DISABLED = ("", "0", "off", "none", "false", "no")
+#: Compilations faster than this are not written to the cache (JAX's default is 1 s).
+MIN_COMPILE_SECONDS = 0.2
+
+
+def cache_dir() -> Path | None:
+    """The folder fresnelfit uses for JAX's compilation cache, or ``None`` when it is off."""
+    env = os.environ.get("FRESNELFIT_CACHE_DIR")
+    if env is not None:
+        return None if env.strip().lower() in DISABLED else Path(env).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "fresnelfit" / "jax"
+
+
+def enable() -> Path | None:
+    """Point JAX's persistent compilation cache at :func:`cache_dir` (module docstring), unless
+    it is off or the user configured a cache folder already; returns the folder in use (or
+    ``None``).  Called once when fresnelfit is imported."""
+    current = jax.config.jax_compilation_cache_dir
+    if current:
+        return Path(current)
+    folder = cache_dir()
+    if folder is None:
+        return None
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:  # a read-only home: run without the cache rather than fail to import
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
+    return folder
