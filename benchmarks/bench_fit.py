@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import os
 import statistics
 import time
 import warnings
@@ -33,6 +34,10 @@ try:
 except ImportError:
     from _common import Contention, git_info, git_lines, machine_info, machine_line
     from _common import write_section as _write_section
+
+# "First call" means compilation included: no persistent compilation cache (fresnelfit._cache;
+# benchmarks/bench_first_calls.py measures warm-cache first calls).
+os.environ.setdefault("FRESNELFIT_CACHE_DIR", "off")
 
 import jax
 import jax.numpy as jnp
