@@ -6,6 +6,8 @@
   each of exact power (:class:`fresnelfit.envmap.RectLight`), over a faint ambient floor;
 * :func:`checker_room`: an axis-aligned checkerboard on every wall of a room around the origin;
 * :func:`sh_field`: a smooth random field from the first few SH bands (positive);
+* :func:`room`: a dynamic environment, :func:`data_synth.room` (coloured boxes, emissive
+  panels) baked from a point inside it with :func:`fresnelfit.render.render_cube`;
 * :func:`probe`: the bundled real probe (Poly Haven's Courtyard, CC0), resampled.
 
 Every function takes a JAX PRNG ``key`` first (where it draws anything), then ``kind`` and
@@ -26,10 +28,10 @@ import numpy as np
 from fresnelfit import envmap, sh
 from fresnelfit import io as fio
 
-__all__ = ["KINDS", "checker_room", "make", "probe", "sh_field", "sky", "studio"]
+__all__ = ["KINDS", "checker_room", "make", "probe", "room", "sh_field", "sky", "studio"]
 
 #: The environment names :func:`make` (and ``python -m data_synth make``) accepts.
-KINDS = ("sky", "studio", "checker_room", "sh_field", "probe")
+KINDS = ("sky", "studio", "checker_room", "sh_field", "room", "probe")
 
 
 def _rng(key) -> np.random.Generator:
@@ -113,6 +115,17 @@ def sh_field(key, kind="cube", resolution=32, *, bands=3, mean=1.0, contrast=0.5
     )
 
 
+def room(key, kind="cube", resolution=32, *, center=(0.5, -0.5, 0.3)):
+    """:func:`data_synth.room` drawn from ``key``, baked into a cube map at ``center`` by the
+    JAX rasterizer (render to texture), resampled to ``kind`` unless that is ``"cube"``."""
+    from fresnelfit import render
+
+    from .scenes import room as _room
+
+    cube = render.render_cube(_room(key).scene, center, int(np.atleast_1d(resolution)[0]))
+    return cube if kind == "cube" else envmap.resample(cube, kind, resolution, supersample=2)
+
+
 def probe(key, kind="cube", resolution=32):
     """The bundled Courtyard probe (CC0), resampled to ``kind`` at ``resolution``."""
     del key  # nothing is drawn
@@ -130,6 +143,7 @@ def make(name: str, key, kind="cube", resolution=32):
         "studio": studio,
         "checker_room": checker_room,
         "sh_field": sh_field,
+        "room": room,
         "probe": probe,
     }
     if name not in fns:

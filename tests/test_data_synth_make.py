@@ -29,7 +29,9 @@ def _files(root):
 
 @pytest.mark.parametrize("name", environments.KINDS)
 def test_environments_are_finite_positive_maps_of_any_kind(name):
-    for kind, res in (("cube", 8), ("dual_paraboloid", 8)):
+    # The room is baked by render_cube (tests/test_data_synth.py checks the bake): cube only.
+    kinds = (("cube", 8),) if name == "room" else (("cube", 8), ("dual_paraboloid", 8))
+    for kind, res in kinds:
         m = environments.make(name, jax.random.PRNGKey(3), kind, res)
         assert m.kind == kind
         x = np.asarray(m.levels[0])
