@@ -121,17 +121,22 @@ def _fail(where: str, message: str):
     raise DatasetError(f"{where}: {message}")
 
 
+def _field(where: str, key: str) -> str:
+    """``where.key``, or ``where key`` for a top-level field (``where`` ends in ``:``)."""
+    return f"{where} {key}" if where.endswith(":") else f"{where}.{key}"
+
+
 def _get(d: dict, key: str, where: str, kind=None, required: bool = True):
     if not isinstance(d, dict):
         _fail(where, f"expected an object, got {type(d).__name__}")
     if key not in d:
         if required:
-            _fail(f"{where}.{key}" if where else key, "missing")
+            _fail(_field(where, key), "missing")
         return None
     value = d[key]
     if kind is not None and not isinstance(value, kind):
         names = kind.__name__ if isinstance(kind, type) else "/".join(k.__name__ for k in kind)
-        _fail(f"{where}.{key}", f"expected {names}, got {value!r}")
+        _fail(_field(where, key), f"expected {names}, got {value!r}")
     return value
 
 
@@ -303,7 +308,7 @@ def read(path: str | os.PathLike) -> Dataset:
     if isinstance(k, bool) or not isinstance(k, int) or k < 1:
         _fail(f"{where}: supersample", f"expected a positive integer, got {k!r}")
 
-    env = _get(scene, "environment", "", dict)
+    env = _get(scene, "environment", f"{where}:", dict)
     ew = f"{where}: environment"
     env_file = _file(root, _get(env, "file", ew), f"{ew}.file")
     try:
@@ -327,8 +332,8 @@ def read(path: str | os.PathLike) -> Dataset:
             raise DatasetError(f"{ew}.resample: {err}") from None
     options = {key: env[key] for key in ("irradiance", "bands", "specular") if key in env}
 
-    mesh = _read_mesh(root, _get(scene, "mesh", ""), f"{where}: mesh")
-    views = _get(scene, "views", "", list)
+    mesh = _read_mesh(root, _get(scene, "mesh", f"{where}:"), f"{where}: mesh")
+    views = _get(scene, "views", f"{where}:", list)
     if not views:
         _fail(f"{where}: views", "expected at least one view")
     images, cameras, masks = [], [], []

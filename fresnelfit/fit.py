@@ -7,7 +7,10 @@ Phong exponent and the albedos, with uncertainties.
 **The model.**  Each view's image is :func:`fresnelfit.render.shade_samples` of the view's
 samples (rasterized once: the geometry and cameras are known, only the material is fitted) with
 a ``Coated`` or ``Plastic`` shader of the material; ``environment`` is a
-:class:`~fresnelfit.shading.Environment`.  The residual is
+:class:`~fresnelfit.shading.Environment`.  Only the covered samples are shaded, and an exact
+Phong sum is tabulated once at their reflection directions
+(:meth:`~fresnelfit.shading.Environment.with_lookups`, up to :data:`TABLE_BYTES`), so an
+iteration costs one ``exp`` per sample and texel.  The residual is
 ``sqrt(weight) * (image - observed)`` over every pixel, channel and view (pixels outside the
 mask have weight 0), or its Huber version ``sign(r) sqrt(2 huber(r))`` with ``loss="huber"``.
 
@@ -280,6 +283,8 @@ def _prepare(
         delta = jnp.float32(delta)
     covered = np.concatenate([np.asarray(s.mask).ravel() for s in samples])
     index = np.flatnonzero(covered)
+    if index.size == 0:
+        raise ValueError("the mesh covers no pixel of any view: check the cameras and the mesh")
     # Padded to a multiple of SAMPLE_BUCKET (copies of the first sample, written to a scratch
     # row), so that views of other objects at the same image size reuse the compiled steps.
     pad = (-index.size) % SAMPLE_BUCKET

@@ -27,11 +27,11 @@ def _files(root):
     }
 
 
-@pytest.mark.parametrize("name", environments.KINDS)
+# "room" is data_synth.room baked by render_cube, whose bake tests/test_data_synth.py checks
+# (compiling that bake again here would cost ~35 s of the suite's budget).
+@pytest.mark.parametrize("name", [k for k in environments.KINDS if k != "room"])
 def test_environments_are_finite_positive_maps_of_any_kind(name):
-    # The room is baked by render_cube (tests/test_data_synth.py checks the bake): cube only.
-    kinds = (("cube", 8),) if name == "room" else (("cube", 8), ("dual_paraboloid", 8))
-    for kind, res in kinds:
+    for kind, res in (("cube", 8), ("dual_paraboloid", 8)):
         m = environments.make(name, jax.random.PRNGKey(3), kind, res)
         assert m.kind == kind
         x = np.asarray(m.levels[0])

@@ -102,6 +102,7 @@ MALFORMED = [
     (_set(["views", 0, "image"], "../escape.exr"), r"views\[0\]\.image: .* outside the dataset"),
     (_set(["views"], []), "views: expected at least one view"),
     (_set(["environment", "file"], KeyError), "environment.file: missing"),
+    (_set(["mesh"], KeyError), r"scene\.json: mesh: missing"),
     (_set(["mesh"], {"generator": "uv_sphere", "args": {"n_lat": 1}}), "mesh.args"),
     (_set(["truth", "fresnel", "model"], "glass"), "truth.fresnel.model: expected one of"),
     (_set(["truth", "kd"], -0.1), r"truth.kd: expected a number >= 0"),

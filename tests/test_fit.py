@@ -140,19 +140,23 @@ def test_bad_input_is_refused_before_solving(setup):
 
 
 def test_what_fitting_shades_is_what_render_draws(setup):
-    """The view rasterized once (view_samples), then shaded: by shade_samples, and as fitting
-    does it (only the covered samples, the exact Phong sum from a PhongTable at their
-    reflection directions), equals render."""
+    """The view rasterized once (view_samples), then shaded as fitting does it (only the
+    covered samples, the exact Phong sum from a PhongTable at their reflection directions),
+    equals render."""
     env, sphere, cam, image = setup
     guess = _guess(1.3)
     shader = shading.Coated(guess, env)
     k = 2
     want = np.asarray(render.render(render.Scene(sphere, shader), cam, RES, supersample=k))
-    samples = render.view_samples(sphere, cam, RES, channels=3, supersample=k)
-    got = np.asarray(render.shade_samples(samples, shader))
-    # The same operations on the same samples (float32; separately compiled programs may
-    # fuse differently: a few ulps).
-    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
+    # render.shade_samples (the public rasterize-once path) is the same, at a small size.
+    small = (16, 16)
+    samples = render.view_samples(sphere, cam, small, channels=3)
+    np.testing.assert_allclose(
+        np.asarray(render.shade_samples(samples, shader)),
+        np.asarray(render.render(render.Scene(sphere, shader), cam, small)),
+        rtol=1e-6,  # the same operations on the same samples; other fusions: a few ulps
+        atol=1e-6,
+    )
     _, problem, _ = fit._prepare(
         None, image, sphere, cam, env, guess, ("ior",), "coated", None, None, "l2", k, None
     )
