@@ -3,8 +3,10 @@
 Every new Python process or Jupyter kernel would otherwise compile fresnelfit's programs again
 (seconds each on a laptop CPU).  Importing fresnelfit points JAX's persistent cache at
 ``$FRESNELFIT_CACHE_DIR``, else ``$XDG_CACHE_HOME/fresnelfit/jax``, else
-``~/.cache/fresnelfit/jax``, and caches every compilation that took at least 0.2 s; a later
-process then loads the compiled program instead (a warm first call).
+``~/.cache/fresnelfit/jax``, and caches every compilation (JAX's default skips those under
+1 s, but fresnelfit's first calls are made of many shorter ones: caching them too halves a warm
+first render, ``benchmarks/RESULTS.md``); a later process then loads the compiled programs
+instead of compiling them (a warm first call).
 
 * ``FRESNELFIT_CACHE_DIR=/some/folder`` moves the cache; ``FRESNELFIT_CACHE_DIR=off`` (or ``0``,
   ``none``, an empty string) leaves JAX's configuration untouched.
@@ -25,8 +27,9 @@ __all__ = ["DISABLED", "MIN_COMPILE_SECONDS", "cache_dir", "enable"]
 
 #: The values of FRESNELFIT_CACHE_DIR that turn the cache off.
 DISABLED = ("", "0", "off", "none", "false", "no")
-#: Compilations faster than this are not written to the cache (JAX's default is 1 s).
-MIN_COMPILE_SECONDS = 0.2
+#: Compilations faster than this are not written to the cache (JAX's default is 1 s; 0 caches
+#: every one: measured, a warm first 256^2 render takes 2.8 s with 0, 5.3 s with 0.2).
+MIN_COMPILE_SECONDS = 0.0
 
 
 def cache_dir() -> Path | None:
