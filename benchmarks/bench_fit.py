@@ -182,6 +182,9 @@ def section(rows, mach, git, date, runs, n, contention) -> str:
         f"{sp['steady_s']:.2f} s (target 5x: "
         f"{'met' if sp['steady_s'] >= 5 * lm['steady_s'] else 'NOT met'}); "
         f"first calls: {sp['first_s'] / lm['first_s']:.1f}x.",
+        "- The peer is the strongest SciPy path: finite differences on fresnelfit's own compiled "
+        "forward model (Phong table included); with 3 parameters a forward-mode Jacobian costs "
+        "about what 3 extra evaluations do, so the two can only differ by a small factor.",
     ]
     return "\n".join(lines) + "\n"
 
