@@ -11,16 +11,17 @@ to the truth up to float32 rounding.
 from __future__ import annotations
 
 import math
-import warnings
 from importlib.resources import as_file, files
 from pathlib import Path
 
 import jax
 import numpy as np
 
-from fresnelfit import camera, dataset, envmap, render, shading
-from fresnelfit import io as fio
+from fresnelfit import camera, dataset, render, shading
 from fresnelfit import mesh as _mesh
+
+from . import environments
+from ._random import numpy_rng
 
 __all__ = ["orbit_cameras", "sphere"]
 
@@ -76,10 +77,8 @@ def sphere(
     sph = _mesh.uv_sphere(32, 64)
     cams = orbit_cameras(views)
     with as_file(files("fresnelfit").joinpath(PROBE)) as probe:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", fio.NegativeRadianceWarning)
-            m = fio.read_envmap(probe)
-        env = shading.Environment(envmap.resample(m, "cube", int(cube), supersample=2))
+        # The probe as fresnelfit.dataset.read rebuilds it from `options` (read, resample).
+        env = shading.Environment(environments.probe(None, "cube", int(cube)))
         shade = {"coated": shading.Coated, "plastic": shading.Plastic}[shader](truth, env)
         scene = render.Scene(sph, shade)
         images = [
@@ -87,11 +86,7 @@ def sphere(
             for c in cams
         ]
         if noise > 0:
-            rng = np.random.default_rng(
-                np.asarray(jax.random.key_data(jax.random.PRNGKey(0) if key is None else key))
-                .ravel()
-                .tolist()
-            )
+            rng = numpy_rng(jax.random.PRNGKey(0) if key is None else key)
             sigma = noise * float(np.mean([im[im.sum(-1) > 0].mean() for im in images]))
             images = [im + rng.normal(0.0, sigma, im.shape).astype(np.float32) for im in images]
         return dataset.write(

@@ -28,14 +28,12 @@ import numpy as np
 from fresnelfit import envmap, sh
 from fresnelfit import io as fio
 
+from ._random import numpy_rng
+
 __all__ = ["KINDS", "checker_room", "make", "probe", "room", "sh_field", "sky", "studio"]
 
 #: The environment names :func:`make` (and ``python -m data_synth make``) accepts.
 KINDS = ("sky", "studio", "checker_room", "sh_field", "room", "probe")
-
-
-def _rng(key) -> np.random.Generator:
-    return np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel().tolist())
 
 
 def _plus(base, layers):
@@ -49,7 +47,7 @@ def sky(key, kind="cube", resolution=32, *, sun_elevation=None, sun_radiance=2.0
     """A clear sky with a sun: zenith blue to a bright horizon, a grey ground, and a sun disk
     of 0.27 degrees (the real sun's angular radius) at a random azimuth and ``sun_elevation``
     (radians; random in [0.1, 1.2] when None) with radiance ``sun_radiance``."""
-    rng = _rng(key)
+    rng = numpy_rng(key)
     elev = rng.uniform(0.1, 1.2) if sun_elevation is None else float(sun_elevation)
     az = rng.uniform(0, 2 * math.pi)
 
@@ -76,7 +74,7 @@ def _lights(kind, resolution, lights):
 def studio(key, kind="cube", resolution=32, *, boxes=3, radiance=40.0, ambient=0.02):
     """``boxes`` rectangular softboxes (30 to 60 degrees wide) at random directions above the
     horizon, each of ``radiance`` (white), on a black room lit ``ambient``."""
-    rng = _rng(key)
+    rng = numpy_rng(key)
     lights = []
     for i in range(boxes):
         az = 2 * math.pi * (i + rng.uniform(0.2, 0.8)) / boxes
@@ -92,7 +90,7 @@ def studio(key, kind="cube", resolution=32, *, boxes=3, radiance=40.0, ambient=0
 def checker_room(key, kind="cube", resolution=32, *, squares=4, bright=1.0, dark=0.1):
     """A checkerboard of ``squares`` per wall edge on each face of the cube around the origin,
     its colours ``bright`` and ``dark`` tinted by a random colour."""
-    tint = jnp.asarray(0.6 + 0.4 * _rng(key).uniform(size=3), jnp.float32)
+    tint = jnp.asarray(0.6 + 0.4 * numpy_rng(key).uniform(size=3), jnp.float32)
 
     def radiance(d):
         m = jnp.max(jnp.abs(d), axis=-1, keepdims=True)

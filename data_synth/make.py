@@ -35,6 +35,7 @@ from fresnelfit import mesh as _mesh
 from fresnelfit._files import write_text_atomic
 
 from . import environments
+from ._random import numpy_rng
 
 __all__ = ["DISTRIBUTIONS", "MANIFEST", "make"]
 
@@ -63,12 +64,8 @@ _OBJECTS = {
 }
 
 
-def _rng(key) -> np.random.Generator:
-    return np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel().tolist())
-
-
 def _draw(key, envs, objects, views):
-    rng = _rng(key)
+    rng = numpy_rng(key)
     env = envs[int(rng.integers(len(envs)))]
     obj = objects[int(rng.integers(len(objects)))]
     ior = float(rng.uniform(1.3, 2.5))
@@ -206,7 +203,7 @@ def _write_sample(
             s = render.view_samples(geometry, cam, (resolution, resolution), channels=3)
             masks.append(np.asarray(s.mask))
         if noise > 0:
-            rng = _rng(jax.random.fold_in(env_key, 7))
+            rng = numpy_rng(jax.random.fold_in(env_key, 7))
             sigma = noise * float(
                 np.mean([im[m].mean() for im, m in zip(images, masks, strict=True)])
             )

@@ -16,6 +16,8 @@ import numpy as np
 from fresnelfit import mesh as _mesh
 from fresnelfit import render
 
+from ._random import numpy_rng
+
 __all__ = ["Room", "room"]
 
 
@@ -75,7 +77,7 @@ def room(
     if h.shape != (3,) or not np.all(h > 0):
         raise ValueError(f"half must be three positive extents; got {half!r}")
     key = jax.random.PRNGKey(0) if key is None else key
-    rng = np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel().tolist())
+    rng = numpy_rng(key)
     walls = np.array(
         [
             [0.7, 0.2, 0.2],

@@ -167,8 +167,8 @@ class _Problem(eqx.Module):
         # Padding samples write to one scratch row past the end, dropped again.
         flat = jnp.concatenate([flat, jnp.zeros((1, c), flat.dtype)])
         flat = flat.at[self.index].set(colour)[:-1]
-        k = self.supersample
-        return flat.reshape(v, kh // k, k, kw // k, k, c).mean(axis=(2, 4))
+        box = lambda x: _render._box(x, self.supersample)  # noqa: E731
+        return jax.vmap(box)(flat.reshape(v, kh, kw, c))
 
 
 #: The covered samples of a fit are padded to a multiple of this many: fits of other objects

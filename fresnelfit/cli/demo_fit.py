@@ -36,13 +36,10 @@ def _material(model: str, ior: float, exponent: float, kd: float):
     return shading.Material(kd, 1.0, exponent, fresnel)
 
 
-def _r0(ior):
-    return ((ior - 1) / (ior + 1)) ** 2
+def _r0(ior) -> float:
+    from .. import fresnel
 
-
-def _ior(r0):
-    s = math.sqrt(r0)
-    return (1 + s) / (1 - s)
+    return float(fresnel.r0_from_ior(ior))
 
 
 def run_fits(out: Path, probe, *, objects, truth: dict, resolution: int, progress=None):
@@ -51,7 +48,7 @@ def run_fits(out: Path, probe, *, objects, truth: dict, resolution: int, progres
     one row dict per fit."""
     import numpy as np
 
-    from .. import envmap, fit, io, render, shading
+    from .. import envmap, fit, fresnel, io, render, shading
     from .._files import atomic_path
     from .fit import _residual_png
 
@@ -77,7 +74,7 @@ def run_fits(out: Path, probe, *, objects, truth: dict, resolution: int, progres
             seconds = time.perf_counter() - t0
             p, se = result.params, result.stderr
             if model == "schlick":
-                ior, r0 = _ior(p["r0"]), p["r0"]
+                ior, r0 = float(fresnel.ior_from_r0(p["r0"])), p["r0"]
                 # ior = (1 + s) / (1 - s), s = sqrt(r0): d ior / d r0 = 1 / (s (1 - s)^2).
                 s = math.sqrt(r0)
                 ior_se = se["r0"] / (s * (1 - s) ** 2)

@@ -47,6 +47,7 @@ def _start(ds, model: str, free: tuple[str, ...], overrides: dict):
     import numpy as np
 
     from .. import shading
+    from ..fresnel import ior_from_r0
 
     base = ds.guess
     if base is None:
@@ -56,16 +57,14 @@ def _start(ds, model: str, free: tuple[str, ...], overrides: dict):
     if isinstance(f, shading.Dielectric):
         ior, outside = np.asarray(f.ior), np.asarray(f.ior_outside)
     elif isinstance(f, shading.Schlick):
-        s = np.sqrt(np.asarray(f.r0))
-        ior, outside = (1 + s) / (1 - s), np.asarray(1.0)
+        ior, outside = np.asarray(ior_from_r0(f.r0)), np.asarray(1.0)
     else:
         raise ValueError(
             "fresnelfit fit fits a dielectric coating; the dataset's guess has a "
             f"{type(f).__name__}"
         )
     if "r0" in overrides:
-        s = math.sqrt(overrides["r0"])
-        ior = np.asarray((1 + s) / (1 - s))
+        ior = np.asarray(ior_from_r0(overrides["r0"]))
     ior = np.asarray(overrides.get("ior", ior))
     if model == "exact":
         fresnel = shading.Dielectric(ior, outside)
@@ -82,16 +81,13 @@ def _start(ds, model: str, free: tuple[str, ...], overrides: dict):
 
 def _ior_r0(material) -> dict:
     """Both descriptions of the fitted Fresnel model: IOR and R0."""
-    import numpy as np
-
     from .. import shading
+    from ..fresnel import ior_from_r0, r0_from_ior
 
     f = material.fresnel
     if isinstance(f, shading.Schlick):
-        s = np.sqrt(np.asarray(f.r0, np.float64))
-        return {"r0": f.r0, "ior": (1 + s) / (1 - s)}
-    eta = np.asarray(f.ior, np.float64) / np.asarray(f.ior_outside, np.float64)
-    return {"ior": f.ior, "r0": ((eta - 1) / (eta + 1)) ** 2}
+        return {"r0": f.r0, "ior": ior_from_r0(f.r0)}
+    return {"ior": f.ior, "r0": r0_from_ior(f.ior, f.ior_outside)}
 
 
 def _py(x):
