@@ -72,6 +72,11 @@ def sphere(
     value, drawn from ``key``.  Returns the folder's path."""
     if not noise >= 0:
         raise ValueError(f"noise must be >= 0; got {noise!r}")
+    if shader not in ("coated", "plastic"):
+        raise ValueError(f"shader must be 'coated' or 'plastic'; got {shader!r}")
+    for name, value in (("views", views), ("resolution", resolution), ("cube", cube)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be a positive integer; got {value!r}")
     mesh_spec = {"generator": "uv_sphere", "args": {"n_lat": 32, "n_lon": 64}}
     options = {"resample": {"kind": "cube", "resolution": int(cube), "supersample": 2}}
     sph = _mesh.uv_sphere(32, 64)

@@ -115,6 +115,9 @@ def make(
         raise ValueError(f"n must be a positive integer; got {n!r}")
     if not noise >= 0:
         raise ValueError(f"noise must be >= 0; got {noise!r}")
+    for name, value in (("views", views), ("resolution", resolution), ("cube", cube)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be a positive integer; got {value!r}")
     bad = [e for e in environments_ if e not in environments.KINDS]
     if bad or not environments_:
         raise ValueError(f"environments must be among {environments.KINDS}; got {bad}")

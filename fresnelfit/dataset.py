@@ -412,6 +412,8 @@ def write(
     from . import io as fio
 
     target = Path(path)
+    if shader not in _SHADERS:
+        raise ValueError(f"shader must be one of {_SHADERS}; got {shader!r}")
     if target.exists() and not overwrite:
         raise FileExistsError(f"{target} exists; pass overwrite=True to replace it")
     if len(images) != len(cameras):

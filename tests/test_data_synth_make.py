@@ -69,6 +69,7 @@ def test_same_seed_same_bytes_and_an_interrupted_run_resumes(tmp_path):
     ds = dataset.read(a / "sample_00000")
     assert ds.truth is not None and ds.masks[0] is not None and ds.masks[0].any()
     assert data_synth_main(["make", "--out", str(a), "--n", "1", "--objects", "cube"]) == 2
+    assert data_synth_main(["make", "--out", str(a), "--n", "1", "--resolution", "0"]) == 2
 
 
 @pytest.mark.parametrize("renderer", ["jax", "gl"])
