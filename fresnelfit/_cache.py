@@ -12,8 +12,10 @@ instead of compiling them (a warm first call).
   ``none``, an empty string) leaves JAX's configuration untouched.
 * A cache folder that the user already gave JAX (``jax.config.update("jax_compilation_cache_dir",
   ...)`` before importing fresnelfit, or ``JAX_COMPILATION_CACHE_DIR``) is kept as it is.
+* The plans of the fast Phong prefiltering (``plans/``, NumPy work of about a second for a
+  6 x 128^2 chain) are kept there too, named by a hash of the job and of the planning code.
 * Deleting the folder is always safe: it only holds compiled programs, keyed by JAX's version,
-  the program and the devices.
+  the program and the devices, and plans that are made again when missing.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from pathlib import Path
 
 import jax
 
-__all__ = ["DISABLED", "MIN_COMPILE_SECONDS", "cache_dir", "enable"]
+__all__ = ["DISABLED", "MIN_COMPILE_SECONDS", "cache_dir", "enable", "plan_dir"]
 
 #: The values of FRESNELFIT_CACHE_DIR that turn the cache off.
 DISABLED = ("", "0", "off", "none", "false", "no")
@@ -39,6 +41,14 @@ def cache_dir() -> Path | None:
         return None if env.strip().lower() in DISABLED else Path(env).expanduser()
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "fresnelfit" / "jax"
+
+
+def plan_dir() -> Path | None:
+    """Where fresnelfit keeps the plans of its fast Phong prefiltering (NumPy work that a warm
+    first call would otherwise repeat: :mod:`fresnelfit.prefilter`): ``plans/`` in
+    :func:`cache_dir`, or ``None`` when the cache is off."""
+    folder = cache_dir()
+    return None if folder is None else folder / "plans"
 
 
 def enable() -> Path | None:

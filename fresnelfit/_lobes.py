@@ -54,14 +54,18 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import math
+import os
+import tempfile
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["Plan", "lobe_sums", "make_plan", "tile_grid"]
+__all__ = ["Plan", "load_plan", "lobe_sums", "make_plan", "save_plan", "tile_grid"]
 
 #: The accuracy guarantee: a value is within ``TOL`` of the map's mean absolute value plus
 #: ``TOL`` of the value (module docstring).
@@ -115,23 +119,84 @@ class Plan:
     def device_arrays(self):
         """The plan's arrays on the device (made once): source-tile directions, source-tile
         indices and per bucket ``(q, shift, lists, targets)``.  Made eagerly even when first
-        asked for inside a caller's trace (the plan outlives it)."""
-        with jax.ensure_compile_time_eval():
-            return self._device_arrays()
-
-    def _device_arrays(self):
-        return (
-            tuple(jnp.asarray(c) for c in self.tile_dirs),
-            jnp.asarray(self.src_tiles),
-            tuple(
-                tuple(jnp.asarray(a) for a in (b.q, b.shift, b.rows, b.lists, b.targets))
-                for b in self.buckets
-            ),
+        asked for inside a caller's trace (the plan outlives it): one ``device_put`` of the
+        NumPy arrays, a transfer that compiles nothing."""
+        arrays = (
+            tuple(np.ascontiguousarray(c) for c in self.tile_dirs),
+            self.src_tiles,
+            tuple((b.q, b.shift, b.rows, b.lists, b.targets) for b in self.buckets),
         )
+        with jax.ensure_compile_time_eval():
+            return jax.device_put(arrays)
 
     @property
     def pairs_brute(self) -> int:
         return self.n_sources * self.n_targets
+
+
+#: Bumped whenever what a plan holds, or how it is made, changes (saved plans of another
+#: version are not read).
+PLAN_FORMAT = 1
+
+
+def save_plan(plan: Plan, path) -> None:
+    """Write ``plan`` to ``path`` (``.npz``) under a temporary name, then rename it, so that a
+    reader (another process) sees either nothing or the whole file."""
+    path = Path(path)
+    arrays = {"src_tiles": plan.src_tiles, "tile_dirs": plan.tile_dirs}
+    for i, b in enumerate(plan.buckets):
+        for f in dataclasses.fields(Bucket):
+            arrays[f"b{i}_{f.name}"] = getattr(b, f.name)
+    meta = {
+        "format": PLAN_FORMAT,
+        "n_sources": plan.n_sources,
+        "n_targets": plan.n_targets,
+        "exponent": plan.exponent,
+        "buckets": len(plan.buckets),
+        "mode": [plan.mode[0], plan.mode[1], plan.mode[2], plan.mode[3]],
+        "pairs": plan.pairs,
+        "exact_pairs": plan.exact_pairs,
+    }
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_plan(path) -> Plan | None:
+    """The plan :func:`save_plan` wrote to ``path``, or ``None`` if there is none or it cannot
+    be read (another format version, a damaged file)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(bytes(z["meta"]).decode())
+            if meta.get("format") != PLAN_FORMAT:
+                return None
+            kind, param, extra, complement = meta["mode"]
+            tup = lambda x: None if x is None else tuple(x)  # noqa: E731  (JSON lists)
+            param = tup(param) if isinstance(param, list) else param
+            buckets = tuple(
+                Bucket(**{f.name: z[f"b{i}_{f.name}"] for f in dataclasses.fields(Bucket)})
+                for i in range(meta["buckets"])
+            )
+            return Plan(
+                n_sources=meta["n_sources"],
+                n_targets=meta["n_targets"],
+                exponent=meta["exponent"],
+                src_tiles=z["src_tiles"],
+                tile_dirs=z["tile_dirs"],
+                buckets=buckets,
+                mode=(kind, param, tup(extra), complement),
+                pairs=meta["pairs"],
+                exact_pairs=meta["exact_pairs"],
+            )
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def _unit64(d) -> np.ndarray:

@@ -88,6 +88,11 @@ def elementwise_partials(impl: Callable) -> Callable:
     the whole forward-and-backward computation into one or two loops and brings the cost of
     ``grad`` of a Fresnel function from ~6x to ~1.5x its forward pass.  Higher derivatives,
     ``vmap`` and ``jit`` work as usual.
+
+    The result is jitted, as ``jax.numpy``'s own functions are: called eagerly it runs as one
+    compiled program per argument signature (shapes, dtypes) instead of dispatching each of its
+    few dozen operations on its own, which in a fresh process means compiling (or loading) each
+    of them; inside a caller's ``jit`` it is inlined.
     """
     fn = jax.custom_jvp(impl)
 
@@ -105,4 +110,4 @@ def elementwise_partials(impl: Callable) -> Callable:
         return out, tangent_out
 
     fn.defjvp(rule, symbolic_zeros=True)
-    return fn
+    return jax.jit(fn)

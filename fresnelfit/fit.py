@@ -248,10 +248,13 @@ def _prepare(
     shader_cls(material, environment)  # checks the material suits the shader (Plastic: IOR)
     images, cams, masks, wts = _check_images(observed, cameras, environment, mask, weights)
     h, w, c = images[0].shape
+    k = _render._check_supersample(supersample)
+    clips = [cam.project(mesh.vertices) for cam in cams]
+    kw = _render._shared_capacities(clips, mesh.faces, (k * h, k * w), {})
     samples, sqrt_w = [], []
     for i, cam in enumerate(cams):
         s = _render.view_samples(
-            mesh, cam, (h, w), channels=c, supersample=supersample, background=0.0
+            mesh, cam, (h, w), channels=c, supersample=supersample, background=0.0, **kw
         )
         samples.append(s)
         k = s.supersample

@@ -41,9 +41,13 @@ Irradiance comes by brute force or from spherical harmonics (:mod:`fresnelfit.sh
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import hashlib
 import itertools
 import math
+import sys
+from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -123,15 +127,21 @@ def _traced_exponent(exponent) -> jax.Array:
     return _clamp(jnp.asarray(exponent, jnp.float32), 0.0, MAX_EXPONENT)
 
 
-def _texels(envmap):
-    """The map's texels as flat arrays: directions ``[T, 3]`` (float32 as the map reports
-    them), solid angles ``[T]`` and radiance ``[T, C]``, without texels outside its domain."""
+def _local_directions(envmap) -> np.ndarray:
+    """The map's texel directions in its own frame, from the cached grid: the same float32
+    vectors as the fast method's, whichever trace uses them (``texel_directions()`` compiled
+    in another context may round some differently in the last bit, which a large exponent
+    amplifies).  Passed to the compiled sums as an argument (a constant would be folded into
+    every program)."""
+    return _local_grid(type(envmap), tuple(envmap.resolution), _convention(envmap))[1]
+
+
+def _texels(envmap, local):
+    """The map's texels as flat arrays: directions ``[T, 3]`` (``local``, from
+    :func:`_local_directions`, turned by the map's rotation), solid angles ``[T]`` and
+    radiance ``[T, C]``, without texels outside its domain."""
     from .envmap._base import _rows_times
 
-    # The map's texel directions from the cached grid: the same float32 vectors as the fast
-    # method's, whichever trace this runs in (texel_directions() compiled in another context
-    # may round some differently in the last bit, which a large exponent amplifies).
-    _, local, _ = _local_grid(type(envmap), tuple(envmap.resolution), _convention(envmap))
     d = _rows_times(jnp.asarray(local), jnp.asarray(envmap.rotation, jnp.float32).T)
     omega = envmap.solid_angles().reshape(-1)
     radiance = envmap.levels[0].reshape(-1, envmap.channels)
@@ -244,14 +254,29 @@ def phong_at(
     _check_exponent(exponent)
     r = _lookup_rows(directions)
     shape = np.shape(directions)[:-1]
-    d, omega, radiance = _texels(envmap)
+    local = _local_directions(envmap)
     rows = _check_brute_memory(
-        r.shape[0], d.shape[0], envmap.channels, f"phong_at of {r.shape[0]} directions"
+        r.shape[0], local.shape[0], envmap.channels, f"phong_at of {r.shape[0]} directions"
     )
+    out = _brute_phong(envmap, local, r, exponent, rows, None)
+    return out.reshape(*shape, envmap.channels)
+
+
+@eqx.filter_jit
+def _brute_phong(envmap, local, r, exponent, rows: int, view):
+    """:func:`phong_at` (``view`` None) or :func:`blinn_phong_at` (``view`` the unit view) of
+    checked lookup rows ``r[N, 3]``: one compiled program per map structure and shape (the
+    chunked sum, dispatched eagerly, would compile each of its operations on its own)."""
+    d, omega, radiance = _texels(envmap, local)
+    if view is not None:  # Blinn-Phong: the lobe is about the half vectors
+        h = d + view
+        norm = jnp.linalg.norm(h, axis=-1, keepdims=True)
+        ok = norm[:, 0] > 1e-6
+        d = jnp.where(ok[:, None], h / jnp.where(ok[:, None], norm, 1), d)
+        omega = jnp.where(ok, omega, 0)
     chunks = _sum_chunks(d, omega, radiance)
     s = _traced_exponent(exponent)
-    out = _chunked(lambda q: _phong_rows(q, chunks, s), r, rows)
-    return out.reshape(*shape, envmap.channels)
+    return _chunked(lambda q: _phong_rows(q, chunks, s), r, rows)
 
 
 _OFF = -1e30  # a PhongTable's log cosine for a texel below the horizon (weight 0)
@@ -339,7 +364,7 @@ def phong_table(envmap: AbstractEnvMap, directions: Float[ArrayLike, "*batch 3"]
     _check_map(envmap)
     r = _lookup_rows(directions)
     shape = tuple(np.shape(directions)[:-1])
-    d, omega, radiance = _texels(envmap)
+    d, omega, radiance = eqx.filter_jit(_texels)(envmap, _local_directions(envmap))
     n, t = r.shape[0], d.shape[0]
     rows = _check_brute_memory(n, t, envmap.channels, f"phong_table of {n} directions")
     check_memory(4.0 * n * t * 2, f"phong_table of {n} directions x {t} texels")
@@ -427,10 +452,43 @@ def _tile_sizes(exponent: float, src_shape, dst_shape) -> tuple[int, int]:
     return fit(dst_shape, target), fit(src_shape, source)
 
 
+def _plan_file(cls, src_shape, dst_shape, exponent: float, view, convention):
+    """Where the plan of this job is kept across processes (``None``: the cache is off): in
+    ``plans/`` of fresnelfit's cache folder (:mod:`fresnelfit._cache`), named by a hash of the
+    job and of the code that makes plans, so an edited planner never reads an old plan."""
+    from . import _cache
+
+    folder = _cache.plan_dir()
+    if folder is None:
+        return None
+    code = hashlib.sha256()
+    for module in (_lobes, sys.modules[__name__]):
+        code.update(Path(module.__file__).read_bytes())
+    job = repr(
+        (cls.__name__, tuple(src_shape), tuple(dst_shape), float(exponent), view, convention)
+    )
+    code.update(job.encode())
+    return folder / f"phong-{code.hexdigest()[:32]}.npz"
+
+
 @functools.lru_cache(maxsize=16)
 def _phong_plan(
     cls, src_shape, dst_shape, exponent: float, view=None, convention=None
 ) -> _lobes.Plan:
+    """The fast method's plan (:mod:`fresnelfit._lobes`): made once per process, and read
+    back from the cache folder by later processes (planning a 6 x 128^2 chain costs about a
+    second of NumPy work)."""
+    path = _plan_file(cls, src_shape, dst_shape, exponent, view, convention)
+    plan = None if path is None else _lobes.load_plan(path)
+    if plan is None:
+        plan = _make_phong_plan(cls, src_shape, dst_shape, exponent, view, convention)
+        if path is not None:
+            with contextlib.suppress(OSError):  # a read-only cache: plan again next time
+                _lobes.save_plan(plan, path)
+    return plan
+
+
+def _make_phong_plan(cls, src_shape, dst_shape, exponent: float, view, convention):
     layers, d_src, omega = _local_grid(cls, src_shape, convention)
     _, d_dst, _ = _local_grid(cls, dst_shape, convention)
     if view is not None:  # Blinn-Phong: the lobe is about the half vectors h_i
@@ -486,16 +544,35 @@ def _fast(envmap: AbstractEnvMap, exponent: float, resolution, view=None) -> Abs
     _check_fast_memory(cls, src_shape, dst_shape, exponent, envmap.channels)
     grid = _convention(envmap)
     plan = _phong_plan(cls, src_shape, dst_shape, exponent, view, grid)
-    _, d_src, omega = _local_grid(cls, src_shape, grid)
-    if view is not None:
+    if view is None:
+        omega = np.asarray(envmap._solid_angles(*src_shape), np.float64).reshape(-1)
+    else:
+        _, d_src, omega = _local_grid(cls, src_shape, grid)
         omega = _half_vectors(d_src, omega, np.asarray(view))[1]
-    radiance = envmap.levels[0].reshape(-1, envmap.channels)
-    w = jnp.asarray(omega, jnp.float32)[:, None]
-    sums = _lobes.lobe_sums(plan, jnp.concatenate([w * radiance, w], axis=1), exponent)
+    layers = _fast_values(
+        plan.device_arrays,
+        envmap.levels[0],
+        jnp.asarray(omega, jnp.float32),
+        jnp.float32(exponent),
+        mode=plan.mode,
+        n_targets=plan.n_targets,
+        shape=tuple(dst_shape),
+    )
+    return _build(cls, layers, envmap.rotation, convention=grid)
+
+
+@functools.partial(jax.jit, static_argnames=("mode", "n_targets", "shape"))
+def _fast_values(arrays, texels, omega, s, *, mode, n_targets, shape):
+    """The fast method's texels ``[L, *shape, C]`` from the plan's device arrays (one compiled
+    program per plan shape, the plan's arrays as arguments, not constants)."""
+    c = texels.shape[-1]
+    radiance = texels.reshape(-1, c)
+    w = omega[:, None]
+    vals = jnp.concatenate([w * radiance, w], axis=1)
+    sums = _lobes._sums(arrays, vals, s, mode=mode, n_targets=n_targets)
     total = sums[:, -1:]
     values = sums[:, :-1] / jnp.where(total > 0, total, 1.0)  # no weight at all: 0, as brute
-    layers = values.reshape(-1, *dst_shape, envmap.channels)
-    return _build(cls, layers, envmap.rotation, convention=grid)
+    return values.reshape(-1, *shape, c)
 
 
 def phong(
@@ -550,18 +627,11 @@ def blinn_phong_at(
     v = jnp.asarray(_unit_view(view), jnp.float32)
     n = _lookup_rows(normals, "normals")
     shape = np.shape(normals)[:-1]
-    d, omega, radiance = _texels(envmap)
+    local = _local_directions(envmap)
     rows = _check_brute_memory(
-        n.shape[0], d.shape[0], envmap.channels, f"blinn_phong_at of {n.shape[0]} normals"
+        n.shape[0], local.shape[0], envmap.channels, f"blinn_phong_at of {n.shape[0]} normals"
     )
-    h = d + v
-    norm = jnp.linalg.norm(h, axis=-1, keepdims=True)
-    ok = norm[:, 0] > 1e-6
-    h = jnp.where(ok[:, None], h / jnp.where(ok[:, None], norm, 1), d)
-    omega = jnp.where(ok, omega, 0)
-    chunks = _sum_chunks(h, omega, radiance)
-    s = _traced_exponent(exponent)
-    out = _chunked(lambda q: _phong_rows(q, chunks, s), n, rows)
+    out = _brute_phong(envmap, local, n, exponent, rows, v)
     return out.reshape(*shape, envmap.channels)
 
 
@@ -588,6 +658,12 @@ def _irradiance_rows(q, d, omega, radiance):
     return (jnp.maximum(q @ d.T, 0.0) * omega) @ radiance
 
 
+@eqx.filter_jit
+def _brute_irradiance(envmap, local, n, rows: int):
+    d, omega, radiance = _texels(envmap, local)
+    return _chunked(lambda q: _irradiance_rows(q, d, omega, radiance), n, rows)
+
+
 def irradiance_at(
     envmap: AbstractEnvMap,
     normals: Float[ArrayLike, "*batch 3"],
@@ -603,12 +679,11 @@ def irradiance_at(
     n = _lookup_rows(normals, "normals")
     shape = np.shape(normals)[:-1]
     if method == "brute":
-        d, omega, radiance = _texels(envmap)
+        local = _local_directions(envmap)
         rows = _check_brute_memory(
-            n.shape[0], d.shape[0], envmap.channels, f"irradiance_at of {n.shape[0]} normals"
+            n.shape[0], local.shape[0], envmap.channels, f"irradiance_at of {n.shape[0]} normals"
         )
-        out = _chunked(lambda q: _irradiance_rows(q, d, omega, radiance), n, rows)
-        return out.reshape(*shape, envmap.channels)
+        return _brute_irradiance(envmap, local, n, rows).reshape(*shape, envmap.channels)
     coeffs = sh.irradiance_coefficients(sh.project(envmap, bands))
     return sh.evaluate(coeffs, n).reshape(*shape, envmap.channels)
 
@@ -720,15 +795,18 @@ class PrefilteredChain(eqx.Module):
             if a.size and not (np.all(np.isfinite(a)) and np.all(a > 0)):
                 bad = a[~(np.isfinite(a) & (a > 0))].flat[0]
                 raise ValueError(f"exponent must be finite and > 0; got {float(bad)!r}")
-        e = np.asarray(self.exponents, np.float32)
-        # Clamped before the log (so that <= 0 is the blurriest level under jit, not NaN).
-        return _clamp(jnp.asarray(exponent, jnp.float32), float(e.min()), float(e.max()))
+        return jnp.asarray(exponent, jnp.float32)
 
     def level_of(self, exponent) -> jax.Array:
         """The (fractional) level coordinate of ``exponent`` (in ``[0, levels - 1]``)."""
+        return self._level(self._check(exponent))
+
+    def _level(self, exponent: jax.Array) -> jax.Array:
         log_e = np.log2(np.asarray(self.exponents))[::-1]  # increasing, for interp
         levels = np.arange(len(self.exponents), dtype=np.float32)[::-1]
-        s = jnp.log2(self._check(exponent))
+        e = np.asarray(self.exponents, np.float32)
+        # Clamped before the log (so that <= 0 is the blurriest level under jit, not NaN).
+        s = jnp.log2(_clamp(exponent, float(e.min()), float(e.max())))
         return jnp.interp(s, jnp.asarray(log_e, jnp.float32), jnp.asarray(levels))
 
     def sample(self, directions, exponent) -> jax.Array:
@@ -736,26 +814,33 @@ class PrefilteredChain(eqx.Module):
 
         A scalar exponent reads only the two levels around it (one ``lax.switch`` branch per
         pair of neighbouring levels, so a traced exponent costs two lookups, not one per
-        level); per-direction exponents blend every level with its tent weight."""
-        lam = self.level_of(exponent)
-        n = len(self.maps)
-        if n == 1:
-            return self.maps[0].sample(directions)
-        if jnp.ndim(lam) == 0:
-            lo = jnp.clip(jnp.floor(lam), 0, n - 2)
-            t = lam - lo  # in [0, 1]: the weight of level lo + 1
+        level); per-direction exponents blend every level with its tent weight.  Checked on
+        concrete values, then compiled once per shape (also when called eagerly)."""
+        d = self.maps[0]._check_directions(directions)
+        return _chain_sample(self, d, self._check(exponent))
 
-            def pair(i):
-                return lambda d: (self.maps[i].sample(d), self.maps[i + 1].sample(d))
 
-            a, b = jax.lax.switch(lo.astype(jnp.int32), [pair(i) for i in range(n - 1)], directions)
-            return (1 - t) * a + t * b
-        lam = lam[..., None]
-        out = 0.0
-        for level, m in enumerate(self.maps):
-            weight = jnp.maximum(0.0, 1.0 - jnp.abs(lam - level))
-            out = out + weight * m.sample(directions)
-        return out
+@eqx.filter_jit
+def _chain_sample(chain: PrefilteredChain, directions, exponent) -> jax.Array:
+    lam = chain._level(exponent)
+    n = len(chain.maps)
+    if n == 1:
+        return chain.maps[0].sample(directions)
+    if jnp.ndim(lam) == 0:
+        lo = jnp.clip(jnp.floor(lam), 0, n - 2)
+        t = lam - lo  # in [0, 1]: the weight of level lo + 1
+
+        def pair(i):
+            return lambda d: (chain.maps[i].sample(d), chain.maps[i + 1].sample(d))
+
+        a, b = jax.lax.switch(lo.astype(jnp.int32), [pair(i) for i in range(n - 1)], directions)
+        return (1 - t) * a + t * b
+    lam = lam[..., None]
+    out = 0.0
+    for level, m in enumerate(chain.maps):
+        weight = jnp.maximum(0.0, 1.0 - jnp.abs(lam - level))
+        out = out + weight * m.sample(directions)
+    return out
 
 
 def chain(

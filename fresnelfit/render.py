@@ -370,6 +370,24 @@ def _camera_view(scene, camera, resolution, supersample, background, buffers, kw
     return _shade(scene, fragments, -rays, rays, bg, k, buffers)
 
 
+def _shared_capacities(clips, faces, resolution, kw, clip_distances=None) -> dict:
+    """``kw`` with one ``max_tile_pairs`` and ``max_clipped_triangles`` for several views of one
+    mesh (``clips``: their clip positions): the largest any view needs
+    (:func:`fresnelfit.raster.capacities`), unless ``kw`` gives them.  By default each view's
+    own need would be a static shape of its own, compiled on its own (six compilations of the
+    rasterizer for a cube map); shared, the views compile once."""
+    if "max_tile_pairs" in kw and "max_clipped_triangles" in kw:
+        return kw
+    pairs, clipped = raster.capacities(
+        jnp.stack(clips),
+        faces,
+        resolution,
+        cull_backfaces=kw.get("cull_backfaces", False),
+        clip_distance=None if clip_distances is None else jnp.stack(clip_distances),
+    )
+    return {"max_tile_pairs": pairs, "max_clipped_triangles": clipped, **kw}
+
+
 def render(
     scene: Scene,
     camera: _camera.Camera,
@@ -546,11 +564,17 @@ def render_cube(
     _check_near_far(near, far)
     resolution = _check_size(resolution)
     proj = np.asarray(_camera.perspective(np.pi / 2, 1.0, near, far), np.float64)
-    faces = []
-    for k in range(6):
-        cam = _camera.Camera(
+    cams = [
+        _camera.Camera(
             jnp.asarray(_cube_face_view(k, c), jnp.float32), jnp.asarray(proj, jnp.float32)
         )
+        for k in range(6)
+    ]
+    fine = resolution * _check_supersample(supersample)
+    clips = [cam.project(scene.mesh.vertices) for cam in cams]
+    kw = _shared_capacities(clips, scene.mesh.faces, (fine, fine), kw)
+    faces = []
+    for cam in cams:
         faces.append(
             render(
                 scene,
@@ -610,9 +634,11 @@ def render_dual_paraboloid(
     fine = _check_size(k * n)
     bg = _as_background(background)
     rays = _paraboloid_rays(fine)
+    parts = [_paraboloid_clip(scene.mesh.vertices, c, half, near, far) for half in (0, 1)]
+    clips, rims = [p[0] for p in parts], [p[1] for p in parts]
+    kw = _shared_capacities(clips, scene.mesh.faces, (fine, fine), kw, rims)
     halves = []
-    for half in (0, 1):
-        clip, rim = _paraboloid_clip(scene.mesh.vertices, c, half, near, far)
+    for half, clip, rim in zip((0, 1), clips, rims, strict=True):
         fragments = raster.rasterize(clip, scene.mesh.faces, (fine, fine), clip_distance=rim, **kw)
         centre = jnp.asarray(c, jnp.float32)
         halves.append(_shade(scene, fragments, centre, rays[half], bg, k, False))

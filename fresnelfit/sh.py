@@ -99,8 +99,13 @@ def basis(directions: Float[ArrayLike, "*batch 3"], bands: int) -> Float[Array, 
         f"the SH basis to band {bands} at {math.prod(shape[:-1])} directions",
         hint="use fewer bands (or fewer directions per call)",
     )
-    d = jnp.asarray(directions)
-    d = d.astype(float_dtype(directions))
+    return _unit_basis(jnp.asarray(directions).astype(float_dtype(directions)), bands)
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _unit_basis(d, bands: int):
+    # One compiled program per shape and band count (its scans, dispatched eagerly, would
+    # each be compiled on their own).
     n2 = jnp.sum(d * d, axis=-1, keepdims=True)
     d = jnp.where(n2 > 0, d * jax.lax.rsqrt(jnp.where(n2 > 0, n2, 1)), 0)
     return _basis(d, bands)

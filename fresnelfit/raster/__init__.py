@@ -9,6 +9,7 @@ positions.  Images have row 0 at the top (NDC y = +1).
 
 from .interpolate import interpolate as interpolate
 from .rasterize import Fragments as Fragments
+from .rasterize import capacities as capacities
 from .rasterize import rasterize as rasterize
 
-__all__ = ["Fragments", "interpolate", "rasterize"]
+__all__ = ["Fragments", "capacities", "interpolate", "rasterize"]

@@ -53,7 +53,7 @@ from jaxtyping import Array, ArrayLike, Float, Int
 
 from .._validate import check_memory, check_resolution, is_traced
 
-__all__ = ["Fragments", "rasterize"]
+__all__ = ["Fragments", "capacities", "rasterize"]
 
 TILE = 4
 SUBPIXEL = 256.0  # vertex positions snap to 1/256 pixel, as GL rasterizers' 8 subpixel bits
@@ -653,6 +653,40 @@ def rasterize(
     return _fragments(pos, f, ids_slot, owner, resolution)
 
 
+def capacities(
+    clip_positions: Float[ArrayLike, "*views V 4"],
+    faces: Int[ArrayLike, "F 3"],
+    resolution: tuple[int, int],
+    *,
+    cull_backfaces: bool = False,
+    clip_distance: Float[ArrayLike, "*views V"] | None = None,
+) -> tuple[int, int]:
+    """``(max_tile_pairs, max_clipped_triangles)``: the static capacities :func:`rasterize`
+    chooses by default for these inputs (their exact needs, rounded up; the ``jit`` defaults
+    for traced inputs).  ``clip_positions`` ``[N, V, 4]`` (and ``clip_distance`` ``[N, V]``)
+    are ``N`` views of one mesh: the capacities are then the largest any view needs, so that
+    the views rasterized with them share one compiled rasterizer instead of compiling one per
+    capacity (as :func:`fresnelfit.render.render_cube` does).  Arguments and errors as for
+    :func:`rasterize`."""
+    views = clip_positions if np.ndim(clip_positions) == 3 else [clip_positions]
+    if clip_distance is None:
+        distances = [None] * len(views)
+    else:
+        distances = clip_distance if np.ndim(clip_distance) == 2 else [clip_distance]
+    if len(distances) != len(views):
+        raise ValueError(
+            f"clip_distance must give one row per view ({len(views)}); got {len(distances)}"
+        )
+    checked = [
+        _check_inputs(v, faces, resolution, d) for v, d in zip(views, distances, strict=True)
+    ]
+    clipped = max(_default_clipped(p, f, r, d) for p, f, r, d in checked)
+    pairs = max(
+        _default_capacity(p, f, r, bool(cull_backfaces), d, clipped) for p, f, r, d in checked
+    )
+    return pairs, clipped
+
+
 def _round_up(need: int) -> int:
     """Rounded up to 1/8 of its power of two (at least 1024), so similar scenes share a
     compiled program."""
@@ -660,11 +694,21 @@ def _round_up(need: int) -> int:
     return -(-need // step) * step
 
 
+def _count_now(fn, *args) -> int:
+    """``int(fn(*args))`` for a jitted counting ``fn`` of concrete inputs: one compiled call.
+    Inside a caller's trace the call would be staged out (a tracer), so there it is evaluated
+    under ``ensure_compile_time_eval``, where its operations run (and compile) one by one."""
+    out = fn(*args)
+    if isinstance(out, jax.core.Tracer):  # concrete inputs inside a caller's jit
+        with jax.ensure_compile_time_eval():
+            out = fn(*args)
+    return int(out)
+
+
 def _default_clipped(pos, faces, resolution, clip_distance=None) -> int:
     if is_traced(pos) or is_traced(faces) or is_traced(clip_distance):
         return min(faces.shape[0], TRACED_MAX_CLIPPED)
-    with jax.ensure_compile_time_eval():  # concrete inputs inside a caller's jit, too
-        need = int(_multi_count(pos, faces, resolution, clip_distance))
+    need = _count_now(_multi_count, pos, faces, resolution, clip_distance)
     return 0 if need == 0 else min(-(-need // 16) * 16, faces.shape[0])
 
 
@@ -678,13 +722,16 @@ def _default_capacity(
     if max_clipped is None:
         max_clipped = _default_clipped(pos, faces, resolution, clip_distance)
     # The exact count, from the same set-up code, rounded up.
-    with jax.ensure_compile_time_eval():  # concrete inputs inside a caller's jit, too
-        need = int(_pair_total(pos, faces, resolution, cull_backfaces, clip_distance, max_clipped))
+    need = _count_now(
+        _pair_total, pos, faces, resolution, cull_backfaces, clip_distance, max_clipped
+    )
     return _round_up(max(need, 1))
 
 
+@functools.partial(jax.jit, static_argnames=("resolution",))
 def _fragments(pos, faces, ids_slot, owner, resolution) -> Fragments:
-    """Differentiable barycentrics and depth of the winning triangles.
+    """Differentiable barycentrics and depth of the winning triangles (one compiled program:
+    called eagerly, its few dozen operations would each be compiled, or loaded, on their own).
 
     Computed from the *original* triangle's clip coordinates (however it was clipped), in
     homogeneous form: with columns ``c_i = (x_i, y_i, w_i)`` and ``u = (x_ndc, y_ndc, 1)`` of
