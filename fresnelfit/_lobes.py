@@ -496,8 +496,8 @@ def _chord(q, d):
     """
     # (Separate [K] buffers: XLA's CPU loops are several times slower with broadcasts of
     # slices of one [K, 4] array.)
-    chord = sum((q[:, j : j + 1] - d[j][None, :]) ** 2 for j in range(3))
-    return chord * q[:, 3:4] * d[3][None, :]
+    chord = sum((q[..., j : j + 1] - d[j][..., None, :]) ** 2 for j in range(3))
+    return chord * q[..., 3:4] * d[3][..., None, :]
 
 
 def _weights(q, shift, d, s, mode):
@@ -517,11 +517,11 @@ def _weights(q, shift, d, s, mode):
         w = _power(x, param, complement)
         if extra is not None:
             w = w * _horner(extra, x)
-        return jnp.where(pos, w, 0.0) * shift[:, None]
+        return jnp.where(pos, w, 0.0) * shift[..., None]
     xs = jnp.where(pos, x, 0.0)
     logc = jnp.log1p(-xs) if param is None else -xs * _horner(param, xs)
     # (capped so that a padding source's weight stays finite: 0 x inf would be NaN)
-    return jnp.where(pos, jnp.exp(jnp.minimum(s * logc - shift[:, None], 80.0)), 0.0)
+    return jnp.where(pos, jnp.exp(jnp.minimum(s * logc - shift[..., None], 80.0)), 0.0)
 
 
 @functools.partial(jax.jit, static_argnames=("mode", "n_targets"))
@@ -533,14 +533,22 @@ def _sums(arrays, vals, s, *, mode, n_targets):
     out = jnp.zeros((n_targets + 1, c), jnp.float32)
     for q, shift, rows, lists, targets in buckets:
 
-        def one(args, q=q, shift=shift):
-            row, ids = args
-            d = tuple(t[ids].reshape(-1) for t in tile_dirs)
-            v = tile_vals[ids].reshape(-1, c)
-            return _weights(q[row], shift[row], d, s, mode) @ v
+        def step(args, q=q, shift=shift):
+            # _MAP_BATCH rows at once, written batched (what lax.map's batch_size would make of
+            # one row through vmap, without tracing the row through vmap's batching rules).
+            row, ids = args  # [B], [B, K]
+            b = ids.shape[0]
+            d = tuple(t[ids].reshape(b, -1) for t in tile_dirs)
+            v = tile_vals[ids].reshape(b, -1, c)
+            return jnp.matmul(_weights(q[row], shift[row], d, s, mode), v)
 
         # Rows of one target tile hold consecutive pieces of its source list: add them up.
-        part = jax.lax.map(one, (rows, lists), batch_size=_MAP_BATCH)
+        # (The plan pads every bucket to whole steps of _MAP_BATCH rows.)
+        n_steps = rows.shape[0] // _MAP_BATCH
+        part = jax.lax.map(
+            step,
+            (rows.reshape(n_steps, _MAP_BATCH), lists.reshape(n_steps, _MAP_BATCH, -1)),
+        )
         out = out.at[targets[rows].reshape(-1)].add(part.reshape(-1, c))
     return out[:-1]
 

@@ -10,6 +10,8 @@ import os
 import subprocess
 import sys
 
+from fresnelfit import _cache
+
 PROBE = (
     "import jax, jax.numpy as jnp, fresnelfit; "
     "print(jax.config.jax_compilation_cache_dir); "
@@ -34,17 +36,25 @@ def test_default_folder_is_per_user_and_gets_the_compiled_programs(tmp_path):
     assert any((tmp_path / "home" / ".cache" / "fresnelfit" / "jax").iterdir())
 
 
-def test_environment_variable_moves_or_disables_it(tmp_path):
+def test_environment_variable_moves_or_disables_it(tmp_path, monkeypatch):
     moved = tmp_path / "elsewhere"
     assert _run({"FRESNELFIT_CACHE_DIR": str(moved), "XDG_CACHE_HOME": None}, tmp_path) == str(
         moved
     )
     assert any(moved.iterdir())
-    for off in ("off", ""):
-        assert _run({"FRESNELFIT_CACHE_DIR": off, "XDG_CACHE_HOME": None}, tmp_path) == "None"
+    assert _run({"FRESNELFIT_CACHE_DIR": "off", "XDG_CACHE_HOME": None}, tmp_path) == "None"
     assert not (tmp_path / "home" / ".cache").exists()
-    xdg = tmp_path / "xdg"
-    assert _run({"XDG_CACHE_HOME": str(xdg)}, tmp_path) == str(xdg / "fresnelfit" / "jax")
+    # The folder is a function of the environment alone (read at import by enable(), which
+    # the two runs above check end to end): the other spellings, in this process.
+    monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
+    for off in ("", "0", "none", "OFF", " off "):
+        monkeypatch.setenv("FRESNELFIT_CACHE_DIR", off)
+        assert _cache.cache_dir() is None and _cache.plan_dir() is None
+    monkeypatch.setenv("FRESNELFIT_CACHE_DIR", str(moved))
+    assert _cache.plan_dir() == moved / "plans"
+    monkeypatch.delenv("FRESNELFIT_CACHE_DIR")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert _cache.cache_dir() == tmp_path / "xdg" / "fresnelfit" / "jax"
 
 
 def test_a_folder_the_user_gave_jax_is_kept(tmp_path):

@@ -195,3 +195,37 @@ def test_plan_bookkeeping():
     tiles = _lobes.tile_grid(2, 5, 6, 4)
     assert tiles.shape == (2 * 2 * 2, 16)
     assert sorted(tiles[tiles >= 0].tolist()) == list(range(60))
+
+
+def test_plans_are_kept_in_the_cache_folder_and_read_back(tmp_path, monkeypatch):
+    """A plan made in one process is read back by the next (here: after clearing the
+    in-process cache) from FRESNELFIT_CACHE_DIR/plans, gives the same map, and a damaged or
+    missing file is planned again; with the cache off nothing is written."""
+    m = E.resample(E.LatLong(jnp.ones((8, 16, 1))), "cube", 8, supersample=1)
+    m = _build(E.CubeMap, m.levels[0] * jnp.arange(1.0, 9.0)[None, :, None, None], np.eye(3))
+    monkeypatch.setenv("FRESNELFIT_CACHE_DIR", str(tmp_path))
+    P._phong_plan.cache_clear()
+    first = np.asarray(P.phong(m, 37.5, method="fast").levels[0])
+    files = sorted((tmp_path / "plans").glob("phong-*.npz"))
+    assert len(files) == 1
+    made = P._phong_plan(E.CubeMap, (8, 8), (8, 8), 37.5)
+    read = _lobes.load_plan(files[0])
+    assert read is not None and read.mode == made.mode and read.pairs == made.pairs
+    for a, b in zip(
+        (read.src_tiles, read.tile_dirs, *(x for bk in read.buckets for x in vars(bk).values())),
+        (made.src_tiles, made.tile_dirs, *(x for bk in made.buckets for x in vars(bk).values())),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(a, b)
+    P._phong_plan.cache_clear()
+    np.testing.assert_array_equal(np.asarray(P.phong(m, 37.5, method="fast").levels[0]), first)
+    files[0].write_bytes(b"not a plan")  # damaged: planned again and rewritten
+    assert _lobes.load_plan(files[0]) is None
+    P._phong_plan.cache_clear()
+    np.testing.assert_array_equal(np.asarray(P.phong(m, 37.5, method="fast").levels[0]), first)
+    assert _lobes.load_plan(files[0]) is not None
+    monkeypatch.setenv("FRESNELFIT_CACHE_DIR", "off")
+    P._phong_plan.cache_clear()
+    P.phong(m, 12.0, method="fast")
+    assert len(list((tmp_path / "plans").glob("phong-*.npz"))) == 1
+    P._phong_plan.cache_clear()

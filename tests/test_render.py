@@ -252,3 +252,37 @@ def test_huge_images_are_refused_before_allocating(small_scene, monkeypatch):
     assert render.render(scene, cam8, (8, 8)).shape == (8, 8, 3)
     with pytest.raises(RequestTooLargeError, match="lower the resolution"):
         render.render(scene, cam8, (512, 512))
+
+
+def test_the_views_of_a_cube_share_one_compiled_rasterizer(room_scene):
+    """render_cube rasterizes its six faces with one capacity (raster.capacities over the
+    faces): one compilation of the rasterizer, not one per face's own need; and the shared
+    capacity is the largest single face's, with the same fragments as each face's own."""
+    import importlib
+
+    from fresnelfit import camera, raster
+
+    rast = importlib.import_module("fresnelfit.raster.rasterize")._rasterize
+    before = rast._cache_size()
+    render.render_cube(room_scene, CENTER, 72)  # a size no other test here uses
+    assert rast._cache_size() == before + 1
+    proj = camera.perspective(np.pi / 2, 1.0, 0.01, 100.0)
+    faces = room_scene.mesh.faces
+    clips = [
+        camera.Camera(render._cube_face_view(k, np.asarray(CENTER)), proj).project(
+            room_scene.mesh.vertices
+        )
+        for k in range(6)
+    ]
+    single = [raster.capacities(c, faces, (72, 72)) for c in clips]
+    assert len({p for p, _ in single}) > 1  # the faces do need different capacities
+    shared = raster.capacities(jnp.stack(clips), faces, (72, 72))
+    assert shared == (max(p for p, _ in single), max(c for _, c in single))
+    own = raster.rasterize(clips[0], faces, (72, 72))
+    big = raster.rasterize(
+        clips[0], faces, (72, 72), max_tile_pairs=shared[0], max_clipped_triangles=shared[1]
+    )
+    np.testing.assert_array_equal(np.asarray(own.triangle_id), np.asarray(big.triangle_id))
+    np.testing.assert_array_equal(np.asarray(own.barycentrics), np.asarray(big.barycentrics))
+    with pytest.raises(ValueError, match="one row per view"):
+        raster.capacities(jnp.stack(clips), faces, (72, 72), clip_distance=jnp.ones((2, 8)))
