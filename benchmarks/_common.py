@@ -105,7 +105,9 @@ def format_ms(s: float) -> str:
 
 
 def cpu_counters() -> tuple[int, int, int] | None:
-    """(busy jiffies of the machine, all jiffies, jiffies of this process) from /proc."""
+    """(busy jiffies of the machine, all jiffies, jiffies of this process and of its children
+    that have ended) from /proc: a benchmark's own subprocesses are its work, not
+    contention."""
     try:
         fields = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
         mine = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
@@ -113,7 +115,8 @@ def cpu_counters() -> tuple[int, int, int] | None:
         return None
     idle = fields[3] + (fields[4] if len(fields) > 4 else 0)  # idle + iowait
     total = sum(fields[:8])  # guest time is already counted in user
-    return total - idle, total, int(mine[11]) + int(mine[12])  # utime + stime (all threads)
+    # utime + stime (all threads) + cutime + cstime (waited-for children)
+    return total - idle, total, sum(int(v) for v in mine[11:15])
 
 
 def other_cpu_share(before, after) -> float | None:

@@ -153,6 +153,10 @@ def _texels(envmap, local):
     return d, omega, radiance
 
 
+#: :func:`_texels` as one compiled program (for :func:`phong_table`, which keeps them).
+_texels_jit = eqx.filter_jit(_texels)
+
+
 def _sum_chunks(d, omega, radiance):
     """The texels padded to ``G x _SUM`` and split into chunks: directions as four ``[G, T]``
     arrays ``(x, y, z, 1 / |d|)`` (separate buffers: XLA's CPU loops are much slower with
@@ -364,7 +368,7 @@ def phong_table(envmap: AbstractEnvMap, directions: Float[ArrayLike, "*batch 3"]
     _check_map(envmap)
     r = _lookup_rows(directions)
     shape = tuple(np.shape(directions)[:-1])
-    d, omega, radiance = eqx.filter_jit(_texels)(envmap, _local_directions(envmap))
+    d, omega, radiance = _texels_jit(envmap, _local_directions(envmap))
     n, t = r.shape[0], d.shape[0]
     rows = _check_brute_memory(n, t, envmap.channels, f"phong_table of {n} directions")
     check_memory(4.0 * n * t * 2, f"phong_table of {n} directions x {t} texels")
