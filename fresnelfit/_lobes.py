@@ -58,6 +58,7 @@ import json
 import math
 import os
 import tempfile
+import zipfile
 from pathlib import Path
 
 import jax
@@ -195,7 +196,7 @@ def load_plan(path) -> Plan | None:
                 pairs=meta["pairs"],
                 exact_pairs=meta["exact_pairs"],
             )
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, EOFError, ValueError, KeyError, TypeError, zipfile.BadZipFile):
         return None
 
 
