@@ -526,7 +526,13 @@ def _weights(q, shift, d, s, mode):
 
 
 @functools.partial(jax.jit, static_argnames=("mode", "n_targets"))
-def _sums(arrays, vals, s, *, mode, n_targets):
+def lobe_sums(arrays, vals, s, *, mode, n_targets) -> jax.Array:
+    """``[n_targets, C + 1]``: per target ``sum_i w_i v_i`` over a plan's sources, for
+    ``vals = [Omega L, Omega]`` (float32 ``[n_sources, C + 1]``, the plan's source order) and
+    the exponent ``s``; ``w`` is relative to each target's largest weight, and the last column
+    is the normalization.  ``arrays`` is the plan's :attr:`Plan.device_arrays` (arguments, not
+    constants folded into the program), ``mode`` and ``n_targets`` its static fields: callable
+    inside a caller's ``jit``."""
     tile_dirs, src_tiles, buckets = arrays
     c = vals.shape[-1]
     # Padding sources have direction 0 (x = 1/2 for a unit q: a finite weight) and value 0.
@@ -552,12 +558,3 @@ def _sums(arrays, vals, s, *, mode, n_targets):
         )
         out = out.at[targets[rows].reshape(-1)].add(part.reshape(-1, c))
     return out[:-1]
-
-
-def lobe_sums(plan: Plan, src_values, exponent) -> jax.Array:
-    """``[n_targets, C + 1]``: per target ``sum_i w_i v_i`` over the plan's sources, for
-    ``src_values = [Omega L, Omega]`` (``[n_sources, C + 1]``, the plan's source order); ``w``
-    is relative to each target's largest weight.  The last column is the normalization."""
-    vals = jnp.asarray(src_values, jnp.float32)
-    s = jnp.asarray(exponent, jnp.float32)
-    return _sums(plan.device_arrays, vals, s, mode=plan.mode, n_targets=plan.n_targets)

@@ -189,7 +189,7 @@ def _fast_values(arrays, texels, omega, s, *, mode, n_targets, shape):
     radiance = texels.reshape(-1, c)
     w = omega[:, None]
     vals = jnp.concatenate([w * radiance, w], axis=1)
-    sums = _lobes._sums(arrays, vals, s, mode=mode, n_targets=n_targets)
+    sums = _lobes.lobe_sums(arrays, vals, s, mode=mode, n_targets=n_targets)
     total = sums[:, -1:]
     values = sums[:, :-1] / jnp.where(total > 0, total, 1.0)  # no weight at all: 0, as brute
     return values.reshape(-1, *shape, c)

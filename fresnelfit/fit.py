@@ -249,15 +249,14 @@ def _prepare(
     images, cams, masks, wts = _check_images(observed, cameras, environment, mask, weights)
     h, w, c = images[0].shape
     k = _render._check_supersample(supersample)
-    clips = [cam.project(mesh.vertices) for cam in cams]
-    kw = _render._shared_capacities(clips, mesh.faces, (k * h, k * w), {})
+    kw = {}
+    if len(cams) > 1:  # the views share one compiled rasterizer
+        clips = [cam.project(mesh.vertices) for cam in cams]
+        kw = _render._shared_capacities(clips, mesh.faces, (k * h, k * w), kw)
     samples, sqrt_w = [], []
     for i, cam in enumerate(cams):
-        s = _render.view_samples(
-            mesh, cam, (h, w), channels=c, supersample=supersample, background=0.0, **kw
-        )
+        s = _render.view_samples(mesh, cam, (h, w), channels=c, supersample=k, background=0.0, **kw)
         samples.append(s)
-        k = s.supersample
         covered = np.asarray(s.mask).reshape(h, k, w, k).all(axis=(1, 3))
         m = covered if masks[i] is None else masks[i]
         wt = (

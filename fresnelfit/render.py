@@ -376,7 +376,7 @@ def _shared_capacities(clips, faces, resolution, kw, clip_distances=None) -> dic
     (:func:`fresnelfit.raster.capacities`), unless ``kw`` gives them.  By default each view's
     own need would be a static shape of its own, compiled on its own (six compilations of the
     rasterizer for a cube map); shared, the views compile once."""
-    if len(clips) < 2 or ("max_tile_pairs" in kw and "max_clipped_triangles" in kw):
+    if "max_tile_pairs" in kw and "max_clipped_triangles" in kw:
         return kw
     pairs, clipped = raster.capacities(
         jnp.stack(clips),
