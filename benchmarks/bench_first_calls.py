@@ -6,7 +6,7 @@ For each workload, in fresh Python processes:
 * **cold**: a new, empty cache folder (``FRESNELFIT_CACHE_DIR``): import, then the first call
   (compilation included);
 * **warm**: a second process on the same folder: the first call loads what the cold one
-  compiled;
+  compiled (fresnelfit's own programs from ``programs/``, untraced: ``fresnelfit._programs``);
 * **steady**: the median of ``--runs`` further calls in that process.
 
 Workloads: ``prefilter.chain`` of a 6 x 128^2 cube; a 256^2 render of a glossy coated sphere
@@ -142,7 +142,12 @@ def main() -> None:
     with Contention() as c:
         rows = [measure(w, args.runs) for w in ("chain", "render", "fit")]
     date = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
-    git = git_info("fresnelfit/_cache.py", "fresnelfit/prefilter.py", "fresnelfit/fit.py")
+    git = git_info(
+        "fresnelfit/_cache.py",
+        "fresnelfit/_programs.py",
+        "fresnelfit/prefilter.py",
+        "fresnelfit/fit.py",
+    )
     text = section(rows, machine_info(), git, date, args.runs, str(c))
     print(text)
     if args.results is not None:

@@ -14,6 +14,10 @@ instead of compiling them (a warm first call).
   ...)`` before importing fresnelfit, or ``JAX_COMPILATION_CACHE_DIR``) is kept as it is.
 * The plans of the fast Phong prefiltering (``plans/``, NumPy work of about a second for a
   6 x 128^2 chain) are kept there too, named by a hash of the job and of the planning code.
+* So are the executables of fresnelfit's own compiled programs (``programs/``,
+  :mod:`fresnelfit._programs`): JAX's cache spares a new process the compilation but not the
+  tracing and lowering that compute its key; these files spare it both (a warm first 256^2
+  render 0.3 s instead of 1.5 s).
 * Deleting the folder is always safe: it only holds compiled programs, keyed by JAX's version,
   the program and the devices, and plans that are made again when missing.
 """
@@ -25,7 +29,7 @@ from pathlib import Path
 
 import jax
 
-__all__ = ["DISABLED", "MIN_COMPILE_SECONDS", "cache_dir", "enable", "plan_dir"]
+__all__ = ["DISABLED", "MIN_COMPILE_SECONDS", "cache_dir", "enable", "plan_dir", "program_dir"]
 
 #: The values of FRESNELFIT_CACHE_DIR that turn the cache off.
 DISABLED = ("", "0", "off", "none", "false", "no")
@@ -49,6 +53,14 @@ def plan_dir() -> Path | None:
     :func:`cache_dir`, or ``None`` when the cache is off."""
     folder = cache_dir()
     return None if folder is None else folder / "plans"
+
+
+def program_dir() -> Path | None:
+    """Where fresnelfit keeps the executables of its compiled programs, so that a new process
+    runs them without tracing them again (:mod:`fresnelfit._programs`): ``programs/`` in
+    :func:`cache_dir`, or ``None`` when the cache is off."""
+    folder = cache_dir()
+    return None if folder is None else folder / "programs"
 
 
 def enable() -> Path | None:

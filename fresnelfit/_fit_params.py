@@ -34,6 +34,11 @@ class _Param:
     lo: Callable[[_shading.Material], Any]
     hi: float | None
 
+    def __reduce__(self):
+        # Pickled by name (its accessors are lambdas): a later process's compiled fit steps
+        # are found by a hash of their static arguments (fresnelfit._programs).
+        return (_param_named, (self.name,))
+
     def forward(self, u, m):
         lo = self.lo(m)
         if self.hi is None:
@@ -79,6 +84,11 @@ _IOR = _Param("ior", lambda m: m.fresnel.ior, lambda m: m.fresnel.ior_outside, N
 _R0 = _Param("r0", lambda m: m.fresnel.r0, _zero, 1.0)
 _ETA = _Param("eta", lambda m: m.fresnel.eta, _zero, None)
 _K = _Param("k", lambda m: m.fresnel.k, _zero, None)
+_BY_NAME = {p.name: p for p in (_KD, _KS, _EXPONENT, _IOR, _R0, _ETA, _K)}
+
+
+def _param_named(name: str) -> _Param:
+    return _BY_NAME[name]
 
 
 def _params_of(material: _shading.Material) -> dict[str, _Param]:

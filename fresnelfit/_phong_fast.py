@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _lobes
+from . import _lobes, _programs
 from ._validate import check_memory
 from .envmap import AbstractEnvMap
 
@@ -181,7 +181,7 @@ def _fast(envmap: AbstractEnvMap, exponent: float, resolution, view=None) -> Abs
     return _build(cls, layers, envmap.rotation, convention=grid)
 
 
-@functools.partial(jax.jit, static_argnames=("mode", "n_targets", "shape"))
+@_programs.jit
 def _fast_values(arrays, texels, omega, s, *, mode, n_targets, shape):
     """The fast method's texels ``[L, *shape, C]`` from the plan's device arrays (one compiled
     program per plan shape, the plan's arrays as arguments, not constants)."""

@@ -49,6 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
+from . import _programs
 from ._numerics import as_float, float_dtype, tiny
 from ._validate import check_memory, check_range, check_resolution, is_traced
 
@@ -407,8 +408,7 @@ class Camera(eqx.Module):
         p = _as(points, "points", dtype)
         if p.ndim < 1 or p.shape[-1] != 3:
             raise ValueError(f"points must have shape [..., 3]; got {list(p.shape)}")
-        m = self.world_to_clip.astype(dtype)
-        return p @ m[:, :3].T + m[:, 3]
+        return _project(self, p)
 
     def ray_directions(self, resolution: tuple[int, int]) -> Float[Array, "H W 3"]:
         """Unit world-space directions of the rays through the pixel centres, ``[H, W, 3]``.
@@ -432,7 +432,14 @@ class Camera(eqx.Module):
         return _ray_directions(self, h, w)
 
 
-@eqx.filter_jit
+@_programs.jit
+def _project(cam: Camera, p: jax.Array) -> jax.Array:
+    # One compiled program (eagerly, each operation would be compiled, or loaded, on its own).
+    m = (cam.projection @ cam.view).astype(p.dtype)
+    return p @ m[:, :3].T + m[:, 3]
+
+
+@_programs.jit
 def _ray_directions(cam: Camera, h: int, w: int) -> jax.Array:
     # Compiled once per camera dtype and resolution (also when called eagerly).
     dtype = cam.view.dtype

@@ -51,6 +51,7 @@ import numpy as np
 import optimistix as optx
 from jax.flatten_util import ravel_pytree
 
+from . import _programs
 from . import render as _render
 from . import shading as _shading
 from ._fit_params import _check_free, _check_images, _natural, _Param, _with
@@ -336,7 +337,9 @@ def _check_solver(solver):
 class _Spec:
     """What a fit's compiled functions depend on besides the data: the free parameters, the
     shader class and the solver.  Hashable and equal across calls, so ``eqx.filter_jit``
-    (which treats it as static) compiles each structure once per process."""
+    (which treats it as static) compiles each structure once per process; picklable (a
+    module-level shader class and solver), so a later process loads what an earlier one
+    compiled (:mod:`fresnelfit._programs`)."""
 
     params: tuple[_Param, ...]
     shader_cls: type
@@ -361,32 +364,42 @@ class _Spec:
 _TAGS = frozenset()
 
 
-@eqx.filter_jit
-def _init(spec: _Spec, u, problem):
+def _init_state(spec: _Spec, u, problem):
     fn = spec.objective()
     f_struct, aux_struct = jax.eval_shape(fn, u, problem)
     return spec.solver.init(fn, u, problem, {}, f_struct, aux_struct, _TAGS)
 
 
-@eqx.filter_jit
-def _step(spec: _Spec, u, state, problem):
+@_programs.jit
+def _init(spec: _Spec, u, problem):
+    """The arrays of the solver's initial state.  The rest of a state (closures over the
+    objective, which no later process could be handed) is made again inside each step, so
+    that the steps' arguments and results are arrays and picklable values."""
+    return eqx.filter(_init_state(spec, u, problem), eqx.is_array)
+
+
+@_programs.jit
+def _step(spec: _Spec, u, arrays, problem):
+    """One solver step from the state's ``arrays``: ``(u, arrays, aux, done, result)``."""
+    rest = eqx.filter(_init_state(spec, u, problem), eqx.is_array, inverse=True)
+    state = eqx.combine(arrays, rest)
     fn = spec.objective()
     u, state, aux = spec.solver.step(fn, u, problem, {}, state, _TAGS)
     done, result = spec.solver.terminate(fn, u, problem, {}, state, _TAGS)
-    return u, state, aux, done, result
+    return u, eqx.filter(state, eqx.is_array), aux, done, result
 
 
-@eqx.filter_jit
+@_programs.jit
 def _loss(spec: _Spec, u, problem):
     return spec.objective()(u, problem)[1]
 
 
-@eqx.filter_jit
+@_programs.jit
 def _terms(spec: _Spec, u, problem, material):
     return _terms_fn(spec.residual(), spec.params, material)(u, problem)
 
 
-@eqx.filter_jit
+@_programs.jit
 def _images(spec: _Spec, material, problem):
     return problem.images(spec.shader_cls(material, problem.environment))
 

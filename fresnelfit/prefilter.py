@@ -41,7 +41,6 @@ Irradiance comes by brute force or from spherical harmonics (:mod:`fresnelfit.sh
 
 from __future__ import annotations
 
-import functools
 import itertools
 import math
 
@@ -51,7 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from . import _lobes, sh
+from . import _lobes, _programs, sh
 from ._phong_fast import _convention, _fast, _local_grid
 from ._phong_fast import _phong_plan as _phong_plan  # the plan cache (tests, benchmarks)
 from ._validate import check_directions, check_memory, is_traced
@@ -152,7 +151,7 @@ def _texels(envmap, local):
 
 
 #: :func:`_texels` as one compiled program (for :func:`phong_table`, which keeps them).
-_texels_jit = eqx.filter_jit(_texels)
+_texels_jit = _programs.jit(_texels)
 
 
 def _sum_chunks(d, omega, radiance):
@@ -373,7 +372,7 @@ def phong_table(envmap: AbstractEnvMap, directions: Float[ArrayLike, "*batch 3"]
     return PhongTable(_table_logc(r, d, omega, rows), omega, radiance, shape)
 
 
-@functools.partial(jax.jit, static_argnums=3)
+@_programs.jit
 def _table_logc(r, d, omega, rows):
     chunks = _sum_chunks(d, omega, jnp.zeros((d.shape[0], 1), omega.dtype))
     t = d.shape[0]

@@ -45,8 +45,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Bool, Float
 
+from . import _programs, raster
 from . import camera as _camera
-from . import raster
 from ._validate import check_range, check_resolution, is_traced
 from .envmap import AbstractEnvMap, CubeMap, DualParaboloid
 from .envmap._sampling import CUBE_MA, CUBE_SC, CUBE_TC
@@ -302,7 +302,7 @@ def _box(x: jax.Array, k: int) -> jax.Array:
     return x.reshape(h, k, w, k, *x.shape[2:]).mean(axis=(1, 3))
 
 
-@eqx.filter_jit
+@_programs.jit
 def _shade(scene: Scene, fragments, view, rays, bg, k: int, buffers: bool):
     """Shade every sample and resolve the pixels (one compiled function per scene structure,
     sample grid and background kind; material values are traced leaves).

@@ -42,7 +42,6 @@ plane are dropped.
 
 from __future__ import annotations
 
-import functools
 import math
 
 import equinox as eqx
@@ -51,6 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
+from .. import _programs
 from .._validate import check_memory, check_resolution, is_traced
 
 __all__ = ["Fragments", "capacities", "rasterize"]
@@ -441,27 +441,18 @@ def _setup(pos, faces, resolution, cull_backfaces, clip_distance, max_clipped, c
     )
 
 
-@functools.partial(jax.jit, static_argnames=("resolution",))
+@_programs.jit
 def _multi_count(pos, faces, resolution, clip_distance=None):
     return jnp.sum(_classify(pos, faces, resolution, clip_distance)[4])
 
 
-@functools.partial(jax.jit, static_argnames=("resolution", "cull_backfaces", "max_clipped"))
+@_programs.jit
 def _pair_total(pos, faces, resolution, cull_backfaces, clip_distance, max_clipped):
     st = _setup(pos, faces, resolution, cull_backfaces, clip_distance, max_clipped, True)
     return st["total"]
 
 
-@functools.partial(
-    jax.jit,
-    static_argnames=(
-        "resolution",
-        "cull_backfaces",
-        "max_tile_pairs",
-        "max_clipped",
-        "checked_faces",
-    ),
-)
+@_programs.jit
 def _rasterize(
     pos,
     faces,
@@ -593,8 +584,8 @@ def rasterize(
     static capacity of the list of triangles that two or more clip planes cut (rare: a triangle
     crossing the near plane far outside the view, or with corners at ``w <= 0`` beyond the
     far plane); by default the exact count (rounded up) for concrete inputs, and
-    ``min(F, 1024)`` under ``jit``.  If a scene needs more than either capacity, the call fails
-    (``equinox.error_if``) naming the argument to raise.
+    ``min(F, 1024)`` under ``jit``.  If a scene needs more than either capacity, the call
+    fails naming the argument to raise (``ValueError``; under ``jit``, ``equinox.error_if``).
 
     **Raises** (concrete arguments) ``TypeError`` for non-numeric or non-floating positions,
     non-integer faces or a non-numeric clip distance; ``ValueError`` for wrong shapes, empty
@@ -639,18 +630,28 @@ def rasterize(
         max_clipped,
         not is_traced(faces),  # concrete faces were checked: indices in range
     )
-    ids_slot = eqx.error_if(
+    ids_slot = _fail_if(
         ids_slot,
         clip_overflow,
         "rasterize: more triangles cut by several clip planes than max_clipped_triangles; "
         "pass a larger value",
     )
-    ids_slot = eqx.error_if(
+    ids_slot = _fail_if(
         ids_slot,
         overflow,
         "rasterize: more (triangle, tile) pairs than max_tile_pairs; pass a larger value",
     )
     return _fragments(pos, f, ids_slot, owner, resolution)
+
+
+def _fail_if(x: jax.Array, flag: jax.Array, message: str) -> jax.Array:
+    """``ValueError(message)`` now if the concrete ``flag`` is set; a traced one fails the
+    compiled call (``equinox.error_if``)."""
+    if is_traced(flag):
+        return eqx.error_if(x, flag, message)
+    if bool(flag):
+        raise ValueError(message)
+    return x
 
 
 def capacities(
@@ -728,7 +729,7 @@ def _default_capacity(
     return _round_up(max(need, 1))
 
 
-@functools.partial(jax.jit, static_argnames=("resolution",))
+@_programs.jit
 def _fragments(pos, faces, ids_slot, owner, resolution) -> Fragments:
     """Differentiable barycentrics and depth of the winning triangles (one compiled program:
     called eagerly, its few dozen operations would each be compiled, or loaded, on their own).
