@@ -162,7 +162,7 @@ def look_at(
     return _look_at(e, t, u0)
 
 
-@jax.jit
+@_programs.jit
 def _look_at(e: jax.Array, t: jax.Array, up: jax.Array) -> jax.Array:
     # One compiled kernel per dtype (eagerly, op-by-op dispatch costs more than the maths).
     f = _safe_normalize(t - e)
@@ -210,7 +210,7 @@ def perspective(fov_y, aspect, near, far) -> Float[Array, "4 4"]:
     return _perspective(*args)
 
 
-@jax.jit
+@_programs.jit
 def _perspective(fov, a, n, fa):
     f = 1 / jnp.tan(fov / 2)
     z = jnp.zeros_like(f)
@@ -253,7 +253,7 @@ def orthographic(left, right, bottom, top, near, far) -> Float[Array, "4 4"]:
     return _orthographic(*conv.values())
 
 
-@jax.jit
+@_programs.jit
 def _orthographic(l, r, b, t, n, f):  # noqa: E741
     z, one = jnp.zeros_like(l), jnp.ones_like(l)
     return jnp.stack(

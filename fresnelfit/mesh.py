@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
+from . import _programs
 from ._numerics import float_dtype, tiny
 from ._validate import check_memory, check_range, is_traced
 
@@ -281,7 +282,7 @@ class Mesh(eqx.Module):
         return Mesh(vertices, faces, normals, self.uvs)
 
 
-@jax.jit
+@_programs.jit
 def _transform(m, vertices, faces, normals):
     a, b = m[:3, :3], m[:3, 3]
     if normals is not None:
@@ -308,7 +309,7 @@ def vertex_normals(
     return _vertex_normals(jnp.asarray(vertices, dtype), faces)
 
 
-@jax.jit
+@_programs.jit
 def _vertex_normals(v: jax.Array, faces: jax.Array) -> jax.Array:
     # One compiled kernel per shape (eagerly, op-by-op dispatch costs more than the maths).
     p0, p1, p2 = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]

@@ -263,7 +263,7 @@ def phong_at(
     return out.reshape(*shape, envmap.channels)
 
 
-@eqx.filter_jit
+@_programs.jit
 def _brute_phong(envmap, local, r, exponent, rows: int, view):
     """:func:`phong_at` (``view`` None) or :func:`blinn_phong_at` (``view`` the unit view) of
     checked lookup rows ``r[N, 3]``: one compiled program per map structure and shape (the
@@ -491,7 +491,7 @@ def _irradiance_rows(q, d, omega, radiance):
     return (jnp.maximum(q @ d.T, 0.0) * omega) @ radiance
 
 
-@eqx.filter_jit
+@_programs.jit
 def _brute_irradiance(envmap, local, n, rows: int):
     d, omega, radiance = _texels(envmap, local)
     return _chunked(lambda q: _irradiance_rows(q, d, omega, radiance), n, rows)
@@ -653,7 +653,7 @@ class PrefilteredChain(eqx.Module):
         return _chain_sample(self, d, self._check(exponent))
 
 
-@eqx.filter_jit
+@_programs.jit
 def _chain_sample(chain: PrefilteredChain, directions, exponent) -> jax.Array:
     lam = chain._level(exponent)
     n = len(chain.maps)

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
+from . import _programs
 from ._numerics import float_dtype
 from ._validate import check_directions, check_memory
 
@@ -102,7 +103,7 @@ def basis(directions: Float[ArrayLike, "*batch 3"], bands: int) -> Float[Array, 
     return _unit_basis(jnp.asarray(directions).astype(float_dtype(directions)), bands)
 
 
-@functools.partial(jax.jit, static_argnums=1)
+@_programs.jit
 def _unit_basis(d, bands: int):
     # One compiled program per shape and band count (its scans, dispatched eagerly, would
     # each be compiled on their own).

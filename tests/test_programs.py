@@ -98,7 +98,7 @@ def test_traced_calls_and_disable_jit_are_not_kept(folder):
     v = jax.vmap(lambda p: camera._project(cam, p))(points[:, None, :])
     with jax.disable_jit():
         d = camera._project(cam, points)
-    assert not folder.exists() or not list(folder.iterdir())
+    assert not list(folder.glob("_project-*"))  # (the camera's own were made eagerly)
     np.testing.assert_allclose(j, f(points), rtol=1e-6)  # float32 sums in another order
     assert g.shape == (4, 3) and v.shape == (4, 1, 4)
     np.testing.assert_allclose(d, camera._project(cam, points), rtol=1e-6)

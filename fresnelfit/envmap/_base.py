@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
+from .. import _programs
 from .._validate import check_directions, check_finite_array, check_range, is_traced
 from . import _sampling
 
@@ -339,7 +340,7 @@ class AbstractEnvMap(eqx.Module):
         return jnp.einsum("lhw,lhwc->c", omega, self.levels[level]) / jnp.sum(omega)
 
 
-@eqx.filter_jit
+@_programs.jit
 def _sample(m: AbstractEnvMap, d: jax.Array, lod, filt: str) -> jax.Array:
     tc = m._to_texcoords(safe_normalize(_rows_times(d, m.rotation)))
     if lod is None:

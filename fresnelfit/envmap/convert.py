@@ -5,11 +5,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _programs
 from .._validate import check_memory, format_bytes, is_traced
 from ._base import AbstractEnvMap
 from .cube import CubeMap
@@ -136,7 +136,7 @@ def _tabulate(
 _LAYERS = {CubeMap: 6, DualParaboloid: 2}
 
 
-@eqx.filter_jit
+@_programs.jit
 def _tabulate_jit(cls, fn, shape, k, rotation, chunk: int = 1 << 18, convention=None):
     h, w = shape
     n_layers = _LAYERS.get(cls, 1)

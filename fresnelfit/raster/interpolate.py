@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
+from .. import _programs
 from .._numerics import float_dtype
 from .._validate import check_memory, is_traced
 from .rasterize import Fragments, _check_faces, _check_finite_rows, _real_array
@@ -87,7 +87,7 @@ def interpolate(
     return _interpolate(attr, fragments, f)
 
 
-@jax.jit
+@_programs.jit
 def _interpolate(attr, fragments, faces):
     covered = fragments.triangle_id >= 0
     n_v = attr.shape[0]
