@@ -85,6 +85,16 @@ class _Slot:
         self.i = i
 
 
+class _ArrayHere:
+    """Marks an array argument's place in the pickled static arguments (pickled by name)."""
+
+    def __reduce__(self):
+        return "_ARRAY"
+
+
+_ARRAY = _ArrayHere()
+
+
 class _Unsupported(Exception):
     """This call goes through ``equinox.filter_jit`` (module docstring)."""
 
@@ -197,7 +207,7 @@ class _StaticPickler(pickle.Pickler):
 
 
 def _static_bytes(static) -> bytes:
-    """The static arguments (arrays replaced by ``None``) as bytes that depend on their values
+    """The arguments (arrays replaced by :data:`_ARRAY`) as bytes that depend on their values
     alone (not on which of them are the same objects)."""
     buffer = io.BytesIO()
     pickler = _StaticPickler(buffer, protocol=5)
@@ -276,13 +286,15 @@ class Program:
             return None
         if entry is None:
             treedef, mask, avals, config, folder = shape
-            # The static arguments alone (arrays as None), rebuilt by JAX so that dicts come
-            # in its order (sorted keys), not in their order of insertion.
+            # The arguments with a marker for each array, rebuilt by JAX so that dicts come in
+            # its order (sorted keys), not in their order of insertion: pickled, they are the
+            # structure and the static values (the treedef's text is not stable: it shows the
+            # addresses of functions in its nodes, such as a bound method's).
             static = treedef.unflatten(
-                [None if m else x for x, m in zip(leaves, mask, strict=True)]
+                [_ARRAY if m else x for x, m in zip(leaves, mask, strict=True)]
             )
             try:
-                key = self._key(treedef, mask, avals, config, static)
+                key = self._key(avals, config, static)
             except _Unsupported:
                 entry = _JITTED
             else:
@@ -296,13 +308,11 @@ class Program:
         held = sum(1 for entry in self._memory.values() if entry is not _JITTED)
         return held + self.jitted._cached._cache_size()
 
-    def _key(self, treedef, mask, avals, config, static) -> str:
+    def _key(self, avals, config, static) -> str:
         h = hashlib.sha256(_environment())
         h.update(_variables())
         h.update(self._name.encode())
         h.update(repr(config).encode())
-        h.update(str(treedef).encode())
-        h.update(repr(mask).encode())
         h.update(repr([_aval_text(a) for a in avals]).encode())
         h.update(_static_bytes(static))
         name = self.fn.__qualname__.replace("<", "").replace(">", "").replace(".", "_")

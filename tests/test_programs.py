@@ -138,17 +138,46 @@ def test_static_bytes_depend_on_values_alone():
     assert _programs._static_bytes(canonical(a)) == _programs._static_bytes(canonical(b))
     c = canonical({**a, "name": "ab3"})
     assert _programs._static_bytes(c) != _programs._static_bytes(canonical(a))
+    # Where the arrays are is part of it: an optional field that holds the array, or the other.
+    marked = lambda *x: _programs._static_bytes(canonical(x))  # noqa: E731
+    assert marked(_programs._ARRAY, None) != marked(None, _programs._ARRAY)
+
+
+def test_keys_do_not_depend_on_the_process(tmp_path):
+    """Hash seeds and object addresses differ between processes (a bound method's function,
+    set orders): the keys of the same calls must not."""
+    code = (
+        "import numpy as np, fresnelfit._programs as P\n"
+        "from fresnelfit import envmap\n"
+        "keys = []\n"
+        "k = P.Program._key\n"
+        "P.Program._key = lambda self, *a: keys.append(k(self, *a)) or keys[-1]\n"
+        "m = envmap.LatLong(np.ones((4, 8, 3), np.float32))\n"
+        "envmap.resample(m, 'cube', 4)\n"
+        "print(sorted(keys))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
+    env["FRESNELFIT_CACHE_DIR"] = str(tmp_path)
+    runs = []
+    for seed in ("1", "2"):
+        env["PYTHONHASHSEED"] = seed
+        out = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+        )
+        runs.append(out.stdout.strip().splitlines()[-1])
+    # (the second run loads what the first saved, but makes its keys to find them)
+    assert runs[0] == runs[1]
+    assert "_tabulate_jit" in runs[0]
 
 
 def test_the_key_tells_configurations_and_variables_apart(folder, monkeypatch):
     prog, cam = camera._project, _cam()
     leaves, treedef = jax.tree.flatten(((cam, jnp.ones((3, 3), jnp.float32)), {}))
-    mask = tuple(isinstance(x, jax.Array) for x in leaves)
     avals = tuple(_programs._aval(x) for x in leaves)
-    static = treedef.unflatten([None] * len(leaves))
+    static = treedef.unflatten([_programs._ARRAY] * len(leaves))
 
     def key(avals=avals):
-        return prog._key(treedef, mask, avals, _programs._tracing_config(), static)
+        return prog._key(avals, _programs._tracing_config(), static)
 
     base = key()
     assert key() == base
