@@ -54,13 +54,29 @@ from pathlib import Path
 import equinox as eqx
 import jax
 import numpy as np
-from jax._src import config as _jax_config
-from jax._src import core as _jax_core
-from jax._src.lax import linalg as _jax_linalg
-from jax.experimental import serialize_executable
 from jax.sharding import SingleDeviceSharding
 
 from . import _cache
+
+try:  # JAX internals (as of jax 0.10): without them, every call is plain equinox.filter_jit
+    from jax._src import config as _jax_config
+    from jax._src import core as _jax_core
+    from jax._src.lax import linalg as _jax_linalg
+    from jax.experimental import serialize_executable
+
+    _AVAILABLE = all(
+        callable(f)
+        for f in (
+            _jax_config.trace_context,
+            _jax_config.trace_context_names,
+            _jax_core.trace_state_clean,
+            _jax_linalg.initialize_lapack,
+            serialize_executable.serialize,
+            serialize_executable.deserialize_and_load,
+        )
+    )
+except (ImportError, AttributeError):
+    _AVAILABLE = False
 
 __all__ = ["FORMAT", "jit"]
 
@@ -156,9 +172,10 @@ def _tracing_config() -> tuple:
     """JAX's configuration that tracing reads (the key of its own in-process caches), as plain
     values; :class:`_Unsupported` if a context (a mesh, a named axis) holds anything else."""
     out = []
-    for name, value in zip(
-        _jax_config.trace_context_names(), _jax_config.trace_context(), strict=True
-    ):
+    names, values = _jax_config.trace_context_names(), _jax_config.trace_context()
+    if len(names) != len(values):  # another JAX than the one this was written for
+        raise _Unsupported("trace_context")
+    for name, value in zip(names, values, strict=True):
         if isinstance(value, _SIMPLE):
             out.append((name, value))
         elif isinstance(value, tuple) and not value:
@@ -177,15 +194,15 @@ def _aval(leaf):
         if isinstance(leaf, _jax_core.Tracer):
             raise _Unsupported("tracer")
         sharding = leaf.sharding
-        if not isinstance(sharding, SingleDeviceSharding) or sharding._device != _default():
+        if not isinstance(sharding, SingleDeviceSharding) or sharding.device_set != _default():
             raise _Unsupported("device")
         return leaf.aval
     return (leaf.shape, leaf.dtype)  # NumPy
 
 
 @functools.cache
-def _default():
-    return jax.devices()[0]
+def _default() -> set:
+    return {jax.devices()[0]}
 
 
 def _aval_text(aval) -> str:
@@ -247,7 +264,7 @@ class Program:
         self._last = None  # (shape, static values, entry) of the last call
 
     def __call__(self, *args, **kwargs):
-        folder = _cache.program_dir()
+        folder = _cache.program_dir() if _AVAILABLE else None
         if folder is None or not _jax_core.trace_state_clean():
             return self.jitted(*args, **kwargs)
         leaves, treedef = jax.tree.flatten((args, kwargs))
