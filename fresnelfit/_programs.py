@@ -194,8 +194,12 @@ def _aval(leaf):
         if isinstance(leaf, _jax_core.Tracer):
             raise _Unsupported("tracer")
         sharding = leaf.sharding
-        if not isinstance(sharding, SingleDeviceSharding) or sharding.device_set != _default():
-            raise _Unsupported("device")
+        if (
+            not isinstance(sharding, SingleDeviceSharding)
+            or sharding.device_set != _default()
+            or sharding.memory_kind != _default_memory()
+        ):
+            raise _Unsupported("device")  # sharded, elsewhere, or in host memory
         return leaf.aval
     return (leaf.shape, leaf.dtype)  # NumPy
 
@@ -203,6 +207,14 @@ def _aval(leaf):
 @functools.cache
 def _default() -> set:
     return {jax.devices()[0]}
+
+
+@functools.cache
+def _default_memory() -> str | None:
+    try:
+        return jax.devices()[0].default_memory().kind
+    except Exception:  # a backend without memory kinds
+        return None
 
 
 def _aval_text(aval) -> str:
