@@ -64,7 +64,6 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.spatial import cKDTree
 
 __all__ = ["Plan", "load_plan", "lobe_sums", "make_plan", "save_plan", "tile_grid"]
 
@@ -355,6 +354,8 @@ def make_plan(
 
     # Each target's largest weight (its nearest source) and a lower bound on its
     # normalization (the nearest sources' weights), both relative to that largest weight.
+    from scipy.spatial import cKDTree  # here: only planning needs it (0.25 s to import)
+
     live = np.flatnonzero(keep)
     k = min(_NEAREST, len(live))
     _, near = cKDTree(src_dirs[live]).query(dst_dirs, k=k, workers=-1)
