@@ -352,10 +352,10 @@ def make_plan(
     src_tiles = np.where((src_tiles >= 0) & keep[np.maximum(src_tiles, 0)], src_tiles, -1)
     src_tiles = src_tiles[(src_tiles >= 0).any(axis=1)]
 
-    # Each target's largest weight (its nearest source) and a lower bound on its
-    # normalization (the nearest sources' weights), both relative to that largest weight.
     from scipy.spatial import cKDTree  # here: only planning needs it (0.25 s to import)
 
+    # Each target's largest weight (its nearest source) and a lower bound on its
+    # normalization (the nearest sources' weights), both relative to that largest weight.
     live = np.flatnonzero(keep)
     k = min(_NEAREST, len(live))
     _, near = cKDTree(src_dirs[live]).query(dst_dirs, k=k, workers=-1)

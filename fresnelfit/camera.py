@@ -435,7 +435,7 @@ class Camera(eqx.Module):
 @_programs.jit
 def _project(cam: Camera, p: jax.Array) -> jax.Array:
     # One compiled program (eagerly, each operation would be compiled, or loaded, on its own).
-    m = (cam.projection @ cam.view).astype(p.dtype)
+    m = cam.world_to_clip.astype(p.dtype)
     return p @ m[:, :3].T + m[:, 3]
 
 
