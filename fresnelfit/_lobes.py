@@ -54,18 +54,18 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import io
 import json
 import math
-import os
-import tempfile
 import zipfile
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["Plan", "load_plan", "lobe_sums", "make_plan", "save_plan", "tile_grid"]
+from . import _cache
+
+__all__ = ["Plan", "dump_plan", "lobe_sums", "make_plan", "parse_plan", "tile_grid"]
 
 #: The accuracy guarantee: a value is within ``TOL`` of the map's mean absolute value plus
 #: ``TOL`` of the value (module docstring).
@@ -136,19 +136,28 @@ class Plan:
 
 #: Bumped whenever what a plan holds, or how it is made, changes (saved plans of another
 #: version are not read).
-PLAN_FORMAT = 1
+PLAN_FORMAT = 2
 
 
-def save_plan(plan: Plan, path) -> None:
-    """Write ``plan`` to ``path`` (``.npz``) under a temporary name, then rename it, so that a
-    reader (another process) sees either nothing or the whole file."""
-    path = Path(path)
+def _plan_checksum(arrays: dict, meta: dict) -> str:
+    """SHA-256 of a plan file's arrays (names, dtypes, shapes, bytes) and header."""
+    parts = [json.dumps(meta, sort_keys=True).encode()]
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        parts += [name.encode(), a.dtype.str.encode(), repr(a.shape).encode(), a.tobytes()]
+    return _cache.checksum(*parts)
+
+
+def dump_plan(plan: Plan, key: str) -> bytes:
+    """``plan`` as the bytes of an ``.npz`` file: its arrays and a JSON header holding
+    ``key`` (the job it plans) and a checksum of the whole, which :func:`parse_plan` checks."""
     arrays = {"src_tiles": plan.src_tiles, "tile_dirs": plan.tile_dirs}
     for i, b in enumerate(plan.buckets):
         for f in dataclasses.fields(Bucket):
             arrays[f"b{i}_{f.name}"] = getattr(b, f.name)
     meta = {
         "format": PLAN_FORMAT,
+        "key": key,
         "n_sources": plan.n_sources,
         "n_targets": plan.n_targets,
         "exponent": plan.exponent,
@@ -157,39 +166,41 @@ def save_plan(plan: Plan, path) -> None:
         "pairs": plan.pairs,
         "exact_pairs": plan.exact_pairs,
     }
+    meta["sha256"] = _plan_checksum(arrays, meta)
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    return buffer.getvalue()
 
 
-def load_plan(path) -> Plan | None:
-    """The plan :func:`save_plan` wrote to ``path``, or ``None`` if there is none or it cannot
-    be read (another format version, a damaged file)."""
+def parse_plan(data: bytes, key: str) -> Plan | None:
+    """The plan :func:`dump_plan` wrote for ``key``, or ``None`` for anything else: another
+    format version, another job's plan (a renamed or swapped file), a damaged file (its
+    checksum).  Read with ``allow_pickle=False``: nothing in the file can run."""
     try:
-        with np.load(path, allow_pickle=False) as z:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
             meta = json.loads(bytes(z["meta"]).decode())
-            if meta.get("format") != PLAN_FORMAT:
+            if not isinstance(meta, dict) or meta.get("format") != PLAN_FORMAT:
+                return None
+            if meta.get("key") != key:
+                return None
+            arrays = {name: z[name] for name in z.files if name != "meta"}
+            stored = meta.pop("sha256", None)
+            if stored != _plan_checksum(arrays, meta):
                 return None
             kind, param, extra, complement = meta["mode"]
             tup = lambda x: None if x is None else tuple(x)  # noqa: E731  (JSON lists)
             param = tup(param) if isinstance(param, list) else param
             buckets = tuple(
-                Bucket(**{f.name: z[f"b{i}_{f.name}"] for f in dataclasses.fields(Bucket)})
+                Bucket(**{f.name: arrays[f"b{i}_{f.name}"] for f in dataclasses.fields(Bucket)})
                 for i in range(meta["buckets"])
             )
             return Plan(
                 n_sources=meta["n_sources"],
                 n_targets=meta["n_targets"],
                 exponent=meta["exponent"],
-                src_tiles=z["src_tiles"],
-                tile_dirs=z["tile_dirs"],
+                src_tiles=arrays["src_tiles"],
+                tile_dirs=arrays["tile_dirs"],
                 buckets=buckets,
                 mode=(kind, param, tup(extra), complement),
                 pairs=meta["pairs"],

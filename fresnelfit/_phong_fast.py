@@ -11,7 +11,6 @@ shape, with the plan's arrays as arguments.
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import hashlib
 import math
@@ -22,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _lobes, _programs
+from . import _cache, _lobes, _programs
 from ._validate import check_memory
 from .envmap import AbstractEnvMap
 
@@ -72,15 +71,11 @@ def _tile_sizes(exponent: float, src_shape, dst_shape) -> tuple[int, int]:
     return fit(dst_shape, target), fit(src_shape, source)
 
 
-def _plan_file(cls, src_shape, dst_shape, exponent: float, view, convention):
-    """Where the plan of this job is kept across processes (``None``: the cache is off): in
-    ``plans/`` of fresnelfit's cache folder (:mod:`fresnelfit._cache`), named by a hash of the
-    job and of the code that makes plans, so an edited planner never reads an old plan."""
-    from . import _cache
-
-    folder = _cache.plan_dir()
-    if folder is None:
-        return None
+def _plan_name(cls, src_shape, dst_shape, exponent: float, view, convention) -> str:
+    """The name under which the plan of this job is kept across processes, in ``plans/`` of
+    fresnelfit's cache folder (:mod:`fresnelfit._cache`): a hash of the job and of the code
+    that makes plans, so an edited planner never reads an old plan.  The file holds the name
+    too (:func:`fresnelfit._lobes.parse_plan`): a renamed file is no other job's plan."""
     code = hashlib.sha256()
     for module in (_lobes, sys.modules[__name__]):
         code.update(Path(module.__file__).read_bytes())
@@ -88,7 +83,7 @@ def _plan_file(cls, src_shape, dst_shape, exponent: float, view, convention):
         (cls.__name__, tuple(src_shape), tuple(dst_shape), float(exponent), view, convention)
     )
     code.update(job.encode())
-    return folder / f"phong-{code.hexdigest()[:32]}.npz"
+    return f"phong-{code.hexdigest()[:32]}"
 
 
 @functools.lru_cache(maxsize=16)
@@ -96,15 +91,20 @@ def _phong_plan(
     cls, src_shape, dst_shape, exponent: float, view=None, convention=None
 ) -> _lobes.Plan:
     """The fast method's plan (:mod:`fresnelfit._lobes`): made once per process, and read
-    back from the cache folder by later processes (planning a 6 x 128^2 chain costs about a
-    second of NumPy work)."""
-    path = _plan_file(cls, src_shape, dst_shape, exponent, view, convention)
-    plan = None if path is None else _lobes.load_plan(path)
+    back from the cache folder by later processes (planning a chain is NumPy work that a
+    warm first call would otherwise repeat)."""
+    folder = _cache.folder("plans")
+    name = (
+        None
+        if folder is None
+        else _plan_name(cls, src_shape, dst_shape, exponent, view, convention)
+    )
+    data = None if folder is None else _cache.read_file(folder, name + ".npz")
+    plan = None if data is None else _lobes.parse_plan(data, name)
     if plan is None:
         plan = _make_phong_plan(cls, src_shape, dst_shape, exponent, view, convention)
-        if path is not None:
-            with contextlib.suppress(OSError):  # a read-only cache: plan again next time
-                _lobes.save_plan(plan, path)
+        if folder is not None:  # a read-only or full disk: plan again next time
+            _cache.write_file(folder, name + ".npz", _lobes.dump_plan(plan, name))
     return plan
 
 

@@ -1,36 +1,38 @@
 """Compiled programs kept across processes: :func:`jit`, an ``equinox.filter_jit`` whose
-executables a new process loads instead of tracing the function again.
+programs a new process reads back instead of tracing the function again.
 
 JAX's persistent compilation cache (:mod:`fresnelfit._cache`) spares a new process the XLA
-compilation, but not the tracing and lowering that compute its key: for a warm first 256^2
-render those were 1.2 of its 1.5 s.  A function decorated with :func:`jit` keeps, in
-``programs/`` of :func:`fresnelfit._cache.cache_dir`, the executable of each of its eager calls,
-named by a hash of everything that determines the program:
+compilation, but not the tracing and lowering that compute its key, which are most of a warm
+first call.  A function decorated with :func:`jit` keeps, in ``programs/`` of the cache folder,
+each of its eager calls as a ``jax.export`` program (StableHLO, JAX's public serialized form),
+named by a hash of everything that determines it:
 
 * the function (module and name) and the source of the whole ``fresnelfit`` package;
 * the versions of Python, JAX, jaxlib, equinox, optimistix, lineax and NumPy; the devices and
   the CPU's instruction set; ``XLA_FLAGS`` and the ``JAX_*`` and ``FRESNELFIT_*`` variables;
   JAX's tracing configuration (``jax_enable_x64``, matmul precision, ...);
 * the arguments' structure, the shape, dtype and weak type of each array argument, and the
-  value of every other argument (pickled; equinox's rule: non-arrays are static), provided
-  the functions and classes those refer to come from this package, those libraries or Python
-  itself (``__main__.shader`` names different code in different scripts).
+  value of every other argument (equinox's rule: non-arrays are static; pickled into the
+  hash, never read back), provided the functions and classes those refer to come from this
+  package, those libraries or Python itself (``__main__.shader`` names different code in
+  different scripts).
 
-A later process with the same hash loads the executable and runs it: no tracing, no lowering.
-What the hash cannot vouch for goes through ``equinox.filter_jit`` as before: calls under a
-transformation (``jit``, ``grad``, ``vmap``: the arguments are tracers) or ``disable_jit``,
-arrays on another device or sharded over several, static arguments that cannot be pickled (a
-lambda) or that refer to other modules' code, and programs JAX cannot serialize (closed-over
-constants).  Within a process the executables are held like ``jax.jit``'s, so steady-state
-calls cost what ``filter_jit``'s do.  A file that cannot be read is compiled again and
-replaced; deleting the folder is always safe.
+A later process with the same hash reads the program, lowers the small call to it and compiles
+it, which JAX's persistent cache answers with the executable an earlier process compiled: no
+tracing of fresnelfit's code.  What the hash cannot vouch for goes through
+``equinox.filter_jit`` as before: calls under a transformation (``jit``, ``grad``, ``vmap``: the
+arguments are tracers) or ``disable_jit``, arrays on another device or sharded over several,
+static arguments that cannot be pickled (a lambda) or that refer to other modules' code, outputs
+whose structure :mod:`fresnelfit._treecodec` cannot write, and programs ``jax.export`` refuses.
+Within a process the executables are held like ``jax.jit``'s, so steady-state calls cost what
+``filter_jit``'s do.
 
-Only executables compiled in this process are saved: one that JAX's own cache loaded does not
-serialize again whole on CPU (jaxlib 0.10.2: a later process running it fails with "Function
-wrapped_slice not found"), so each program is lowered under a name of its own, which JAX's
-cache holds only when an earlier process compiled it and its file was lost since; it is then
-compiled under yet another name.  Executables are machine code for this machine: the folder is
-per user, like JAX's own cache, and only this package's programs are loaded from it.
+**Files.**  A program file holds a magic line, a JSON header (format, its own key, the output's
+structure as :mod:`fresnelfit._treecodec` JSON), the serialized ``jax.export`` program and a
+SHA-256 of both; it is read only through :func:`fresnelfit._cache.read_file` (a private folder,
+a regular file of the user's, no link) and never unpickled.  A file whose checksum, key,
+format or argument shapes do not match is treated as absent: compiled again and replaced.
+Deleting the folder is always safe.
 """
 
 from __future__ import annotations
@@ -40,15 +42,12 @@ import functools
 import hashlib
 import importlib.metadata
 import io
+import json
 import os
 import pickle
 import platform
 import sys
-import tempfile
-import threading
-import time
 import types
-import warnings
 from pathlib import Path
 
 import equinox as eqx
@@ -56,13 +55,12 @@ import jax
 import numpy as np
 from jax.sharding import SingleDeviceSharding
 
-from . import _cache
+from . import _cache, _treecodec
+from ._treecodec import Slot as _Slot
 
 try:  # JAX internals (as of jax 0.10): without them, every call is plain equinox.filter_jit
     from jax._src import config as _jax_config
     from jax._src import core as _jax_core
-    from jax._src.lax import linalg as _jax_linalg
-    from jax.experimental import serialize_executable
 
     _AVAILABLE = all(
         callable(f)
@@ -70,35 +68,24 @@ try:  # JAX internals (as of jax 0.10): without them, every call is plain equino
             _jax_config.trace_context,
             _jax_config.trace_context_names,
             _jax_core.trace_state_clean,
-            _jax_linalg.initialize_lapack,
-            serialize_executable.serialize,
-            serialize_executable.deserialize_and_load,
         )
     )
 except (ImportError, AttributeError):
+    _AVAILABLE = False
+try:  # jax.export's serialization needs flatbuffers (a dependency of fresnelfit)
+    import flatbuffers  # noqa: F401
+except ImportError:
     _AVAILABLE = False
 
 __all__ = ["FORMAT", "jit"]
 
 #: Bumped whenever what a program file holds changes (files of another version are not read).
-FORMAT = 1
+FORMAT = 2
+#: The first bytes of a program file.
+MAGIC = b"fresnelfit program\n"
+SUFFIX = ".jaxprog"
 _SIMPLE = (type(None), bool, int, float, str, enum.Enum)
 _ARRAYS = (jax.Array, np.ndarray, np.generic)  # equinox.is_array: the traced arguments
-
-
-class _Slot:
-    """Stands for the ``i``-th array of a program's output in its saved output template."""
-
-    __slots__ = ("i",)
-
-    def __init__(self, i: int):
-        self.i = i
-
-    def __getstate__(self):
-        return self.i
-
-    def __setstate__(self, i):
-        self.i = i
 
 
 class _ArrayHere:
@@ -118,7 +105,7 @@ class _Unsupported(Exception):
 #: Where the functions and classes a static argument refers to may come from: this package
 #: and the libraries whose versions are hashed (and Python's own).  Any other module's names
 #: say nothing about their code (``__main__.shader`` in two scripts), so such a call is not kept.
-_KNOWN = ("fresnelfit", "jax", "jaxlib", "equinox", "optimistix", "lineax", "numpy")
+_KNOWN = _treecodec.MODULES
 
 
 @functools.cache
@@ -325,9 +312,16 @@ class Program:
             try:
                 key = self._key(avals, config, static)
             except _Unsupported:
+                key = None
+            arrays = [x for x, m in zip(leaves, mask, strict=True) if m]
+            # The folder is checked (private, the user's: fresnelfit._cache) before anything
+            # is read from or written to it; an unsafe one keeps nothing (a warning said why).
+            if key is None or _cache.folder("programs") != folder:
                 entry = _JITTED
             else:
-                entry = _load(folder, key) or self._compile(folder, key, leaves, treedef, mask)
+                entry = _load(folder, key, arrays) or self._compile(
+                    folder, key, leaves, treedef, mask
+                )
             self._memory[fast] = entry
         return entry
 
@@ -348,6 +342,9 @@ class Program:
         return f"{name}-{h.hexdigest()[:32]}"
 
     def _compile(self, folder: Path, key: str, leaves, treedef, mask):
+        """Trace and export the program, save it, and compile the call to it that a later
+        process will compile too (so that JAX's cache then answers that process); or
+        :data:`_JITTED` when ``jax.export`` or :mod:`fresnelfit._treecodec` refuses it."""
         template = []
 
         def flat(*arrays):
@@ -368,26 +365,51 @@ class Program:
             return dynamic
 
         arrays = [x for x, m in zip(leaves, mask, strict=True) if m]
-        # Only a program compiled here is saved: one that JAX's own cache loaded cannot be
-        # serialized again whole (on CPU, running it after a reload fails: "Function
-        # wrapped_slice not found").  Named by its key, it is in JAX's cache only if an earlier
-        # process compiled it and its file was lost since: then once more under a name of
-        # its own, which JAX's cache cannot hold.
-        for salt in ("", f"_{os.getpid()}_{time.monotonic_ns()}"):
-            template.clear()
-            flat.__name__ = flat.__qualname__ = key.replace("-", "_") + salt
-            lowered = jax.jit(flat).lower(*arrays)
-            _LOADED.hit = False
-            compiled = lowered.compile()
-            if not _LOADED.hit:
-                _save(folder, key, compiled, template[0])
-                break
-        return _entry_of(compiled, template[0])
+        flat.__name__ = flat.__qualname__ = key.replace("-", "_")
+        try:
+            exporter = jax.export.export(jax.jit(flat), disabled_checks=_lapack_targets())
+            blob = bytes(exporter(*arrays).serialize())
+            meta = json.dumps(
+                {"format": FORMAT, "key": key, "output": _treecodec.encode(template[0])},
+                separators=(",", ":"),
+            ).encode()
+        except Exception:  # a custom call export refuses, an effect, an output it cannot write
+            return _JITTED
+        _cache.write_file(folder, key + SUFFIX, _pack(meta, blob))
+        # Run what a later process reads back: the program as deserialized from the file.
+        entry = _entry_of(blob, template[0], arrays)
+        return _JITTED if entry is None else entry
 
 
-def _entry_of(compiled, template) -> tuple:
-    """``(executable, output structure, output leaves)``, the arrays as :class:`_Slot`."""
+@functools.cache
+def _lapack_targets() -> tuple:
+    """``jax.export`` refuses custom calls whose targets it does not promise to keep across
+    jaxlib versions, among them LAPACK kernels a fit's solver calls (``lapack_sormqr_ffi``).
+    A kept program is read back only by the jaxlib that wrote it (its version is in the key),
+    so jaxlib's own CPU LAPACK targets are allowed; any other custom call keeps its program
+    out of the folder (plain ``filter_jit``)."""
+    try:
+        from jaxlib import lapack
+
+        names = [entry[0] for entry in lapack.registrations()["cpu"]]
+    except Exception:  # another jaxlib: nothing allowed beyond jax.export's own list
+        return ()
+    return tuple(jax.export.DisabledSafetyCheck.custom_call(n) for n in names)
+
+
+def _entry_of(blob: bytes, template, arrays):
+    """``(executable, output structure, output leaves)`` of the serialized program ``blob``,
+    compiled for ``arrays``; ``None`` when it does not take them or gives another number of
+    outputs than ``template`` has slots."""
+    exported = jax.export.deserialize(bytearray(blob))
     parts, out_tree = jax.tree.flatten(template)
+    slots = sum(1 for x in parts if type(x) is _Slot)
+    avals = [(tuple(a.shape), np.dtype(a.dtype)) for a in exported.in_avals]
+    if avals != [(tuple(np.shape(x)), np.dtype(x.dtype)) for x in arrays]:
+        return None
+    if len(exported.out_avals) != slots or exported.in_tree.num_leaves != len(arrays):
+        return None
+    compiled = jax.jit(exported.call).lower(*arrays).compile()
     return compiled, out_tree, parts
 
 
@@ -395,77 +417,59 @@ def _same(a: tuple, b: tuple) -> bool:
     return len(a) == len(b) and all(x is y for x, y in zip(a, b, strict=True))
 
 
-class _Loaded(threading.local):
-    hit = False
+def _pack(meta: bytes, blob: bytes) -> bytes:
+    """A program file: :data:`MAGIC`, the lengths, the JSON header, the program and the
+    SHA-256 of header and program (``fresnelfit._cache.checksum``)."""
+    sizes = len(meta).to_bytes(8, "little") + len(blob).to_bytes(8, "little")
+    return MAGIC + sizes + meta + blob + _cache.checksum(meta, blob).encode()
 
 
-_LOADED = _Loaded()
-
-
-def _on_event(event: str, **kwargs) -> None:
-    if event == "/jax/compilation_cache/cache_hits":
-        _LOADED.hit = True
-
-
-jax.monitoring.register_event_listener(_on_event)
-
-
-def _save(folder: Path, key: str, compiled, template) -> None:
-    """Write the program under a temporary name, then rename it (a reader sees all or none);
-    silently nothing when it cannot be serialized or written (a later process compiles it)."""
-    try:
-        payload, in_tree, out_tree = serialize_executable.serialize(compiled)
-        data = pickle.dumps(
-            {
-                "format": FORMAT,
-                "executable": payload,
-                "in": in_tree,
-                "out": out_tree,
-                "template": template,
-            },
-            protocol=5,
-        )
-    except Exception:  # constants JAX cannot serialize, an output that cannot be pickled
-        return
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=key + ".", suffix=".tmp", dir=folder)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                fh.write(data)
-            os.replace(tmp, folder / f"{key}.jaxexe")
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-    except OSError:  # a read-only or full disk: run on without saving
-        return
-
-
-def _load(folder: Path, key: str):
-    """The program saved under ``key``, or ``None`` (none, another format, a damaged file)."""
-    path = folder / f"{key}.jaxexe"
-    try:
-        data = path.read_bytes()
-    except OSError:
+def _unpack(data: bytes, key: str):
+    """``(output structure, program)`` of a program file, or ``None`` unless it is whole (its
+    checksum), of this :data:`FORMAT` and saved under ``key`` (a renamed or swapped file is
+    another program's)."""
+    n = len(MAGIC)
+    if len(data) < n + 16 + 64 or not data.startswith(MAGIC):
+        return None
+    meta_len = int.from_bytes(data[n : n + 8], "little")
+    blob_len = int.from_bytes(data[n + 8 : n + 16], "little")
+    start = n + 16
+    if start + meta_len + blob_len + 64 != len(data):
+        return None
+    meta = data[start : start + meta_len]
+    blob = data[start + meta_len : start + meta_len + blob_len]
+    if data[-64:] != _cache.checksum(meta, blob).encode():
         return None
     try:
-        saved = pickle.loads(data)
-        if not isinstance(saved, dict) or saved.get("format") != FORMAT:
-            return None
-        # The LAPACK kernels a CPU program calls are set up when JAX lowers one (which a loaded
-        # program skipped): as JAX does for the programs jax.export loads.
-        _jax_linalg.initialize_lapack()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            compiled = serialize_executable.deserialize_and_load(
-                saved["executable"], saved["in"], saved["out"]
-            )
-        return _entry_of(compiled, saved["template"])
-    except Exception:  # truncated, or written by an incompatible build: compile again
+        header = json.loads(meta.decode())
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    if not isinstance(header, dict) or header.get("format") != FORMAT or header.get("key") != key:
+        return None
+    try:
+        template = _treecodec.decode(header.get("output"))
+    except _treecodec.Unsupported:
+        return None
+    return template, blob
+
+
+def _load(folder: Path, key: str, arrays):
+    """The program saved under ``key``, compiled for ``arrays``, or ``None`` (none, another
+    format, key or shape, a damaged or untrusted file: :func:`_unpack`,
+    :func:`fresnelfit._cache.read_file`)."""
+    data = _cache.read_file(folder, key + SUFFIX)
+    if data is None:
+        return None
+    unpacked = _unpack(data, key)
+    if unpacked is None:
+        return None
+    try:
+        return _entry_of(unpacked[1], unpacked[0], arrays)
+    except Exception:  # a program this JAX cannot read or compile: compile it again
         return None
 
 
 def jit(fn):
-    """``equinox.filter_jit(fn)`` whose eager calls' executables are kept on disk for later
+    """``equinox.filter_jit(fn)`` whose eager calls' programs are kept on disk for later
     processes (module docstring).  For module-level functions of the package."""
     return Program(fn)

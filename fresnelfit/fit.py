@@ -372,21 +372,26 @@ def _init_state(spec: _Spec, u, problem):
 
 @_programs.jit
 def _init(spec: _Spec, u, problem):
-    """The arrays of the solver's initial state.  The rest of a state (closures over the
-    objective, which no later process could be handed) is made again inside each step, so
-    that the steps' arguments and results are arrays and picklable values."""
-    return eqx.filter(_init_state(spec, u, problem), eqx.is_array)
+    """The arrays of the solver's initial state, as a flat list.  The rest of a state
+    (closures over the objective, which no later process could be handed) is made again
+    inside each step, so that the steps' arguments and results are arrays and plain values
+    (:mod:`fresnelfit._programs` keeps them across processes)."""
+    return jax.tree.leaves(eqx.filter(_init_state(spec, u, problem), eqx.is_array))
 
 
 @_programs.jit
 def _step(spec: _Spec, u, arrays, problem):
-    """One solver step from the state's ``arrays``: ``(u, arrays, aux, done, result)``."""
-    rest = eqx.filter(_init_state(spec, u, problem), eqx.is_array, inverse=True)
-    state = eqx.combine(arrays, rest)
+    """One solver step from the state's flat ``arrays``: ``(u, arrays, loss, done, result)``,
+    ``loss`` the loss at the returned ``u`` when the state holds it (Gauss-Newton family:
+    its aux), else ``None``."""
+    state0 = _init_state(spec, u, problem)
+    dynamic, rest = eqx.partition(state0, eqx.is_array)
+    state = eqx.combine(jax.tree.unflatten(jax.tree.structure(dynamic), arrays), rest)
     fn = spec.objective()
-    u, state, aux = spec.solver.step(fn, u, problem, {}, state, _TAGS)
+    u, state, _ = spec.solver.step(fn, u, problem, {}, state, _TAGS)
     done, result = spec.solver.terminate(fn, u, problem, {}, state, _TAGS)
-    return u, eqx.filter(state, eqx.is_array), aux, done, result
+    loss = state.aux if isinstance(spec.solver, optx.AbstractGaussNewton) else None
+    return u, jax.tree.leaves(eqx.filter(state, eqx.is_array)), loss, done, result
 
 
 @_programs.jit
@@ -410,12 +415,11 @@ def _run(spec: _Spec, u, problem, max_steps: int, progress=None):
     history = [float(_loss(spec, u, problem))]
     result = optx.RESULTS.nonlinear_max_steps_reached
     steps = 0
-    # A Gauss-Newton-family state holds the aux (the loss) at the point its step returns
-    # (the last accepted one), so the history costs no extra evaluation; others recompute it.
-    aux_is_loss = isinstance(spec.solver, optx.AbstractGaussNewton)
     for steps in range(1, max_steps + 1):
-        u, state, _, done, res = _step(spec, u, state, problem)
-        history.append(float(state.aux if aux_is_loss else _loss(spec, u, problem)))
+        # A Gauss-Newton-family state holds the loss at the point its step returns (the last
+        # accepted one), so the history costs no extra evaluation; others recompute it.
+        u, state, loss, done, res = _step(spec, u, state, problem)
+        history.append(float(_loss(spec, u, problem) if loss is None else loss))
         if progress is not None:
             progress(steps, history[-1])
         if bool(done):

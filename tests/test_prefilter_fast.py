@@ -209,7 +209,8 @@ def test_plans_are_kept_in_the_cache_folder_and_read_back(tmp_path, monkeypatch)
     files = sorted((tmp_path / "plans").glob("phong-*.npz"))
     assert len(files) == 1
     made = P._phong_plan(E.CubeMap, (8, 8), (8, 8), 37.5)
-    read = _lobes.load_plan(files[0])
+    name = files[0].stem
+    read = _lobes.parse_plan(files[0].read_bytes(), name)
     assert read is not None and read.mode == made.mode and read.pairs == made.pairs
     for a, b in zip(
         (read.src_tiles, read.tile_dirs, *(x for bk in read.buckets for x in vars(bk).values())),
@@ -220,10 +221,10 @@ def test_plans_are_kept_in_the_cache_folder_and_read_back(tmp_path, monkeypatch)
     P._phong_plan.cache_clear()
     np.testing.assert_array_equal(np.asarray(P.phong(m, 37.5, method="fast").levels[0]), first)
     files[0].write_bytes(b"not a plan")  # damaged: planned again and rewritten
-    assert _lobes.load_plan(files[0]) is None
+    assert _lobes.parse_plan(files[0].read_bytes(), name) is None
     P._phong_plan.cache_clear()
     np.testing.assert_array_equal(np.asarray(P.phong(m, 37.5, method="fast").levels[0]), first)
-    assert _lobes.load_plan(files[0]) is not None
+    assert _lobes.parse_plan(files[0].read_bytes(), name) is not None
     monkeypatch.setenv("FRESNELFIT_CACHE_DIR", "off")
     P._phong_plan.cache_clear()
     P.phong(m, 12.0, method="fast")

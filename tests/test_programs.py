@@ -58,7 +58,7 @@ def test_a_later_process_loads_the_programs_and_gets_the_same_image(tmp_path):
     first = _child(tmp_path)
     names = {k.partition("-")[0] for k in first["compiled"]}
     assert {"_project", "_rasterize", "_fragments", "_ray_directions", "_shade"} <= names
-    saved = {p.stem for p in (tmp_path / "programs").glob("*.jaxexe")}
+    saved = {p.stem for p in (tmp_path / "programs").glob("*.jaxprog")}
     assert set(first["compiled"]) <= saved  # every program compiled here was saved
     second = _child(tmp_path)
     assert second["compiled"] == []  # nothing traced or compiled: all loaded
@@ -82,11 +82,11 @@ def _cam():
 def test_an_eager_call_is_saved_and_equals_filter_jit(folder):
     cam, points = _cam(), np.random.default_rng(0).normal(size=(5, 3)).astype(np.float32)
     out = camera._project(cam, jnp.asarray(points))
-    assert len(list(folder.glob("_project-*.jaxexe"))) == 1
+    assert len(list(folder.glob("_project-*.jaxprog"))) == 1
     np.testing.assert_array_equal(out, camera._project.jitted(cam, jnp.asarray(points)))
     # Another shape or dtype is another program (the hash holds the shapes).
     camera._project(cam, jnp.asarray(points[:3]))
-    assert len(list(folder.glob("_project-*.jaxexe"))) == 2
+    assert len(list(folder.glob("_project-*.jaxprog"))) == 2
 
 
 def test_traced_calls_and_disable_jit_are_not_kept(folder):
@@ -193,22 +193,25 @@ def test_the_key_tells_configurations_and_variables_apart(folder, monkeypatch):
 def test_a_damaged_or_foreign_file_is_compiled_again(folder):
     cam, points = _cam(), jnp.ones((2, 3), jnp.float32)
     camera._project(cam, points)
-    (path,) = folder.glob("_project-*.jaxexe")
-    key = path.stem
-    assert _programs._load(folder, key) is not None
+    (path,) = folder.glob("_project-*.jaxprog")
+    key, arrays = path.stem, jax.tree.leaves((cam, points))
+    assert _programs._load(folder, key, arrays) is not None
     data = path.read_bytes()
-    for damaged in (data[: len(data) // 2], b"not a pickle", b""):
+    # Truncated, a byte flipped in the program (the checksum), not a program file, empty.
+    flipped = bytearray(data)
+    flipped[len(data) // 2] ^= 0xFF
+    for damaged in (data[: len(data) // 2], bytes(flipped), b"not a program", b""):
         path.write_bytes(damaged)
-        assert _programs._load(folder, key) is None
-    import pickle
-
-    path.write_bytes(pickle.dumps({"format": _programs.FORMAT + 1}))
-    assert _programs._load(folder, key) is None
+        assert _programs._load(folder, key, arrays) is None
+    # Another format version, even with a valid checksum.
+    meta = json.dumps({"format": _programs.FORMAT + 1, "key": key, "output": None}).encode()
+    path.write_bytes(_programs._pack(meta, b"x"))
+    assert _programs._load(folder, key, arrays) is None
     # A new process (here: a program with an empty memory) compiles it again and replaces it.
     camera._project._memory.clear()
     camera._project._last = None
     np.testing.assert_array_equal(camera._project(cam, points), camera._project.jitted(cam, points))
-    assert _programs._load(folder, key) is not None
+    assert _programs._load(folder, key, arrays) is not None
 
 
 def test_fit_steps_are_kept(folder):
@@ -223,5 +226,5 @@ def test_fit_steps_are_kept(folder):
     image = render.render(render.Scene(sphere, shading.Coated(truth, env)), _cam(), (16, 16))
     guess = shading.Material(0.45, 1.0, 30.0, shading.Dielectric(1.6))
     fit.fit(image, sphere, _cam(), env, guess, free=("kd",), max_steps=3)
-    names = {p.name.partition("-")[0] for p in folder.glob("*.jaxexe")}
+    names = {p.name.partition("-")[0] for p in folder.glob("*.jaxprog")}
     assert {"_init", "_step", "_loss", "_terms", "_images"} <= names

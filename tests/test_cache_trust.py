@@ -1,0 +1,241 @@
+"""The cache folder as a trust boundary (fresnelfit._cache): what another user could plant there
+never runs, files that do not match their name count as absent, and folders are private.
+
+JAX's persistent cache in the same folder loads executables, so the folder itself is the
+boundary: it must be the user's own and writable by nobody else, as ssh asks of its keys; and
+what fresnelfit itself reads back (plans, programs) is never unpickled and carries its own key
+and checksum.  The cross-process cases run fresh interpreters, since the folder is chosen when
+fresnelfit is imported.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import stat
+import subprocess
+import sys
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fresnelfit import _cache, _programs, camera, envmap
+from fresnelfit import prefilter as P
+
+# A 16^2 render and a fast Phong prefiltering (plans/ and programs/), reporting the JAX cache
+# folder in use, the warnings and the image.
+CHILD = r"""
+import json, os, sys, warnings
+if len(sys.argv) > 1:
+    os.umask(int(sys.argv[1], 8))
+warnings.simplefilter("always")
+with warnings.catch_warnings(record=True) as caught:
+    import jax
+    import numpy as np
+    from fresnelfit import camera, envmap, mesh, prefilter, render, shading
+    cube = envmap.CubeMap(np.full((6, 4, 4, 3), 0.5, np.float32) * np.arange(1, 4))
+    env = shading.Environment(cube)
+    m = shading.Material(0.3, 1.0, 20.0, shading.Dielectric(1.5))
+    scene = render.Scene(mesh.uv_sphere(8, 16), shading.Coated(m, env))
+    cam = camera.Camera.look_at((0.3, 0.4, 2.5), (0, 0, 0), (0, 1, 0), 0.8, 1.0, 0.1, 10.0)
+    image = np.asarray(render.render(scene, cam, (16, 16)))
+    prefilter.phong(cube, 9.0, method="fast")
+print(json.dumps({
+    "jax_cache": jax.config.jax_compilation_cache_dir,
+    "warnings": [f"{w.category.__name__}: {w.message}" for w in caught
+                 if w.category.__name__ == "CacheWarning"],
+    "image": image.tolist(),
+}))
+"""
+
+
+def _child(folder, umask: str | None = None) -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
+    env["FRESNELFIT_CACHE_DIR"] = str(folder)
+    argv = [sys.executable, "-c", CHILD] + ([umask] if umask else [])
+    out = subprocess.run(argv, capture_output=True, text=True, env=env, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+class _Planted:
+    """What a hostile file would do if it were unpickled: create ``marker``."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def _plant(folder, marker) -> int:
+    """Replace every program and plan file under ``folder`` with a pickle that creates
+    ``marker`` when loaded; the number of files replaced."""
+    n = 0
+    for path in sorted(folder.rglob("*")):
+        if path.is_file() and path.parent.name in ("programs", "plans"):
+            path.write_bytes(pickle.dumps(_Planted(marker)))
+            n += 1
+    return n
+
+
+def test_folders_are_made_private_whatever_the_umask(tmp_path):
+    root = tmp_path / "new" / "cache"
+    _child(root, umask="000")
+    made = [tmp_path / "new", root, root / "programs", root / "plans"]
+    for folder in made:
+        assert stat.S_IMODE(folder.stat().st_mode) == 0o700, folder
+    # fresnelfit's own files are 0600; JAX writes its cache files with the umask's mode, which
+    # the 0700 folder keeps out of everyone else's reach.
+    files = [p for sub in ("programs", "plans") for p in (root / sub).iterdir()]
+    assert files and all(stat.S_IMODE(p.stat().st_mode) == 0o600 for p in files)
+
+
+def test_a_planted_file_in_the_users_own_folder_never_runs(tmp_path):
+    first = _child(tmp_path / "cache")
+    marker = tmp_path / "planted-code-ran"
+    assert _plant(tmp_path / "cache", marker) >= 5
+    second = _child(tmp_path / "cache")
+    assert not marker.exists()  # nothing read back is unpickled
+    assert second["image"] == first["image"] and second["warnings"] == []
+
+
+@pytest.mark.parametrize("mode", [0o777, 0o770, 0o702])
+def test_a_folder_others_can_write_is_not_used_and_says_so_once(tmp_path, mode):
+    folder = tmp_path / "shared"
+    first = _child(folder)
+    marker = tmp_path / "planted-code-ran"
+    _plant(folder, marker)
+    before = sorted(str(p) for p in folder.rglob("*"))
+    folder.chmod(mode)
+    run = _child(folder)
+    assert not marker.exists()
+    assert run["jax_cache"] is None  # JAX's own cache does not use it either
+    assert len(run["warnings"]) == 1, run["warnings"]
+    assert str(folder) in run["warnings"][0] and "writable by" in run["warnings"][0]
+    assert sorted(str(p) for p in folder.rglob("*")) == before  # nothing written there
+    assert run["image"] == first["image"]
+
+
+def test_a_folder_under_a_folder_others_can_write_is_not_used(tmp_path):
+    parent = tmp_path / "open"
+    parent.mkdir()
+    parent.chmod(0o777)  # not sticky: anyone could move the cache folder away and plant one
+    run = _child(parent / "cache")
+    assert run["jax_cache"] is None and len(run["warnings"]) == 1
+    assert "above it" in run["warnings"][0] or str(parent) in run["warnings"][0]
+    parent.chmod(0o1777)  # sticky, as /tmp: no one else may rename our entries
+    assert _child(parent / "cache")["warnings"] == []
+
+
+def _another_user(path) -> None:
+    """Give ``path`` to another user (as root), else skip."""
+    if os.geteuid() != 0:
+        pytest.skip("only root can give a file to another user")
+    os.chown(path, 65534, 65534, follow_symlinks=False)
+
+
+@pytest.fixture
+def fresh(tmp_path, monkeypatch):
+    """The cache in ``tmp_path/cache`` for this process, with no earlier verdicts."""
+    monkeypatch.setenv("FRESNELFIT_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(_cache, "_SAFE", set())
+    _cache._warn_once.cache_clear()
+    yield tmp_path / "cache"
+    _cache._warn_once.cache_clear()
+    P._phong_plan.cache_clear()
+
+
+def test_a_folder_of_another_user_is_not_used(fresh):
+    fresh.mkdir(mode=0o700)
+    _another_user(fresh)
+    with pytest.warns(_cache.CacheWarning, match="owned by user id 65534"):
+        assert _cache.folder("programs") is None
+    assert not (fresh / "programs").exists()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # said once, not at every call
+        assert _cache.folder("plans") is None
+
+
+def test_only_regular_files_of_the_user_are_read(fresh, tmp_path):
+    folder = _cache.folder("programs")
+    (folder / "mine").write_bytes(b"data")
+    assert _cache.read_file(folder, "mine") == b"data"
+    (tmp_path / "elsewhere").write_bytes(b"data")
+    (folder / "link").symlink_to(tmp_path / "elsewhere")
+    assert _cache.read_file(folder, "link") is None
+    os.mkfifo(folder / "pipe")  # would block a plain open() for reading
+    assert _cache.read_file(folder, "pipe") is None
+    (folder / "open").write_bytes(b"data")
+    (folder / "open").chmod(0o666)
+    assert _cache.read_file(folder, "open") is None
+    (folder / "theirs").write_bytes(b"data")
+    _another_user(folder / "theirs")
+    assert _cache.read_file(folder, "theirs") is None
+
+
+def _swap(a, b) -> None:
+    data_a, data_b = a.read_bytes(), b.read_bytes()
+    a.write_bytes(data_b)
+    b.write_bytes(data_a)
+
+
+def _forget(*programs) -> None:
+    """As a new process: no program held in memory."""
+    for prog in programs:
+        prog._memory.clear()
+        prog._last = None
+
+
+def test_swapped_program_files_count_as_absent(fresh):
+    rng = np.random.default_rng(0)
+    cube = envmap.CubeMap(jnp.asarray(rng.random((6, 4, 4, 1)), jnp.float32))
+    d = jnp.asarray(rng.normal(size=(64, 3)), jnp.float32)
+    linear = np.asarray(cube.sample(d, filter="linear"))
+    nearest = np.asarray(cube.sample(d, filter="nearest"))
+    assert np.abs(linear - nearest).max() > 1e-2  # the two programs differ
+    files = sorted((fresh / "programs").glob("_sample-*"))
+    assert len(files) == 2
+    _swap(*files)
+    _forget(envmap._base._sample)
+    np.testing.assert_array_equal(cube.sample(d, filter="linear"), linear)
+    np.testing.assert_array_equal(cube.sample(d, filter="nearest"), nearest)
+    # Programs of other shapes swapped: compiled again, not a TypeError.
+    cam = camera.Camera.look_at((0.2, 0.3, 3.0), (0, 0, 0), (0, 1, 0), 0.8, 1.0, 0.1, 10.0)
+    p5, p3 = (jnp.asarray(rng.normal(size=(n, 3)), jnp.float32) for n in (5, 3))
+    want = [np.asarray(camera._project(cam, p)) for p in (p5, p3)]
+    _swap(*sorted((fresh / "programs").glob("_project-*"))[-2:])
+    _forget(camera._project)
+    for p, w in zip((p5, p3), want, strict=True):
+        np.testing.assert_array_equal(camera._project(cam, p), w)
+
+
+def test_swapped_plan_files_count_as_absent(fresh):
+    rng = np.random.default_rng(1)
+    cube = envmap.CubeMap(jnp.asarray(rng.random((6, 8, 8, 1)) ** 4, jnp.float32))
+    P._phong_plan.cache_clear()
+    want = [np.asarray(P.phong(cube, s, method="fast").levels[0]) for s in (3.0, 300.0)]
+    files = sorted((fresh / "plans").glob("phong-*.npz"))
+    assert len(files) == 2
+    _swap(*files)
+    P._phong_plan.cache_clear()
+    for s, w in zip((3.0, 300.0), want, strict=True):
+        np.testing.assert_array_equal(P.phong(cube, s, method="fast").levels[0], w)
+    P._phong_plan.cache_clear()
+
+
+def test_a_program_file_holds_no_pickle(fresh):
+    cam = camera.Camera.look_at((0.2, 0.3, 3.0), (0, 0, 0), (0, 1, 0), 0.8, 1.0, 0.1, 10.0)
+    camera._project(cam, jnp.ones((4, 3), jnp.float32))
+    (path,) = (fresh / "programs").glob("_project-*")
+    data = path.read_bytes()
+    assert data.startswith(_programs.MAGIC)
+    # The header is JSON naming its own key; the rest is jax.export's serialized program.
+    unpacked = _programs._unpack(data, path.name.removesuffix(_programs.SUFFIX))
+    assert unpacked is not None
+    exported = jax.export.deserialize(bytearray(unpacked[1]))
+    assert exported.in_avals[-1].shape == (4, 3)
+    assert _programs._unpack(data, "_project-" + "0" * 32) is None  # another key's file
