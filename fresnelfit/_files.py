@@ -6,7 +6,8 @@ Every file fresnelfit writes goes through :func:`atomic_path`, which
   the writer succeeded, so a failed or interrupted write leaves nothing behind and never
   truncates an existing file;
 * writes *through* a symbolic link: the temporary goes beside the link's final target and is
-  renamed over that target, so the link stays a link;
+  renamed over that target, so the link stays a link (a :func:`transaction` given ``within``
+  refuses a link that leads out of that folder, :func:`check_within`);
 * keeps an existing target's permission bits (a new file gets the usual ``0666 & ~umask``) and,
   where it may, its owner and group;
 * refuses to replace a file that is read-only (no write permission bit set, or not writable by
@@ -16,6 +17,12 @@ Every file fresnelfit writes goes through :func:`atomic_path`, which
 until the whole group succeeded, then renames them all; if anything in the group fails, every
 temporary is removed and no target is touched.  Writers that produce several files (a cube as
 six faces, a prefiltered chain and its index) use it to succeed whole or leave nothing.
+
+Outputs beside untrusted files (``fresnelfit fit`` writes into a dataset folder by default) are
+confined: :func:`check_not_inputs` refuses an output that is an input, :func:`check_within` one
+that a symbolic link leads out of its output folder, :func:`link_inside` finds a link a folder
+holds on the way to a path; ``transaction(protect=..., within=...)`` applies the first two to
+every write of the group.
 """
 
 from __future__ import annotations
@@ -30,8 +37,11 @@ from pathlib import Path
 
 __all__ = [
     "OutputIsInputError",
+    "OutputOutsideError",
     "atomic_path",
     "check_not_inputs",
+    "check_within",
+    "link_inside",
     "resolve_target",
     "transaction",
     "write_text_atomic",
@@ -42,9 +52,14 @@ class OutputIsInputError(ValueError):
     """An output path names one of the inputs (the same file, also through links)."""
 
 
+class OutputOutsideError(ValueError):
+    """An output path that a symbolic link leads out of the folder its writes are confined to."""
+
+
 class _Transaction:
-    def __init__(self, protect: tuple[Path, ...]):
+    def __init__(self, protect: tuple[Path, ...], within: tuple[Path, ...] = ()):
         self.protect = protect
+        self.within = within
         # (temporary, final target, the path as the caller named it), in order of writing
         self.pending: list[tuple[Path, Path, Path]] = []
         self.targets: dict[Path, Path] = {}
@@ -94,11 +109,19 @@ def _same_file(a: Path, b: Path) -> bool:
         return False
 
 
-def check_not_inputs(outputs: Iterable[str | Path], inputs: Iterable[str | Path]) -> None:
+_FORCE_ADVICE = (
+    "choose another output path (or pass --force on the command line to overwrite the input)"
+)
+
+
+def check_not_inputs(
+    outputs: Iterable[str | Path], inputs: Iterable[str | Path], *, advice: str = _FORCE_ADVICE
+) -> None:
     """Raise :class:`OutputIsInputError` if an output is one of the inputs.
 
     Compares files, not names (``os.path.samefile``): a symbolic link to the input, a hard link
-    of it, or another spelling of its path all count as the input.
+    of it, or another spelling of its path all count as the input.  ``advice`` ends the message
+    (by default: another path, or ``--force``).
     """
     inputs = [Path(p) for p in inputs]
     for out in outputs:
@@ -107,9 +130,75 @@ def check_not_inputs(outputs: Iterable[str | Path], inputs: Iterable[str | Path]
             if _same_file(out, inp):
                 also = "" if str(out) == str(inp) else f" (it is the same file as {inp})"
                 raise OutputIsInputError(
-                    f"output {out} would overwrite the input {inp}{also}; choose another output "
-                    "path (or pass --force on the command line to overwrite the input)"
+                    f"output {out} would overwrite the input {inp}{also}; {advice}"
                 )
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    return path == folder or folder in path.parents
+
+
+def _outermost_link(path: Path, folder: Path) -> Path | None:
+    """The symbolic link nearest ``folder`` among ``path`` and its parents below ``folder``."""
+    link = None
+    for p in (path, *path.parents):
+        if p == folder:
+            break
+        if p.is_symlink():
+            link = p
+    return link
+
+
+def check_within(outputs: Iterable[str | Path], folder: str | Path) -> None:
+    """Raise :class:`OutputOutsideError` if an output, every symbolic link followed, is not a
+    file inside ``folder`` (itself resolved: a link the caller named as ``folder`` is followed).
+
+    The message names the link that leads out.  Used where ``folder`` is one a dataset may have
+    shipped links in (``fresnelfit fit``'s output folder), so that writing cannot replace a
+    file elsewhere; ``transaction(within=folder)`` checks every write of its group.
+    """
+    folder = Path(folder)
+    base = Path(os.path.realpath(folder))
+    for out in outputs:
+        out = Path(out)
+        target = Path(os.path.realpath(out))
+        if base in target.parents:
+            continue
+        link = _outermost_link(out, folder)
+        how = (
+            f"{link} is a symbolic link (to {os.readlink(link)}) that leads"
+            if link is not None
+            else "it resolves"
+        )
+        raise OutputOutsideError(
+            f"cannot write {out}: {how} to {target}, outside the output folder {folder} (remove "
+            "the link or choose another output folder)"
+        )
+
+
+def link_inside(path: str | Path, folder: str | Path) -> Path | None:
+    """The first symbolic link that resolving ``path`` goes through and that lies inside
+    ``folder`` (resolved), spelled as ``path`` (made absolute) spells it; ``None`` if none.
+
+    Follows ``path`` component by component as the system does (``..`` after a link goes to
+    the parent of the link's target), so no spelling of ``path`` hides a link.  A link outside
+    ``folder`` (one to ``folder`` itself, say) is followed, not reported.
+    """
+    base = Path(os.path.realpath(folder))
+    absolute = Path(path).absolute()
+    real = spelled = Path(absolute.anchor)
+    for part in absolute.parts[1:]:
+        spelled = spelled / part
+        if part == "..":
+            real = real.parent
+            continue
+        step = real / part
+        if step.is_symlink():
+            if _inside(real, base):
+                return spelled
+            step = Path(os.path.realpath(step))
+        real = step
+    return None
 
 
 def _make_temp(target: Path) -> Path:
@@ -180,8 +269,10 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     links, permissions and :func:`transaction`.
     """
     path = Path(path)
-    target = resolve_target(path)
     txn = _CURRENT.get()
+    for folder in () if txn is None else txn.within:
+        check_within([path], folder)  # before resolve_target: the link is what to say
+    target = resolve_target(path)
     if txn is not None:
         if target in txn.targets:
             raise ValueError(
@@ -206,25 +297,30 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
 
 
 @contextlib.contextmanager
-def transaction(protect: Iterable[str | Path] = ()) -> Iterator[None]:
+def transaction(
+    protect: Iterable[str | Path] = (), *, within: str | Path | None = None
+) -> Iterator[None]:
     """Group every :func:`atomic_path` write in the block: all are renamed into place when the
     block succeeds; if it raises, every temporary is removed and no target is touched.
 
     ``protect``: files that no write in the block may replace (the inputs of a command); a write
-    to one of them raises :class:`OutputIsInputError` before anything is written.  A
-    transaction opened inside another joins it (its ``protect`` is added for its block).
+    to one of them raises :class:`OutputIsInputError` before anything is written.  ``within``:
+    a folder every write in the block must stay in with every symbolic link followed
+    (:func:`check_within`; :class:`OutputOutsideError` otherwise).  A transaction opened inside
+    another joins it (its ``protect`` and ``within`` are added for its block).
     """
     protect = tuple(Path(p) for p in protect)
+    within_ = () if within is None else (Path(within),)
     outer = _CURRENT.get()
     if outer is not None:
-        saved = outer.protect
-        outer.protect = saved + protect
+        saved = outer.protect, outer.within
+        outer.protect, outer.within = saved[0] + protect, saved[1] + within_
         try:
             yield
         finally:
-            outer.protect = saved
+            outer.protect, outer.within = saved
         return
-    txn = _Transaction(protect)
+    txn = _Transaction(protect, within_)
     token = _CURRENT.set(txn)
     try:
         yield

@@ -32,7 +32,8 @@ reads and checks one, and ``fresnelfit fit DATASET_DIR`` fits it.
   :class:`fresnelfit.shading.Environment`).
 * ``views``: the image file, the camera's GL ``view`` (world to eye) and ``projection``
   (:class:`fresnelfit.camera.Camera`), row-major nested lists; an optional ``mask`` (an EXR
-  whose first channel is > 0.5 where pixels are fitted).  All images share one size.
+  whose first channel is 1 where pixels are fitted and 0 elsewhere; any other value, NaN
+  included, is refused).  All images share one size.
 * ``shader``: ``"coated"`` or ``"plastic"``; ``supersample``: samples per pixel side the images
   were resolved with (as :func:`fresnelfit.render.render`).
 * ``truth`` (optional: synthetic data) and ``guess`` (optional: a starting point): materials as
@@ -40,8 +41,20 @@ reads and checks one, and ``fresnelfit fit DATASET_DIR`` fits it.
   "ior_outside"} | {"model": "schlick", "r0"} | {"model": "conductor", "eta", "k",
   "ior_outside"}}``; ``kd``, ``ks`` and the Fresnel parameters are numbers or one per channel.
 
-Paths are relative to the dataset folder and may not leave it.  A malformed dataset raises
-:class:`DatasetError` (a ``ValueError``) naming the file and the field.
+A malformed dataset raises :class:`DatasetError` (a ``ValueError``) naming the file and the
+field; so does a ``scene.json`` nesting lists and objects more than 32 levels deep.
+
+**What a dataset can make** :func:`read` **open.**  Paths in ``scene.json`` are relative to the
+dataset folder.  Every file :func:`read` opens (``scene.json``; each file of the environment
+map, all six or two after ``{face}``/``{half}`` expansion; the mesh file and every file the
+mesh reader asks for: an OBJ's ``mtllib`` and textures, glTF buffers and images, a PLY's
+texture; the images; the masks) is first resolved with every symbolic link followed
+(``os.path.realpath``) and refused with a :class:`DatasetError` naming the field and the file
+unless it is a regular file (not a folder, pipe or device) inside the dataset folder's resolved
+path.  Links that stay inside are followed; nothing outside is read.  :attr:`Dataset.files`
+lists the files read: ``fresnelfit fit`` refuses an output that is one of them (also through a
+link or a hard link), one that a link leads out of its output folder, and an output folder
+inside the dataset that is, or is reached through, a link there.
 """
 
 from __future__ import annotations
@@ -52,6 +65,7 @@ import math
 import os
 import re
 import shutil
+import stat
 import tempfile
 import warnings
 from pathlib import Path
@@ -73,6 +87,9 @@ __all__ = [
 FORMAT = "fresnelfit-dataset"
 VERSION = 1
 SCENE = "scene.json"
+# The deepest nesting of lists and objects scene.json may have (a valid one has 5: the rows of
+# a view's matrix); deeper ones are refused before Python's recursion limit is near.
+_MAX_DEPTH = 32
 _GENERATORS = ("uv_sphere", "icosphere", "torus", "box", "plane")
 _SHADERS = ("coated", "plastic")
 _MODELS = {
@@ -92,7 +109,9 @@ class Dataset:
     ``masks`` (bool ``[H, W]`` or ``None`` per view), ``mesh``, ``envmap`` (the map as read, or
     resampled as ``scene.json`` asks), ``environment`` (the
     :class:`~fresnelfit.shading.Environment` options), ``shader``, ``supersample``, ``truth``
-    and ``guess`` (Materials or ``None``), ``root`` and the raw ``scene`` dict."""
+    and ``guess`` (Materials or ``None``), ``root``, the raw ``scene`` dict and ``files``:
+    every file that was read, resolved (``scene.json``, the environment's, the mesh's, the
+    images and masks)."""
 
     root: Path
     scene: dict
@@ -106,6 +125,7 @@ class Dataset:
     supersample: int
     truth: Any
     guess: Any
+    files: list = dataclasses.field(default_factory=list)
 
     def environment(self):
         """The :class:`~fresnelfit.shading.Environment` to shade this dataset with."""
@@ -140,15 +160,67 @@ def _get(d: dict, key: str, where: str, kind=None, required: bool = True):
     return value
 
 
-def _file(root: Path, rel, where: str) -> Path:
-    if not isinstance(rel, str) or not rel:
+def _confine(root: Path, path: Path, where: str, shown: str, *, missing_ok: bool = False) -> Path:
+    """``path`` with every symbolic link followed, if that is a regular file inside the dataset
+    folder ``root`` (itself resolved); a :class:`DatasetError` at ``where`` naming ``shown``
+    otherwise.  A missing file is refused too, unless ``missing_ok``."""
+    base = Path(os.path.realpath(root))
+    real = Path(os.path.realpath(path))
+    if real != base and base not in real.parents:
+        _fail(where, f"{shown!r} is outside the dataset folder (it resolves to {real})")
+    try:
+        mode = os.stat(real).st_mode
+    except FileNotFoundError:
+        if missing_ok:
+            return real
+        _fail(where, f"no file {shown!r} in {root}")
+    except OSError as err:
+        _fail(where, f"cannot read {shown!r}: {err.strerror}")
+    if not stat.S_ISREG(mode):
+        _fail(where, f"{shown!r} is not a regular file (a folder, pipe or device)")
+    return real
+
+
+def _name(rel, where: str) -> str:
+    if not isinstance(rel, str) or not rel or "\0" in rel:
         _fail(where, f"expected a file name relative to the dataset folder, got {rel!r}")
-    path = (root / rel).resolve()
-    if root.resolve() not in path.parents:
-        _fail(where, f"{rel!r} is outside the dataset folder")
-    if not path.is_file():
-        _fail(where, f"no file {rel!r} in {root}")
-    return path
+    return rel
+
+
+def _file(root: Path, rel, where: str) -> Path:
+    """The file ``rel`` (a name in scene.json) of the dataset in ``root``, resolved and checked
+    by :func:`_confine`."""
+    return _confine(root, root / _name(rel, where), where, rel)
+
+
+def _nesting(value) -> int:
+    """How deeply lists and objects nest in a parsed JSON value (1 for ``[]``), counted without
+    recursion and only up to one level past :data:`_MAX_DEPTH`."""
+    deepest, stack = 0, [(value, 1)]
+    while stack and deepest <= _MAX_DEPTH:
+        v, depth = stack.pop()
+        if isinstance(v, dict | list):
+            deepest = max(deepest, depth)
+            stack.extend((c, depth + 1) for c in (v.values() if isinstance(v, dict) else v))
+    return deepest
+
+
+def _read_scene(root: Path) -> tuple[Path, dict]:
+    """``scene.json`` of the dataset in ``root``: its path and its parsed contents."""
+    scene_path = root / SCENE
+    if not scene_path.is_symlink() and not scene_path.exists():
+        raise DatasetError(f"{root}: not a dataset folder (no {SCENE})")
+    real = _confine(root, scene_path, str(scene_path), SCENE)
+    deep = f"{scene_path}: lists and objects nested more than {_MAX_DEPTH} levels deep"
+    try:
+        scene = json.loads(real.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise DatasetError(f"{scene_path}: not valid JSON: {err}") from None
+    except RecursionError:
+        raise DatasetError(deep) from None
+    if _nesting(scene) > _MAX_DEPTH:
+        raise DatasetError(deep)
+    return scene_path, scene
 
 
 def _number(x, where: str, *, lo: float | None = None, lo_open: bool = False) -> float:
@@ -240,16 +312,68 @@ def material_to_json(material) -> dict:
     return {"kd": num(material.kd), "ks": num(material.ks), "exponent": exponent, "fresnel": fd}
 
 
-def _read_mesh(root: Path, d, where: str):
+def _confined_resolver(root: Path, folder: Path, where: str, files: list):
+    """A trimesh resolver for the files a mesh in ``folder`` names, each checked by
+    :func:`_confine` before it is opened and added to ``files``; and the list of its refusals
+    (trimesh drops a resolver's errors for materials: they are raised after loading)."""
+    from trimesh.resolvers import Resolver
+
+    refused: list[DatasetError] = []
+
+    class Confined(Resolver):
+        def __init__(self, folder: Path):
+            self.folder = folder
+
+        def get(self, name):
+            name = str(name).strip()
+            try:
+                real = _confine(root, self.folder / name, where, name, missing_ok=True)
+            except DatasetError as err:
+                refused.append(err)
+                raise
+            data = real.read_bytes()  # a missing file: FileNotFoundError, as trimesh's own
+            files.append(real)
+            return data
+
+        def write(self, name, data):
+            raise PermissionError(f"{where}: reading a dataset writes nothing ({name!r})")
+
+        def namespaced(self, namespace):
+            return Confined(self.folder / namespace)
+
+        def keys(self):
+            return iter(())
+
+    return Confined(folder), refused
+
+
+def _load_mesh(root: Path, path: Path, where: str, files: list):
+    """:func:`fresnelfit.mesh.load` of the mesh file ``path``, with every file the mesh names
+    confined to the dataset."""
+    from . import mesh as _mesh
+
+    resolver, refused = _confined_resolver(root, path.parent, where, files)
+    try:
+        mesh = _mesh.load(path, resolver=resolver)
+    except (ValueError, OSError) as err:
+        raise (refused[0] if refused else DatasetError(f"{where}: {err}")) from None
+    if refused:
+        raise refused[0]
+    return mesh
+
+
+def _read_mesh(root: Path, d, where: str, files: list):
     from . import mesh as _mesh
 
     if not isinstance(d, dict):
         _fail(where, f"expected an object, got {d!r}")
     if "file" in d:
         path = _file(root, d["file"], f"{where}.file")
+        files.append(path)
+        mesh = _load_mesh(root, path, f"{where}.file", files)
         try:
-            return _mesh.load(path).with_normals()
-        except (ValueError, OSError) as err:
+            return mesh.with_normals()
+        except ValueError as err:
             raise DatasetError(f"{where}.file: {err}") from None
     name = _get(d, "generator", where, str)
     if name not in _GENERATORS:
@@ -275,46 +399,40 @@ def _read_image(path: Path, where: str) -> np.ndarray:
     return np.asarray(image, np.float32)
 
 
-def read(path: str | os.PathLike) -> Dataset:
-    """Read and check the dataset in folder ``path`` (module docstring).
+def _read_mask(path: Path, where: str, shape: tuple) -> np.ndarray:
+    """The mask EXR ``path`` as bool ``[H, W]``: its first channel, every value 0 or 1."""
+    values = _read_image(path, where)[..., 0]
+    if values.shape != shape:
+        _fail(where, f"{path.name} is {list(values.shape)}; the image is {list(shape)}")
+    bad = ~((values == 0) | (values == 1))
+    if bad.any():
+        r, c = (int(i) for i in np.argwhere(bad)[0])
+        _fail(
+            where,
+            f"{path.name}: {int(bad.sum())} of {bad.size} pixels are neither 0 nor 1 (first at "
+            f"row {r}, column {c}: {values[r, c]}); a mask is 1 where pixels are fitted, else 0",
+        )
+    return values == 1
 
-    **Raises** :class:`DatasetError` for a missing or malformed ``scene.json``, a missing,
-    unreadable or wrongly sized image, mask, mesh or environment file, or a bad field; the
-    message names the file and the field (``scene.json: views[2].projection: ...``)."""
-    from . import camera, envmap
+
+def _read_environment(root: Path, env: dict, ew: str, files: list):
+    """The environment map of ``scene.json``'s ``environment`` object (``ew`` names it), every
+    file it is read from (after ``{face}``/``{half}`` expansion) checked and added to ``files``."""
+    from . import envmap
     from . import io as fio
+    from .io.maps import _input_paths
 
-    root = Path(path)
-    if not root.is_dir():
-        raise DatasetError(f"{root}: not a dataset folder (no such folder)")
-    scene_path = root / SCENE
-    if not scene_path.is_file():
-        raise DatasetError(f"{root}: not a dataset folder (no {SCENE})")
+    path = root / _name(_get(env, "file", ew), f"{ew}.file")
     try:
-        scene = json.loads(scene_path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{scene_path}: not valid JSON: {err}") from None
-    where = str(scene_path)
-    if not isinstance(scene, dict):
-        _fail(where, "expected a JSON object at the top")
-    if scene.get("format") != FORMAT:
-        _fail(f"{where}: format", f"expected {FORMAT!r}, got {scene.get('format')!r}")
-    if scene.get("version") != VERSION:
-        _fail(f"{where}: version", f"expected {VERSION}, got {scene.get('version')!r}")
-    shader = scene.get("shader", "coated")
-    if shader not in _SHADERS:
-        _fail(f"{where}: shader", f"expected one of {list(_SHADERS)}, got {shader!r}")
-    k = scene.get("supersample", 1)
-    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
-        _fail(f"{where}: supersample", f"expected a positive integer, got {k!r}")
-
-    env = _get(scene, "environment", f"{where}:", dict)
-    ew = f"{where}: environment"
-    env_file = _file(root, _get(env, "file", ew), f"{ew}.file")
+        inputs = _input_paths(path, env.get("layout"))
+    except (ValueError, TypeError) as err:
+        raise DatasetError(f"{ew}.layout: {err}") from None
+    for p in inputs:
+        files.append(_confine(root, p, f"{ew}.file", os.path.relpath(p, root)))
     try:
-        m = fio.read_envmap(env_file, env.get("layout"), convention=env.get("convention"))
+        m = fio.read_envmap(path, env.get("layout"), convention=env.get("convention"))
     except (ValueError, OSError) as err:
-        raise DatasetError(f"{ew}.file: cannot read {env_file.name}: {err}") from None
+        raise DatasetError(f"{ew}.file: cannot read {path.name}: {err}") from None
     resample = env.get("resample")
     if resample is not None:
         if not isinstance(resample, dict) or "kind" not in resample:
@@ -330,9 +448,42 @@ def read(path: str | os.PathLike) -> Dataset:
             )
         except (ValueError, TypeError) as err:
             raise DatasetError(f"{ew}.resample: {err}") from None
+    return m
+
+
+def read(path: str | os.PathLike) -> Dataset:
+    """Read and check the dataset in folder ``path`` (module docstring: what it may open).
+
+    **Raises** :class:`DatasetError` for a missing or malformed ``scene.json``, a missing,
+    unreadable or wrongly sized image, mask, mesh or environment file, a file that resolves
+    outside the folder or is not a regular file, a mask value other than 0 or 1, or a bad field;
+    the message names the file and the field (``scene.json: views[2].projection: ...``)."""
+    from . import camera
+
+    root = Path(path)
+    if not root.is_dir():
+        raise DatasetError(f"{root}: not a dataset folder (no such folder)")
+    scene_path, scene = _read_scene(root)
+    files = [Path(os.path.realpath(scene_path))]
+    where = str(scene_path)
+    if not isinstance(scene, dict):
+        _fail(where, "expected a JSON object at the top")
+    if scene.get("format") != FORMAT:
+        _fail(f"{where}: format", f"expected {FORMAT!r}, got {scene.get('format')!r}")
+    if scene.get("version") != VERSION:
+        _fail(f"{where}: version", f"expected {VERSION}, got {scene.get('version')!r}")
+    shader = scene.get("shader", "coated")
+    if shader not in _SHADERS:
+        _fail(f"{where}: shader", f"expected one of {list(_SHADERS)}, got {shader!r}")
+    k = scene.get("supersample", 1)
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        _fail(f"{where}: supersample", f"expected a positive integer, got {k!r}")
+
+    env = _get(scene, "environment", f"{where}:", dict)
+    m = _read_environment(root, env, f"{where}: environment", files)
     options = {key: env[key] for key in ("irradiance", "bands", "specular") if key in env}
 
-    mesh = _read_mesh(root, _get(scene, "mesh", f"{where}:"), f"{where}: mesh")
+    mesh = _read_mesh(root, _get(scene, "mesh", f"{where}:"), f"{where}: mesh", files)
     views = _get(scene, "views", f"{where}:", list)
     if not views:
         _fail(f"{where}: views", "expected at least one view")
@@ -340,6 +491,7 @@ def read(path: str | os.PathLike) -> Dataset:
     for i, v in enumerate(views):
         vw = f"{where}: views[{i}]"
         image_path = _file(root, _get(v, "image", vw), f"{vw}.image")
+        files.append(image_path)
         image = _read_image(image_path, f"{vw}.image")
         if images and image.shape != images[0].shape:
             _fail(
@@ -365,12 +517,8 @@ def read(path: str | os.PathLike) -> Dataset:
         mask = None
         if v.get("mask") is not None:
             mask_path = _file(root, v["mask"], f"{vw}.mask")
-            mask = _read_image(mask_path, f"{vw}.mask")[..., 0] > 0.5
-            if mask.shape != image.shape[:2]:
-                _fail(
-                    f"{vw}.mask",
-                    f"{mask_path.name} is {list(mask.shape)}; the image is {list(image.shape[:2])}",
-                )
+            files.append(mask_path)
+            mask = _read_mask(mask_path, f"{vw}.mask", image.shape[:2])
         images.append(image)
         cameras.append(cam)
         masks.append(mask)
@@ -379,7 +527,9 @@ def read(path: str | os.PathLike) -> Dataset:
         truth = material_from_json(scene["truth"], f"{where}: truth")
     if scene.get("guess") is not None:
         guess = material_from_json(scene["guess"], f"{where}: guess")
-    return Dataset(root, scene, images, cameras, masks, mesh, m, options, shader, k, truth, guess)
+    return Dataset(
+        root, scene, images, cameras, masks, mesh, m, options, shader, k, truth, guess, files
+    )
 
 
 # ---- writing ------------------------------------------------------------------------------

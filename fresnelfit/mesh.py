@@ -601,7 +601,7 @@ def plane(size=(1.0, 1.0), n=(1, 1)) -> Mesh:
 # ---- files -----------------------------------------------------------------------------------
 
 
-def load(path: str | os.PathLike, *, process: bool = False) -> Mesh:
+def load(path: str | os.PathLike, *, process: bool = False, resolver=None) -> Mesh:
     """Read a triangle mesh from an OBJ, PLY, glTF or GLB file (through trimesh).
 
     Calls ``trimesh.load(path, force="mesh", process=process)``: a file with several meshes
@@ -616,7 +616,10 @@ def load(path: str | os.PathLike, *, process: bool = False) -> Mesh:
     vertex that has different texture coordinates in different faces (at UV seams) so that each
     vertex carries one uv; the mesh is then not closed by index even if the surface is.
     ``process=True`` lets trimesh merge duplicate vertices (never across different uvs) and
-    drop degenerate faces.
+    drop degenerate faces.  ``resolver``: the ``trimesh.resolvers.Resolver`` that opens the
+    files the mesh names (an OBJ's ``mtllib`` and textures, glTF buffers); by default trimesh's
+    own, which opens them beside ``path`` (:func:`fresnelfit.dataset.read` passes one that
+    keeps them inside the dataset).
 
     **Raises** ``FileNotFoundError`` for a missing file, ``ValueError`` for an unsupported
     extension (see :data:`LOAD_FORMATS`), a file trimesh cannot read, or one with no triangles.
@@ -633,7 +636,8 @@ def load(path: str | os.PathLike, *, process: bool = False) -> Mesh:
     import trimesh  # deferred: importing it costs about half a second
 
     try:
-        tm = trimesh.load(path, force="mesh", process=process)
+        kwargs = {} if resolver is None else {"resolver": resolver}
+        tm = trimesh.load(path, force="mesh", process=process, **kwargs)
     except Exception as err:  # trimesh raises many kinds for malformed files
         raise ValueError(f"could not read mesh {path!r}: {type(err).__name__}: {err}") from err
     if not isinstance(tm, trimesh.Trimesh) or len(tm.vertices) == 0 or len(tm.faces) == 0:

@@ -166,3 +166,61 @@ def test_check_not_inputs_compares_files_not_names(tmp_path):
     check_not_inputs([tmp_path / "other.txt"], [src])  # a new file is not the input
     with pytest.raises(OutputIsInputError):
         check_not_inputs([tmp_path / "sub" / ".." / "in.txt"], [src])
+
+
+def test_check_not_inputs_ends_with_the_callers_advice(tmp_path):
+    src = tmp_path / "in.txt"
+    src.write_text("x")
+    with pytest.raises(OutputIsInputError, match=r"the input .*in\.txt; choose another --out$"):
+        check_not_inputs([src], [src], advice="choose another --out")
+
+
+def _out_with_links(tmp_path):
+    """``out`` holding a link out (to ``secret.txt`` beside it) and a link within."""
+    out = tmp_path / "out"
+    out.mkdir()
+    secret = tmp_path / "secret.txt"
+    secret.write_text("keep")
+    (out / "away.txt").symlink_to(secret)
+    (out / "within.txt").symlink_to("plain.txt")
+    return out, secret
+
+
+def test_check_within_refuses_what_a_link_leads_out_of_the_folder(tmp_path):
+    out, _ = _out_with_links(tmp_path)
+    _files.check_within([out / "new.txt", out / "within.txt"], out)  # links inside are fine
+    with pytest.raises(_files.OutputOutsideError, match=r"away\.txt is a symbolic link \(to .*"):
+        _files.check_within([out / "new.txt", out / "away.txt"], out)
+    with pytest.raises(_files.OutputOutsideError, match=r"it resolves to .* outside the output"):
+        _files.check_within([out / ".." / "x.txt"], out)
+    # The folder itself may be a link the caller named: its target is the folder.
+    (tmp_path / "named").symlink_to(out)
+    _files.check_within([tmp_path / "named" / "new.txt"], tmp_path / "named")
+
+
+def test_transaction_within_a_folder_writes_nothing_through_a_link_out(tmp_path):
+    out, secret = _out_with_links(tmp_path)
+    with pytest.raises(_files.OutputOutsideError, match=r"away\.txt is a symbolic link"):
+        with transaction(within=out):
+            write_text_atomic(out / "new.txt", "1")
+            write_text_atomic(out / "away.txt", "clobbered")
+    assert secret.read_text() == "keep"
+    assert _listing(out) == ["away.txt", "within.txt"]
+    with transaction(within=out):
+        write_text_atomic(out / "within.txt", "2")  # through a link that stays inside
+    assert (out / "plain.txt").read_text() == "2" and (out / "within.txt").is_symlink()
+
+
+def test_link_inside_finds_a_link_the_folder_holds_on_the_way(tmp_path):
+    ds = tmp_path / "ds"
+    (ds / "real").mkdir(parents=True)
+    (tmp_path / "elsewhere").mkdir()
+    (ds / "sub").symlink_to(tmp_path / "elsewhere")
+    (tmp_path / "mine").symlink_to(ds)  # a link outside the folder, to it: followed
+    assert _files.link_inside(ds / "sub" / "out", ds) == ds / "sub"
+    assert _files.link_inside(ds / "sub" / ".." / "fit", ds) == ds / "sub"
+    assert _files.link_inside(tmp_path / "mine" / "sub" / "x", ds) == tmp_path / "mine" / "sub"
+    assert _files.link_inside(ds / "sub", tmp_path / "mine") == ds / "sub"
+    assert _files.link_inside(ds / "real" / "fit", ds) is None
+    assert _files.link_inside(tmp_path / "mine" / "fit", ds) is None
+    assert _files.link_inside(tmp_path / "elsewhere" / "fit", ds) is None

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -110,6 +111,30 @@ def _residual_png(path: Path, residual) -> None:
     matplotlib.image.imsave(path, r, cmap="RdBu_r", vmin=-v, vmax=v, format="png")
 
 
+def _output_files(out: Path, views: int) -> list[Path]:
+    """The files a fit of ``views`` views writes into ``out``."""
+    kinds = ("residual", "observed", "fitted")
+    return [out / "report.json", *(out / f"{k}_{i:03d}.png" for i in range(views) for k in kinds)]
+
+
+def _check_out(out: Path, ds) -> None:
+    """Refuse, before fitting, an output folder inside the dataset that is or is reached through
+    a symbolic link there (a dataset may ship one), an output that a link leads out of ``out``,
+    and an output that is one of the dataset's files (also through links and hard links)."""
+    from .._files import check_not_inputs, check_within, link_inside
+
+    link = link_inside(out, ds.root)
+    if link is not None:
+        raise ValueError(
+            f"cannot write into {out}: {link} is a symbolic link inside the dataset {ds.root} "
+            f"(to {os.readlink(link)}); fresnelfit fit does not write through links a dataset "
+            "holds: remove it or choose another --out"
+        )
+    outputs = _output_files(out, len(ds.images))
+    check_within(outputs, out)
+    check_not_inputs(outputs, ds.files, advice="choose another --out folder")
+
+
 def _run_fit(args) -> int:
     import warnings
 
@@ -120,6 +145,7 @@ def _run_fit(args) -> int:
     from .. import fit as _fit
     from .._files import atomic_path, transaction, write_text_atomic
     from ..io import NegativeRadianceWarning, write_png
+    from ._common import _mkdir
 
     free = _parse_free(args.free)
     overrides = _parse_guess(args.guess)
@@ -129,6 +155,7 @@ def _run_fit(args) -> int:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", NegativeRadianceWarning)  # probes hold a few
         ds = dataset.read(args.dataset)
+    _check_out(out, ds)
     material, free = _start(ds, args.model, free, overrides)
     env = ds.environment()
     with tqdm(desc="fresnelfit fit", unit="iteration", file=sys.stderr) as bar:
@@ -190,8 +217,8 @@ def _run_fit(args) -> int:
         "result": result.result,
         "wall_time_s": result.wall_time,
     }
-    out.mkdir(parents=True, exist_ok=True)
-    with transaction():
+    _mkdir(out)  # removed again if writing fails
+    with transaction(protect=ds.files, within=out):  # as _check_out, at each write
         write_text_atomic(out / "report.json", json.dumps(report, indent=1) + "\n")
         for i, res in enumerate(result.residuals):
             with atomic_path(out / f"residual_{i:03d}.png") as tmp:

@@ -1,0 +1,295 @@
+"""An untrusted dataset cannot make fresnelfit read or write outside its folder (issue 22).
+
+``dataset.read`` opens only regular files inside the dataset folder, every link followed: the
+environment's files after ``{face}``/``{half}`` expansion, ``scene.json`` itself and every file
+a mesh names included.  ``fresnelfit fit`` refuses, before fitting and writing nothing, an output
+folder that is a link the dataset holds, an output file that a link leads out of the output
+folder, and an output that is one of the dataset's files.  A ``scene.json`` nested too deeply
+and a mask that is not 0/1 are DatasetErrors.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from data_synth import datasets
+from fresnelfit import cli, dataset, envmap, shading
+from fresnelfit import io as fio
+from fresnelfit import mesh as _mesh
+
+TRUTH = shading.Material(0.35, 1.0, 40.0, shading.Dielectric(1.6))
+RES = 16  # view side in pixels: the reader checks files and fields, not the pixels
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory) -> Path:
+    """A 1-view 16^2 dataset with a mask under an 8 x 16 lat-long map, written by
+    dataset.write (no rendering: nothing here looks at the pixels)."""
+    tmp = tmp_path_factory.mktemp("trust")
+    rng = np.random.default_rng(22)
+    env = tmp / "env.exr"
+    fio.write_envmap(env, envmap.LatLong((rng.random((8, 16, 3)) + 0.1).astype(np.float32)))
+    return dataset.write(
+        tmp / "ds",
+        [rng.random((RES, RES, 3)).astype(np.float32)],
+        datasets.orbit_cameras(1),
+        mesh={"generator": "uv_sphere", "args": {"n_lat": 4, "n_lon": 8}},
+        environment=env,
+        masks=[np.ones((RES, RES), bool)],
+        truth=TRUTH,
+    )
+
+
+@pytest.fixture
+def root(base, tmp_path) -> Path:
+    """A fresh copy of the dataset; ``tmp_path / "outside"`` holds ``secret.txt`` beside it."""
+    (tmp_path / "outside").mkdir()
+    (tmp_path / "outside" / "secret.txt").write_text("the user's file")
+    return Path(shutil.copytree(base, tmp_path / "ds"))
+
+
+def _secret(root: Path) -> Path:
+    return root.parent / "outside" / "secret.txt"
+
+
+def _edit(root: Path, change) -> None:
+    path = root / "scene.json"
+    scene = json.loads(path.read_text())
+    change(scene)
+    path.write_text(json.dumps(scene))
+
+
+def _listing(folder: Path) -> list[str]:
+    """Every entry below ``folder``, temporaries (dot names) included."""
+    return sorted(str(p.relative_to(folder)) for p in folder.rglob("*"))
+
+
+def _fit(argv, capsys) -> tuple[int, str]:
+    # --max-steps 2: refused runs end before fitting; this only bounds the old code's run.
+    code = cli.main(["fit", *map(str, argv), "--max-steps", "2"])
+    return code, capsys.readouterr().err
+
+
+# ---- writes: nothing outside --out, nothing through a link the dataset holds -------------------
+
+
+def test_fit_refuses_an_output_file_linked_out_of_the_output_folder(root, capsys):
+    (root / "fit").mkdir()
+    (root / "fit" / "report.json").symlink_to(_secret(root))
+    code, err = _fit([root], capsys)
+    assert code == 2, err
+    assert "fresnelfit: error:" in err and "report.json is a symbolic link" in err
+    assert "outside the output folder" in err
+    assert _secret(root).read_text() == "the user's file"
+    assert _listing(root / "fit") == ["report.json"]  # no output, no temporary
+
+
+@pytest.mark.parametrize(
+    "link,out",
+    [
+        ("fit", None),  # the default DATASET/fit, shipped as a link to a folder elsewhere
+        ("fit", "fit"),  # the same, named
+        ("sub", "sub/out"),  # a folder on the way is the link
+        ("sub", "sub/../fit"),  # ... also when ".." comes after it (the link's parent)
+    ],
+)
+def test_fit_refuses_an_output_folder_reached_through_a_link_in_the_dataset(
+    root, capsys, link, out
+):
+    elsewhere = root.parent / "outside"
+    (root / link).symlink_to(elsewhere, target_is_directory=True)
+    before = _listing(root.parent)
+    argv = [root] if out is None else [root, "--out", root / out]
+    code, err = _fit(argv, capsys)
+    assert code == 2, err
+    assert f"{root / link} is a symbolic link inside the dataset" in err
+    assert _listing(root.parent) == before  # nothing written anywhere (no folder made)
+    assert _secret(root).read_text() == "the user's file"
+
+
+def _rename_view(root: Path, name: str) -> Path:
+    """Make the view image (an EXR, known by its content) be called ``name``."""
+    os.replace(root / "view_000.exr", root / name)
+    _edit(root, lambda s: s["views"][0].update(image=name))
+    return root / name
+
+
+def _hard_link_in_fit(root: Path) -> list[str]:
+    (root / "fit").mkdir()
+    os.link(root / "view_000.exr", root / "fit" / "observed_000.png")
+    return [root]
+
+
+def _symlink_in_out(root: Path) -> list[str]:
+    (root / "report.json").symlink_to("view_000.exr")  # stays inside --out: it is an input
+    return [root, "--out", root]
+
+
+def _named_like_output(root: Path) -> list[str]:
+    _rename_view(root, "fitted_000.png")
+    return [root, "--out", root]
+
+
+def _mesh_file_named_like_output(root: Path) -> list[str]:
+    (root / "object.obj").write_text("mtllib report.json\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (root / "report.json").write_text("newmtl m\nKd 1 1 1\n")  # what the mesh reads
+    _edit(root, lambda s: s.update(mesh={"file": "object.obj"}))
+    return [root, "--out", root]
+
+
+@pytest.mark.parametrize(
+    "setup", [_named_like_output, _hard_link_in_fit, _symlink_in_out, _mesh_file_named_like_output]
+)
+def test_fit_refuses_outputs_that_are_the_datasets_inputs(root, capsys, setup):
+    argv = setup(root)
+    before = {p: p.read_bytes() for p in root.rglob("*") if p.is_file()}
+    listing = _listing(root)
+    code, err = _fit(argv, capsys)
+    assert code == 2, err
+    assert "would overwrite the input" in err and "choose another --out folder" in err
+    assert _listing(root) == listing
+    assert {p: p.read_bytes() for p in before} == before
+
+
+# ---- reads: every file opened is a regular file inside the dataset ------------------------------
+
+
+def _faces(root: Path, kind: str, pattern: str) -> None:
+    """The environment as a multi-file map (``pattern`` with {face} or {half}) in ``root``."""
+    m = fio.read_envmap(root / "environment.exr")
+    fio.write_envmap(root / pattern, envmap.resample(m, kind, 4))
+    _edit(root, lambda s: s.update(environment={"file": pattern}))
+
+
+PATTERNS = pytest.mark.parametrize(
+    "kind,pattern,name",
+    [
+        ("cube", "env_{face}.exr", "env_nx.exr"),
+        ("dual_paraboloid", "env_{half}.exr", "env_back.exr"),
+    ],
+)
+
+
+@PATTERNS
+def test_an_environment_pattern_reads_its_expanded_files(root, kind, pattern, name):
+    _faces(root, kind, pattern)
+    ds = dataset.read(root)
+    assert ds.envmap.kind == kind
+    assert (root / name).resolve() in ds.files
+
+
+@PATTERNS
+def test_an_environment_file_linked_outside_is_refused_after_expansion(root, kind, pattern, name):
+    _faces(root, kind, pattern)
+    # The pattern's literal name, which the old check looked at instead, is a regular file.
+    (root / pattern).write_bytes(b"")
+    os.replace(root / name, root.parent / "outside" / name)
+    (root / name).symlink_to(root.parent / "outside" / name)
+    with pytest.raises(dataset.DatasetError, match=rf"environment\.file: '{name}' is outside"):
+        dataset.read(root)
+
+
+def test_scene_json_linked_outside_is_refused(root):
+    os.replace(root / "scene.json", root.parent / "outside" / "scene.json")
+    (root / "scene.json").symlink_to(root.parent / "outside" / "scene.json")
+    with pytest.raises(dataset.DatasetError, match=r"scene\.json: 'scene\.json' is outside"):
+        dataset.read(root)
+
+
+@pytest.mark.parametrize(
+    "name,field", [("view_000.exr", r"views\[0\]\.image"), ("mask_000.exr", r"views\[0\]\.mask")]
+)
+def test_a_pipe_is_refused_not_opened(root, name, field):
+    (root / name).unlink()
+    os.mkfifo(root / name)  # opening it would wait for a writer for ever
+    with pytest.raises(dataset.DatasetError, match=rf"{field}: '{name}' is not a regular file"):
+        dataset.read(root)
+
+
+OBJ = "mtllib {mtl}\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n" + "vt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n"
+OBJ += "usemtl m\nf 1/1 2/2 3/3 4/4\n"
+
+
+def _obj(root: Path, mtl: str) -> Path:
+    (root / "object.obj").write_text(OBJ.format(mtl=mtl))
+    _edit(root, lambda s: s.update(mesh={"file": "object.obj"}))
+    return root / "object.obj"
+
+
+def test_a_mesh_reads_its_own_files_inside_the_dataset(root):
+    path = _obj(root, "object.mtl")
+    (root / "object.mtl").write_text("newmtl m\nmap_Kd tex.png\n")
+    fio.write_png(root / "tex.png", np.full((2, 2, 3), 0.5, np.float32))
+    ds = dataset.read(root)
+    # The same mesh as fresnelfit.mesh.load gives (dataset.read loads it itself, confined).
+    ref = _mesh.load(path)
+    np.testing.assert_array_equal(np.asarray(ds.mesh.vertices), np.asarray(ref.vertices))
+    np.testing.assert_array_equal(np.asarray(ds.mesh.faces), np.asarray(ref.faces))
+    np.testing.assert_array_equal(np.asarray(ds.mesh.uvs), np.asarray(ref.uvs))
+    for name in ("object.obj", "object.mtl", "tex.png"):
+        assert (root / name).resolve() in ds.files
+
+
+def _mtl_outside(root: Path) -> str:
+    (root.parent / "outside" / "secret.mtl").write_text("newmtl m\nKd 1 0 0\n")
+    return "../outside/secret.mtl"
+
+
+def _mtl_linked_outside(root: Path) -> str:
+    (root.parent / "outside" / "secret.mtl").write_text("newmtl m\nKd 1 0 0\n")
+    (root / "object.mtl").symlink_to(root.parent / "outside" / "secret.mtl")
+    return "object.mtl"
+
+
+def _mtl_absolute(root: Path) -> str:
+    return str(_secret(root))
+
+
+def _texture_outside(root: Path) -> str:
+    (root / "object.mtl").write_text(f"newmtl m\nmap_Kd {_secret(root)}\n")
+    return "object.mtl"
+
+
+@pytest.mark.parametrize(
+    "setup", [_mtl_outside, _mtl_linked_outside, _mtl_absolute, _texture_outside]
+)
+def test_a_mesh_cannot_name_files_outside_the_dataset(root, setup):
+    _obj(root, setup(root))
+    with pytest.raises(dataset.DatasetError, match=r"mesh\.file: '.*' is outside the dataset"):
+        dataset.read(root)
+
+
+# ---- scene.json nesting and masks ---------------------------------------------------------------
+
+
+@pytest.mark.parametrize("depth", [100_000, 200])  # past json's recursion limit; past ours only
+def test_a_deeply_nested_scene_is_a_dataset_error(root, capsys, depth):
+    text = json.dumps(json.loads((root / "scene.json").read_text()))
+    (root / "scene.json").write_text(text[:-1] + ', "x": ' + "[" * depth + "]" * depth + "}")
+    with pytest.raises(dataset.DatasetError, match=r"scene\.json: lists and objects nested more"):
+        dataset.read(root)
+    code, err = _fit([root], capsys)
+    assert code == 2 and "scene.json: lists and objects nested more" in err, err
+
+
+@pytest.mark.parametrize("bad", [np.nan, 0.4, 0.5000001, 2.0, -1.0])
+def test_masks_hold_only_zero_and_one(root, bad):
+    mask = np.ones((RES, RES, 1), np.float32)
+    mask[:4] = 0
+    fio.write_exr(root / "mask_000.exr", mask)
+    got = dataset.read(root).masks[0]
+    np.testing.assert_array_equal(got, mask[..., 0] == 1)
+    mask[5, 3:6] = bad  # three pixels neither 0 nor 1
+    fio.write_exr(root / "mask_000.exr", mask)
+    with pytest.raises(
+        dataset.DatasetError,
+        match=rf"views\[0\]\.mask: mask_000\.exr: 3 of {RES * RES} pixels are neither 0 nor 1 "
+        r"\(first at row 5, column 3",
+    ):
+        dataset.read(root)
