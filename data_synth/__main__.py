@@ -1,6 +1,10 @@
 """``python -m data_synth make --out DIR --n 100 --seed 0 [--renderer jax|gl] [--noise 0.01] ...``:
 a collection of synthetic fitting datasets (:mod:`data_synth.make`), each readable by
-``fresnelfit fit``."""
+``fresnelfit fit``.
+
+A bad option, or a folder this run may not continue (other settings than the collection's, an
+``--n`` below its samples, a damaged manifest, another run writing it), exits with status 2 and
+``data_synth: error: ...``; only ``--n`` may change (grow) when a run resumes."""
 
 from __future__ import annotations
 
@@ -9,21 +13,40 @@ import sys
 from pathlib import Path
 
 from . import environments
-from .make import _OBJECTS, make
+from .make import _OBJECTS, _SIZES, MAX_N, MAX_SEED, ArgumentError, make
 
 
 def main(argv=None) -> int:
+    size = {name: f"{lo} to {hi}" for name, lo, hi in _SIZES}
     p = argparse.ArgumentParser(prog="python -m data_synth", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
-    mk = sub.add_parser("make", help="draw, render and write N samples (resumes an earlier run)")
+    mk = sub.add_parser(
+        "make",
+        help="draw, render and write N samples (resumes an earlier run with the same settings; "
+        "only --n may change, and only grow)",
+    )
     mk.add_argument("--out", type=Path, required=True, help="output folder")
-    mk.add_argument("--n", type=int, default=10, help="number of samples (default 10)")
-    mk.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    mk.add_argument(
+        "--n", type=int, default=10, help=f"number of samples, 1 to {MAX_N} (default 10)"
+    )
+    mk.add_argument("--seed", type=int, default=0, help=f"random seed, 0 to {MAX_SEED} (default 0)")
     mk.add_argument("--renderer", choices=("jax", "gl"), default="jax")
-    mk.add_argument("--noise", type=float, default=0.0, help="noise / mean pixel (default 0)")
-    mk.add_argument("--resolution", type=int, default=64, help="view size N x N (default 64)")
-    mk.add_argument("--views", type=int, default=1, help="views per sample (default 1)")
-    mk.add_argument("--cube", type=int, default=16, help="environment cube face size")
+    mk.add_argument("--noise", type=float, default=0.0, help="noise / mean pixel, >= 0 (default 0)")
+    mk.add_argument(
+        "--resolution",
+        type=int,
+        default=64,
+        help=f"view size N x N, {size['resolution']} (default 64)",
+    )
+    mk.add_argument(
+        "--views", type=int, default=1, help=f"views per sample, {size['views']} (default 1)"
+    )
+    mk.add_argument(
+        "--cube",
+        type=int,
+        default=16,
+        help=f"environment cube face size, {size['cube']} (default 16)",
+    )
     mk.add_argument(
         "--environments",
         default=",".join(environments.KINDS),
@@ -48,6 +71,10 @@ def main(argv=None) -> int:
             environments_=tuple(e for e in args.environments.split(",") if e),
             objects=tuple(o for o in args.objects.split(",") if o),
         )
+    except ArgumentError as err:  # named as the option that gave it
+        got = ",".join(err.got) if isinstance(err.got, tuple) else repr(err.got)
+        print(f"data_synth: error: --{err.name} must be {err.expected}; got {got}", file=sys.stderr)
+        return 2
     except (ValueError, OSError) as err:
         print(f"data_synth: error: {err}", file=sys.stderr)
         return 2

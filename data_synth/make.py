@@ -5,7 +5,8 @@ gives the same dataset byte for byte, and a run that is interrupted (or extended
 ``--n``) resumes where it stopped: each sample is a :mod:`fresnelfit.dataset` folder
 ``sample_NNNNN`` written under a temporary name and renamed when complete, and existing samples
 are kept.  ``manifest.json`` (format ``fresnelfit-dataset-collection``, version 1) lists every
-sample with what was drawn for it, and the distributions.
+sample with what was drawn for it, the settings (seed, renderer, noise, resolution, views,
+cube, environments, objects) and the distributions.
 
 What is drawn per sample (:data:`DISTRIBUTIONS`): an environment (:mod:`data_synth.environments`,
 uniformly among those asked for) as a ``6 x cube^2`` cube map, an object (a sphere or a torus),
@@ -17,12 +18,42 @@ torus).  Rendered by fresnelfit's JAX rasterizer (exact Phong sums) or by the GL
 ``"specular": "chain"`` and a fit uses the same), with optional Gaussian noise of ``noise``
 times the mean covered pixel value.  Each view gets a mask of the pixels the object covers
 fully.
+
+Arguments (:class:`ArgumentError`, a ``ValueError`` naming the argument, otherwise): ``n`` an
+integer in [1, 100000] (sample folders have five digits), ``seed`` an integer in
+[0, 2**32 - 1] (``PRNGKey`` keeps 32 bits outside JAX's 64-bit mode: a larger seed would
+silently repeat a smaller one's samples), ``noise`` a finite number >= 0, ``resolution`` in
+[8, 4096] (below 8 a torus may cover no pixel fully, and the noise has no scale), ``views`` in
+[1, 1000], ``cube`` in [1, 512].
+
+Resuming (:class:`CollectionError`, a ``ValueError``, when refused).  A run records its settings
+before it writes a sample (``.data_synth.settings.json`` until the manifest exists, then the
+manifest), and a later run in the same folder must use the same seed, renderer, noise,
+resolution, views, cube, environments and objects (in the same order): a run with other
+settings is refused, naming each setting with the collection's value and the one asked for
+(samples left without any record, by a data_synth older than this check, are kept unchecked).
+Only ``n`` may change, and only grow (the run then extends the collection); an ``n`` smaller
+than the samples already there is refused (remove the extra ``sample_NNNNN`` folders, or keep
+``n``).  The manifest's entries must be what the settings draw, so an edited or damaged
+manifest (not JSON, wrong types, other truths) is refused with what is wrong, never rewritten.
+
+Concurrency and temporaries.  A run holds an exclusive lock (``flock``) on the empty file
+``.data_synth.lock`` in the folder for as long as it writes, so a second run on the same folder
+is refused at once.  Everything a run writes goes first into its own temporary folder
+``.data_synth.tmp.*`` and is renamed into place when complete; a run that is killed leaves that
+folder behind, and the next run (holding the lock, so no other run is alive) removes every
+``.data_synth.tmp.*`` folder it finds, and nothing else.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import numbers
+import os
+import re
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -32,14 +63,24 @@ import numpy as np
 from fresnelfit import camera, dataset, render, shading
 from fresnelfit import io as fio
 from fresnelfit import mesh as _mesh
-from fresnelfit._files import write_text_atomic
 
 from . import environments
 from ._random import numpy_rng
 
-__all__ = ["DISTRIBUTIONS", "MANIFEST", "make"]
+__all__ = ["DISTRIBUTIONS", "MANIFEST", "ArgumentError", "CollectionError", "make"]
 
 MANIFEST = "manifest.json"
+_FORMAT, _VERSION = "fresnelfit-dataset-collection", 1
+_SETTINGS = ".data_synth.settings.json"
+_SETTINGS_FORMAT = "data_synth-make-settings"
+_LOCK = ".data_synth.lock"
+_TMP_PREFIX = ".data_synth.tmp."
+_SAMPLE = re.compile(r"sample_(\d{5,})")
+MAX_N, MAX_SEED = 100_000, 2**32 - 1
+# (name, lowest, highest) of the size arguments; the bounds are the module docstring's.
+_SIZES = (("resolution", 8, 4096), ("views", 1, 1000), ("cube", 1, 512))
+# The settings a resume must repeat, in the order the manifest lists them.
+_KEYS = ("seed", "renderer", "noise", "resolution", "views", "cube", "environments", "objects")
 DISTRIBUTIONS = {
     "ior": "uniform(1.3, 2.5)",
     "exponent": "log-uniform(10, 300)",
@@ -93,6 +134,20 @@ def _render(renderer, ctx, scene, cam, resolution):
     return np.asarray(render.render(scene, cam, (resolution, resolution)), np.float32)
 
 
+class ArgumentError(ValueError):
+    """An argument of :func:`make` out of its range (module docstring): ``name`` is the argument
+    (on the command line ``--name``), ``expected`` what it must be, ``got`` the value given."""
+
+    def __init__(self, name: str, expected: str, got):
+        self.name, self.expected, self.got = name, expected, got
+        super().__init__(f"{name} must be {expected}; got {got!r}")
+
+
+class CollectionError(ValueError):
+    """The folder holds a collection that this run may not write into: its settings differ, it
+    has more samples than ``n``, a record of it is damaged, or another run is writing it."""
+
+
 def make(
     out,
     n: int,
@@ -107,90 +162,349 @@ def make(
     objects: tuple[str, ...] = tuple(_OBJECTS),
     progress: bool = True,
 ) -> Path:
-    """Write (or complete) the collection of ``n`` samples in folder ``out`` (module
-    docstring); returns the manifest's path."""
-    if renderer not in ("jax", "gl"):
-        raise ValueError(f"renderer must be 'jax' or 'gl'; got {renderer!r}")
-    if not (isinstance(n, int) and n >= 1):
-        raise ValueError(f"n must be a positive integer; got {n!r}")
-    if not noise >= 0:
-        raise ValueError(f"noise must be >= 0; got {noise!r}")
-    for name, value in (("views", views), ("resolution", resolution), ("cube", cube)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ValueError(f"{name} must be a positive integer; got {value!r}")
-    bad = [e for e in environments_ if e not in environments.KINDS]
-    if bad or not environments_:
-        raise ValueError(f"environments must be among {environments.KINDS}; got {bad}")
-    bad = [o for o in objects if o not in _OBJECTS]
-    if bad or not objects:
-        raise ValueError(f"objects must be among {tuple(_OBJECTS)}; got {bad}")
+    """Write (or complete, or extend) the collection of ``n`` samples in folder ``out`` (module
+    docstring: the arguments' ranges, what a resume may change); returns the manifest's path.
+
+    Raises :class:`ArgumentError` for an argument out of range (before anything is written) and
+    :class:`CollectionError` when ``out`` holds a collection this run may not continue."""
+    n = _integer("n", n, 1, MAX_N)
+    settings = _settings(seed, renderer, noise, resolution, views, cube, environments_, objects)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    ctx = None
-    if renderer == "gl":
-        from fresnelfit.gl import create_context
+    with _locked(out):
+        draws = _check_resume(out, n, settings)
+        _remove_stale(out)
+        staging = Path(tempfile.mkdtemp(prefix=_TMP_PREFIX, dir=out))
+        try:
+            return _run(out, staging, n, settings, draws, progress)
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
 
-        ctx = create_context()
-    options = {"layout": "cube_strip"}
-    if renderer == "gl":
-        options["specular"] = "chain"
-    from tqdm import tqdm
 
-    entries = []
-    root = jax.random.PRNGKey(seed)
+# --- arguments ------------------------------------------------------------------------------
+
+
+def _integer(name, value, lo, hi) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not lo <= value <= hi:
+        raise ArgumentError(name, f"an integer in [{lo}, {hi}]", value)
+    return int(value)
+
+
+def _settings(seed, renderer, noise, resolution, views, cube, envs, objects) -> dict:
+    """The checked settings, as the manifest records them (keys :data:`_KEYS`)."""
+    seed = _integer("seed", seed, 0, MAX_SEED)
+    if renderer not in ("jax", "gl"):
+        raise ArgumentError("renderer", "'jax' or 'gl'", renderer)
+    if (
+        isinstance(noise, bool)
+        or not isinstance(noise, numbers.Real)
+        or not (math.isfinite(noise) and noise >= 0)
+    ):
+        raise ArgumentError("noise", "a finite number >= 0", noise)
+    values = zip(_SIZES, (resolution, views, cube), strict=True)
+    sizes = {name: _integer(name, v, lo, hi) for (name, lo, hi), v in values}
+    names = {}
+    for name, value, kinds in (
+        ("environments", envs, environments.KINDS),
+        ("objects", objects, tuple(_OBJECTS)),
+    ):
+        if isinstance(value, str) or not value or any(v not in kinds for v in value):
+            raise ArgumentError(name, f"one or more of {', '.join(kinds)}", value)
+        names[name] = [str(v) for v in value]
+    return {"seed": seed, "renderer": renderer, "noise": float(noise), **sizes, **names}
+
+
+# --- what is already in the folder ----------------------------------------------------------
+
+
+def _is_int(v):
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_names(v):
+    return isinstance(v, list) and all(isinstance(x, str) for x in v)
+
+
+_CHECKS = {
+    "seed": (_is_int, "an integer"),
+    "renderer": (lambda v: isinstance(v, str), "a string"),
+    "noise": (
+        lambda v: isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v),
+        "a finite number",
+    ),
+    "resolution": (_is_int, "an integer"),
+    "views": (_is_int, "an integer"),
+    "cube": (_is_int, "an integer"),
+    "environments": (_is_names, "a list of names"),
+    "objects": (_is_names, "a list of names"),
+}
+
+
+def _damaged(path, problem: str) -> CollectionError:
+    return CollectionError(
+        f"{path} is damaged: {problem}; restore it, or choose another output folder"
+    )
+
+
+def _wrong(field, expected, got) -> str:
+    shown = repr(got)
+    shown = shown if len(shown) <= 80 else shown[:77] + "..."
+    return f"{field} must be {expected}; got {shown}"
+
+
+def _load(path: Path) -> dict | None:
+    """The JSON object in ``path`` (None when there is no file), or CollectionError."""
+    if not os.path.lexists(path):
+        return None
+    if path.is_symlink() or not path.is_file():
+        raise CollectionError(
+            f"{path} is not a regular file (it is a link, a folder or a device); a collection's "
+            "records must be regular files"
+        )
     try:
-        for i in tqdm(range(n), desc="data_synth make", unit="sample", disable=not progress):
-            env_name, obj, material, cams, env_key = _draw(
-                jax.random.fold_in(root, i), environments_, objects, views
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise _damaged(path, f"it is not JSON ({err})") from None
+    if not isinstance(record, dict):
+        raise _damaged(path, _wrong("the file", "a JSON object", record))
+    return record
+
+
+def _recorded(path: Path, record: dict, fmt: str, *, legacy: bool) -> dict:
+    """The settings ``record`` (read from ``path``) holds, each checked for its type.
+    ``legacy``: a manifest written before the settings had environments and objects."""
+    if (record.get("format"), record.get("version")) != (fmt, 1):
+        got = (record.get("format"), record.get("version"))
+        raise _damaged(path, _wrong("(format, version)", f"({fmt!r}, 1)", got))
+    settings = {}
+    for key in _KEYS:
+        if key not in record and legacy and key in ("environments", "objects"):
+            continue  # checked through the entries instead (_verify)
+        check, expected = _CHECKS[key]
+        if key not in record:
+            raise _damaged(path, f"field {key!r} is missing")
+        if not check(record[key]):
+            raise _damaged(path, _wrong(f"field {key!r}", expected, record[key]))
+        settings[key] = record[key]
+    return settings
+
+
+def _entries(path: Path, manifest: dict) -> list:
+    n, samples = manifest.get("n"), manifest.get("samples")
+    if not (_is_int(n) and n >= 1):
+        raise _damaged(path, _wrong("field 'n'", "an integer >= 1", n))
+    if not (isinstance(samples, list) and len(samples) == n):
+        raise _damaged(path, _wrong("field 'samples'", f"a list of n = {n} entries", samples))
+    for i, entry in enumerate(samples):
+        if not isinstance(entry, dict):
+            raise _damaged(path, _wrong(f"samples[{i}]", "a JSON object", entry))
+    return samples
+
+
+def _on_disk(out: Path) -> list[int]:
+    """The indices of the complete sample folders in ``out``."""
+    found = []
+    with os.scandir(out) as it:
+        for entry in it:
+            m = _SAMPLE.fullmatch(entry.name)
+            if m and (Path(entry.path) / dataset.SCENE).is_file():
+                found.append(int(m[1]))
+    return found
+
+
+def _check_resume(out: Path, n: int, settings: dict) -> dict:
+    """Refuse (CollectionError) a run that would not continue the collection in ``out``; returns
+    the draws of the samples its manifest lists, each checked against its entry."""
+    manifest, saved = _load(out / MANIFEST), _load(out / _SETTINGS)
+    records = []
+    if manifest is not None:
+        records.append((MANIFEST, _recorded(out / MANIFEST, manifest, _FORMAT, legacy=True)))
+    if saved is not None:
+        records.append(
+            (_SETTINGS, _recorded(out / _SETTINGS, saved, _SETTINGS_FORMAT, legacy=False))
+        )
+    for name, old in records:
+        diffs = [
+            f"{k} {old[k]!r} (the collection's, in {name}) vs {settings[k]!r} (this run's)"
+            for k in _KEYS
+            if k in old and old[k] != settings[k]
+        ]
+        if diffs:
+            raise CollectionError(
+                f"cannot resume the collection in {out} with other settings: {'; '.join(diffs)}. "
+                "Only n may change on a resume (and only grow); run again with the collection's "
+                "settings, or choose another output folder"
             )
-            folder = out / f"sample_{i:05d}"
-            entries.append(
-                {
-                    "folder": folder.name,
-                    "environment": env_name,
-                    "object": obj,
-                    "truth": dataset.material_to_json(material),
-                }
+    entries = [] if manifest is None else _entries(out / MANIFEST, manifest)
+    have = max([len(entries), *(i + 1 for i in _on_disk(out))])
+    if n < have:
+        raise CollectionError(
+            f"n is {n} but the collection in {out} already has {have} samples (up to "
+            f"sample_{have - 1:05d}); n may only grow on a resume: ask for n >= {have}, or remove "
+            "the sample folders beyond n first, or choose another output folder"
+        )
+    return _verify(out / MANIFEST, entries, settings)
+
+
+def _entry(i: int, draw) -> dict:
+    env_name, obj, material = draw[:3]
+    entry = {
+        "folder": f"sample_{i:05d}",
+        "environment": env_name,
+        "object": obj,
+        "truth": dataset.material_to_json(material),
+    }
+    return json.loads(json.dumps(entry))  # as it reads back from the manifest
+
+
+def _draw_sample(root, i: int, settings: dict):
+    key = jax.random.fold_in(root, i)
+    return _draw(key, settings["environments"], settings["objects"], settings["views"])
+
+
+def _verify(path: Path, entries: list, settings: dict) -> dict:
+    """The draws of samples ``0 .. len(entries) - 1``; CollectionError unless each is the entry
+    the manifest at ``path`` lists for it."""
+    root = jax.random.PRNGKey(settings["seed"])
+    draws = {}
+    for i, old in enumerate(entries):
+        draw = _draw_sample(root, i, settings)
+        new = _entry(i, draw)
+        if old != new:
+            fields = sorted(k for k in new.keys() | old.keys() if old.get(k) != new.get(k))
+            raise CollectionError(
+                f"{path} does not describe its samples: samples[{i}] records other "
+                f"{', '.join(fields)} than these settings draw ({_short(old)} vs {_short(new)}); "
+                "it was edited, or written with other settings: restore it, or choose another "
+                "output folder"
             )
-            if (folder / dataset.SCENE).is_file():  # written whole by an earlier run
-                continue
-            _write_sample(
-                folder,
-                env_name,
-                env_key,
-                obj,
-                material,
-                cams,
-                renderer,
-                ctx,
-                noise,
-                resolution,
-                cube,
-                options,
+        draws[i] = draw
+    return draws
+
+
+def _short(x) -> str:
+    s = json.dumps(x)
+    return s if len(s) <= 120 else s[:117] + "..."
+
+
+# --- the lock and the temporaries -----------------------------------------------------------
+
+
+def _try_lock(fd: int) -> bool:
+    """Take the exclusive lock on ``fd`` without waiting; False when another process has it."""
+    try:
+        import fcntl
+    except ImportError:  # Windows
+        import msvcrt
+
+        try:
+            msvcrt.locking(fd, msvcrt.LK_NBLCK, 1)
+        except OSError:
+            return False
+        return True
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False
+    return True
+
+
+@contextlib.contextmanager
+def _locked(out: Path):
+    """Hold the lock on the collection in ``out`` (module docstring) for the block.  The lock
+    file stays: removing it would let a run that opened it lock a file no longer there."""
+    path = out / _LOCK
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o666)
+    except OSError as err:
+        raise OSError(f"cannot open the lock file {path}: {err.strerror}") from err
+    try:
+        if not _try_lock(fd):
+            raise CollectionError(
+                f"another `python -m data_synth make` is writing the collection in {out} (it "
+                f"holds the lock {path}); wait until it ends, or choose another output folder"
             )
+        yield
     finally:
-        if ctx is not None:
-            ctx.release()
+        os.close(fd)  # releases the lock
+
+
+def _remove_stale(out: Path) -> None:
+    """Remove the temporary folders of runs that were killed (only called under the lock, so
+    no run that made one is alive); only folders named as this module names them."""
+    with os.scandir(out) as it:
+        stale = [
+            e.path for e in it if e.name.startswith(_TMP_PREFIX) and e.is_dir(follow_symlinks=False)
+        ]
+    for path in stale:
+        shutil.rmtree(path)
+
+
+def _replace_text(staging: Path, target: Path, text: str) -> Path:
+    tmp = staging / target.name
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, target)
+    return target
+
+
+# --- writing --------------------------------------------------------------------------------
+
+
+def _run(out: Path, staging: Path, n: int, settings: dict, draws: dict, progress: bool) -> Path:
+    if not (out / MANIFEST).exists() and not (out / _SETTINGS).exists():
+        record = {"format": _SETTINGS_FORMAT, "version": 1, **settings}
+        _replace_text(staging, out / _SETTINGS, json.dumps(record, indent=1) + "\n")
+    entries = _write_samples(out, staging, n, settings, draws, progress)
     manifest = {
-        "format": "fresnelfit-dataset-collection",
-        "version": 1,
-        "seed": seed,
+        "format": _FORMAT,
+        "version": _VERSION,
+        "seed": settings["seed"],
         "n": n,
-        "renderer": renderer,
-        "noise": noise,
-        "resolution": resolution,
-        "views": views,
-        "cube": cube,
+        **{k: settings[k] for k in _KEYS[1:]},
         "distributions": DISTRIBUTIONS,
         "samples": entries,
     }
-    return write_text_atomic(out / MANIFEST, json.dumps(manifest, indent=1) + "\n")
+    path = _replace_text(staging, out / MANIFEST, json.dumps(manifest, indent=1) + "\n")
+    (out / _SETTINGS).unlink(missing_ok=True)  # the manifest records the settings now
+    return path
 
 
-def _write_sample(
-    folder, env_name, env_key, obj, material, cams, renderer, ctx, noise, resolution, cube, options
-):
-    env_map = environments.make(env_name, env_key, "cube", cube)
+def _write_samples(out, staging, n, settings, draws, progress) -> list:
+    from tqdm import tqdm
+
+    ctx = None
+    options = {"layout": "cube_strip"}
+    if settings["renderer"] == "gl":
+        from fresnelfit.gl import create_context
+
+        ctx = create_context()
+        options["specular"] = "chain"
+    root = jax.random.PRNGKey(settings["seed"])
+    entries = []
+    try:
+        for i in tqdm(range(n), desc="data_synth make", unit="sample", disable=not progress):
+            draw = draws.pop(i) if i in draws else _draw_sample(root, i, settings)
+            entries.append(_entry(i, draw))
+            folder = out / f"sample_{i:05d}"
+            if (folder / dataset.SCENE).is_file():  # written whole by an earlier run
+                continue
+            if os.path.lexists(folder):
+                raise CollectionError(
+                    f"{folder} exists but is not a complete sample (it has no {dataset.SCENE}); "
+                    "remove it and run again"
+                )
+            _write_sample(staging / folder.name, draw, ctx, options, settings)
+            os.replace(staging / folder.name, folder)
+    finally:
+        if ctx is not None:
+            ctx.release()
+    return entries
+
+
+def _write_sample(folder, draw, ctx, options, settings):
+    env_name, obj, material, cams, env_key = draw
+    renderer, resolution = settings["renderer"], settings["resolution"]
+    env_map = environments.make(env_name, env_key, "cube", settings["cube"])
     with tempfile.TemporaryDirectory(dir=folder.parent, prefix=".env.") as tmp:
         env_file = Path(tmp) / "environment.exr"
         fio.write_envmap(env_file, env_map, options["layout"])
@@ -205,19 +519,26 @@ def _write_sample(
             images.append(_render(renderer, ctx, scene, cam, resolution))
             s = render.view_samples(geometry, cam, (resolution, resolution), channels=3)
             masks.append(np.asarray(s.mask))
-        if noise > 0:
-            rng = numpy_rng(jax.random.fold_in(env_key, 7))
-            sigma = noise * float(
-                np.mean([im[m].mean() for im, m in zip(images, masks, strict=True)])
-            )
-            images = [im + rng.normal(0, sigma, im.shape).astype(np.float32) for im in images]
+        if settings["noise"] > 0:
+            images = _add_noise(images, masks, settings["noise"], env_key, folder.name)
         dataset.write(
             folder,
             images,
             cams,
             mesh=mesh_spec,
             environment=env_file,
-            environment_options={k: v for k, v in options.items()},
+            environment_options=dict(options),
             truth=material,
             masks=masks,
         )
+
+
+def _add_noise(images, masks, noise, env_key, name):
+    """Gaussian noise of ``noise`` times the mean covered pixel value (the mean over the views
+    that cover any pixel of the per-view means)."""
+    covered = [im[m].mean() for im, m in zip(images, masks, strict=True) if m.any()]
+    if not covered:  # no scale for the noise (the resolution's lower bound rules this out)
+        raise ValueError(f"{name}: the object covers no pixel fully; raise the resolution")
+    sigma = noise * float(np.mean(covered))
+    rng = numpy_rng(jax.random.fold_in(env_key, 7))
+    return [im + rng.normal(0, sigma, im.shape).astype(np.float32) for im in images]

@@ -6,7 +6,13 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -14,6 +20,7 @@ import pytest
 
 from data_synth import environments
 from data_synth.__main__ import main as data_synth_main
+from data_synth.make import make
 from fresnelfit import cli, dataset
 
 SMALL = ["--resolution", "24", "--cube", "8", "--objects", "sphere"]
@@ -90,3 +97,186 @@ def test_a_sample_fits_back_to_its_truth(renderer, tmp_path, request, capsys):
         # to 1e-3.
         tol = 1e-4 if renderer == "jax" else 1e-3
         assert abs(entry["value"] / entry["truth"] - 1) < tol, (name, entry)
+
+
+# --- issue 22: resumes with other settings, bad numbers, killed and concurrent runs -----------
+
+TINY = [*SMALL, "--environments", "sky"]
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _tree(root):
+    """Every path under ``root`` (folders too, so an empty temporary folder counts) and the
+    bytes of every file."""
+    return sorted(p.relative_to(root).as_posix() for p in root.rglob("*")), _files(root)
+
+
+def _temporaries(root):
+    """The hidden folders directly in ``root``: where a run keeps what it has not finished."""
+    return sorted(p.name for p in root.iterdir() if p.name.startswith(".") and p.is_dir())
+
+
+def test_a_killed_run_resumes_whole_and_a_concurrent_run_is_refused(tmp_path, capsys):
+    out, ref, log = tmp_path / "killed", tmp_path / "whole", tmp_path / "run.log"
+    args = ["make", "--n", "4", "--seed", "9", *TINY]
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
+    }
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "data_synth", *args, "--out", str(out)],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=log.open("wb"),
+    )
+    try:
+        # Wait (bounded) until the run has finished a sample and is writing the next one.
+        deadline = time.monotonic() + 300
+        while not ((out / "sample_00000" / "scene.json").is_file() and _temporaries(out)):
+            assert proc.poll() is None, f"the run ended before its interruption: {log.read_text()}"
+            assert time.monotonic() < deadline, f"no sample in 300 s: {log.read_text()}"
+            time.sleep(0.02)
+        # A second run on the same folder while the first is alive: refused, and it leaves the
+        # live run's temporaries alone.
+        live = _temporaries(out)
+        assert data_synth_main([*args, "--out", str(out)]) == 2
+        assert "another `python -m data_synth make` is writing" in capsys.readouterr().err
+        assert proc.poll() is None and set(live) <= set(_temporaries(out))
+        proc.send_signal(signal.SIGKILL)
+        assert proc.wait(timeout=60) == -signal.SIGKILL
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert _temporaries(out), "the killed run left no temporary: nothing tested"
+    killed = _tree(out)
+    # A resume of the killed run (no manifest yet) with another seed is refused, untouched.
+    other = tmp_path / "other"
+    shutil.copytree(out, other, symlinks=True)
+    assert data_synth_main(["make", "--n", "4", "--seed", "10", *TINY, "--out", str(other)]) == 2
+    assert "seed 9 (the collection's" in capsys.readouterr().err
+    assert _tree(other) == killed
+    # The resume removes the killed run's temporaries and ends as an uninterrupted run does.
+    assert data_synth_main([*args, "--out", str(out)]) == 0
+    assert data_synth_main([*args, "--out", str(ref)]) == 0
+    assert _temporaries(out) == []
+    assert _tree(out) == _tree(ref)
+
+
+def test_a_resume_with_other_settings_is_refused_and_n_may_only_grow(tmp_path, capsys):
+    out = tmp_path / "c"
+    args = ["make", "--out", str(out), "--seed", "3", *TINY]
+    assert data_synth_main([*args, "--n", "2"]) == 0
+    before = _tree(out)
+    changes = [
+        (["--seed", "4"], "seed 3 (the collection's, in manifest.json) vs 4 (this run's)"),
+        (["--noise", "0.5"], "noise 0.0 (the collection's, in manifest.json) vs 0.5"),
+        (["--renderer", "gl"], "renderer 'jax' (the collection's, in manifest.json) vs 'gl'"),
+        (["--resolution", "25"], "resolution 24 (the collection's, in manifest.json) vs 25"),
+        (["--views", "2"], "views 1 (the collection's, in manifest.json) vs 2"),
+        (["--cube", "9"], "cube 8 (the collection's, in manifest.json) vs 9"),
+        (["--environments", "studio"], "environments ['sky'] (the collection's, in manifest"),
+        (["--objects", "torus,sphere"], "objects ['sphere'] (the collection's, in manifest"),
+    ]
+    for change, named in changes:
+        capsys.readouterr()
+        assert data_synth_main([*args, "--n", "2", *change]) == 2, change
+        err = capsys.readouterr().err
+        assert err.startswith("data_synth: error: cannot resume") and named in err, err
+        assert _tree(out) == before, change
+    # Several at once are all named.
+    assert data_synth_main([*args, "--n", "2", "--seed", "4", "--cube", "9"]) == 2
+    err = capsys.readouterr().err
+    assert "seed 3" in err and "cube 8" in err
+    # A larger n extends the collection and keeps its samples.
+    old = json.loads((out / "manifest.json").read_text())
+    assert data_synth_main([*args, "--n", "3"]) == 0
+    new = json.loads((out / "manifest.json").read_text())
+    assert new["n"] == 3 and new["samples"][:2] == old["samples"]
+    after = _files(out)
+    assert all(after[k] == v for k, v in before[1].items() if k.startswith("sample_"))
+    # A smaller n than the samples there is refused, and nothing changes.
+    capsys.readouterr()
+    assert data_synth_main([*args, "--n", "2"]) == 2
+    assert "n is 2 but the collection" in capsys.readouterr().err
+    assert _files(out) == after
+
+
+BAD_NUMBERS = [
+    ("noise", "inf"),
+    ("noise", "nan"),
+    ("noise", "-0.5"),
+    ("n", "0"),
+    ("n", "100001"),
+    ("seed", "-1"),
+    ("seed", str(2**32)),  # PRNGKey would silently give seed 0's samples
+    ("seed", str(2**70)),
+    ("resolution", "7"),
+    ("resolution", "4097"),
+    ("views", "0"),
+    ("views", "1001"),
+    ("cube", "0"),
+    ("cube", "513"),
+]
+
+
+@pytest.mark.parametrize(("option", "text"), BAD_NUMBERS)
+def test_numbers_out_of_range_are_refused_naming_the_option(option, text, tmp_path, capsys):
+    out = tmp_path / "never"
+    argv = ["make", "--out", str(out), "--n", "1", *TINY, f"--{option}", text]
+    assert data_synth_main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"data_synth: error: --{option} must be "), err
+    assert not out.exists()  # refused before anything is written
+    value = float(text) if option == "noise" else int(text)
+    kwargs = {"n": 1, option: value} if option != "n" else {"n": value}
+    with pytest.raises(ValueError, match=f"^{option} must be "):
+        make(out, progress=False, **kwargs)
+    assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def collection(tmp_path_factory):
+    out = tmp_path_factory.mktemp("collection") / "c"
+    assert data_synth_main(["make", "--out", str(out), "--n", "1", *TINY]) == 0
+    return out
+
+
+def _truth_edited(m):
+    m["samples"][0]["truth"]["fresnel"]["ior"] += 0.25
+    return m
+
+
+DAMAGE = {
+    "not JSON": (lambda m: "{not json", "it is not JSON"),
+    "not an object": (lambda m: [m], "the file must be a JSON object"),
+    "seed a string": (lambda m: {**m, "seed": "0"}, "field 'seed' must be an integer"),
+    "noise NaN": (lambda m: {**m, "noise": math.nan}, "field 'noise' must be a finite number"),
+    "no views": (
+        lambda m: {k: v for k, v in m.items() if k != "views"},
+        "field 'views' is missing",
+    ),
+    "other format": (lambda m: {**m, "format": "x"}, "(format, version) must be"),
+    "n not samples": (lambda m: {**m, "n": 2}, "field 'samples' must be a list of n = 2"),
+    "entry a list": (lambda m: {**m, "samples": [[]]}, "samples[0] must be a JSON object"),
+    "other truth": (_truth_edited, "records other truth than these settings draw"),
+}
+
+
+@pytest.mark.parametrize("damage", list(DAMAGE))
+def test_a_damaged_manifest_is_a_clear_error_and_is_not_rewritten(
+    damage, collection, tmp_path, capsys
+):
+    out = tmp_path / "c"
+    shutil.copytree(collection, out)
+    edit, message = DAMAGE[damage]
+    damaged = edit(json.loads((out / "manifest.json").read_text()))
+    text = damaged if isinstance(damaged, str) else json.dumps(damaged)
+    (out / "manifest.json").write_text(text)
+    before = _tree(out)
+    capsys.readouterr()
+    assert data_synth_main(["make", "--out", str(out), "--n", "1", *TINY]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"data_synth: error: {out / 'manifest.json'} ") and message in err, err
+    assert _tree(out) == before
