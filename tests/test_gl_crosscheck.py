@@ -1,8 +1,10 @@
 """``fresnelfit crosscheck``: every JAX result with a GL counterpart against it, on every CI run.
 
 The full comparison runs once, through the installed console script (what a user types), and
-every row of its table must pass; the report's own logic (statistics, failure files, the exit
-status of a failure) is tested on constructed inputs, without GL.
+every row of its table must pass under the tolerance set of its renderer (llvmpipe's, measured
+there, on CI); an error 5 times llvmpipe's must fail there.  The report's own logic
+(statistics, failure files, the exit status of a failure, the choice of tolerances) is tested on
+constructed inputs, without GL.
 """
 
 from __future__ import annotations
@@ -15,7 +17,9 @@ import numpy as np
 import pytest
 from test_cli import _console_script
 
+from fresnelfit import fresnel
 from fresnelfit.gl import crosscheck
+from fresnelfit.gl.context import gl_info
 
 ROW = re.compile(r"^\| (?P<quantity>[^|]+) \| .* \| (?P<result>pass|FAIL) \|$")
 
@@ -66,6 +70,90 @@ def test_every_gl_comparison_passes(crosscheck_run):
     assert re.search(r"^(\d+) of \1 checks passed$", proc.stdout, re.MULTILINE)
     assert proc.stdout.startswith("GL: ")
     assert not out.exists()  # nothing written when every check passes
+
+
+def _is_llvmpipe(ctx) -> bool:
+    return gl_info(ctx)["renderer"].startswith("llvmpipe")
+
+
+def test_the_renderers_tolerance_set_is_applied_and_named(ctx, crosscheck_run):
+    """On Mesa's llvmpipe (this machine, CI) the tight set measured there, on any other
+    renderer the GPU set; the table's second line names it and its tolerances are that set's."""
+    proc, _ = crosscheck_run
+    expected = "llvmpipe" if _is_llvmpipe(ctx) else "gpu"
+    assert proc.stdout.splitlines()[1].startswith(f"tolerances: {expected} ("), proc.stdout[:300]
+    tol = crosscheck.TOLERANCES[expected]
+    cells = {
+        line.split(" | ")[0].lstrip("| "): line.split(" | ")[-2]
+        for line in proc.stdout.splitlines()
+        if ROW.match(line)
+    }
+    for quantity, key in (
+        ("Fresnel exact [fragment]", "Fresnel exact"),
+        ("torus depth", "depth"),
+        ("sphere coverage", "coverage"),
+        ("room dual paraboloid back", "room dual paraboloid"),
+        ("Plastic exact mirror: shade(n, v)", "Plastic exact mirror: shade(n, v)"),
+    ):
+        assert cells[quantity] == f"{tol[key]:.3g}", (quantity, cells[quantity], tol[key])
+
+
+def test_llvmpipe_tolerances_catch_an_error_five_times_the_measured_one(ctx, monkeypatch):
+    """The JAX side of exact Fresnel shifted by 5x the error llvmpipe shows: its rows fail under
+    the llvmpipe set; the GPU set (the tolerance every renderer had before) lets it pass."""
+    if not _is_llvmpipe(ctx):
+        pytest.skip(f"the llvmpipe tolerances are for llvmpipe, not {gl_info(ctx)['renderer']}")
+    rows = ("Fresnel exact [fragment]", "Fresnel exact [transform_feedback]")
+
+    def fresnel_rows(tolerances):
+        col = crosscheck._Collector()
+        crosscheck._check_fresnel(ctx, col, tolerances)
+        return {c.quantity: c for c in col.checks if c.quantity in rows}
+
+    measured = fresnel_rows(crosscheck.TOLERANCES["llvmpipe"])
+    assert all(c.passed for c in measured.values()), measured
+    # 5x the larger measured error, and at least 5 float32 ulps of 1 should llvmpipe agree
+    # exactly one day (a shift of 0 would test nothing).
+    shift = 5 * max(max(c.value for c in measured.values()), float(np.finfo(np.float32).eps))
+    exact = fresnel.exact
+    monkeypatch.setattr(fresnel, "exact", lambda *a, **k: exact(*a, **k) + shift)
+    tight = fresnel_rows(crosscheck.TOLERANCES["llvmpipe"])
+    loose = fresnel_rows(crosscheck.TOLERANCES["gpu"])
+    assert [c.passed for c in tight.values()] == [False, False], tight
+    assert all(tight[q].value >= 4 * measured[q].value for q in rows), tight
+    assert [c.passed for c in loose.values()] == [True, True], loose
+
+
+@pytest.mark.parametrize(
+    ("renderer", "expected"),
+    [
+        ("llvmpipe (LLVM 15.0.6, 256 bits)", "llvmpipe"),
+        ("llvmpipe (LLVM 19.1.7, 128 bits)", "llvmpipe"),
+        ("NVIDIA GeForce RTX 4090/PCIe/SSE2", "gpu"),
+        ("AMD Radeon RX 7900 XTX (radeonsi, navi31, LLVM 15.0.7, DRM 3.49, 6.1.0)", "gpu"),
+        ("Mesa Intel(R) UHD Graphics 620 (KBL GT2)", "gpu"),
+        ("softpipe", "gpu"),  # not measured: the loose set
+        ("", "gpu"),
+        (None, "gpu"),
+    ],
+)
+def test_tolerance_set_follows_the_renderer(renderer, expected):
+    info = {"renderer": renderer, "vendor": "x", "version": "4.5"}
+    assert crosscheck.tolerance_set(info) == expected
+    report = crosscheck.Report([], info)
+    assert report.tolerances == expected
+    assert report.to_markdown().splitlines()[1].startswith(f"tolerances: {expected} (")
+
+
+def test_tolerance_sets_cover_the_same_checks_and_llvmpipe_is_the_tighter():
+    llvmpipe, gpu = crosscheck.TOLERANCES["llvmpipe"], crosscheck.TOLERANCES["gpu"]
+    assert sorted(crosscheck.TOLERANCES) == ["gpu", "llvmpipe"] and llvmpipe.keys() == gpu.keys()
+    assert all(0 <= llvmpipe[k] <= gpu[k] for k in gpu), {k: (llvmpipe[k], gpu[k]) for k in gpu}
+    # tight: on average more than 10x below the GPU bounds (those that are not 0)
+    ratios = [gpu[k] / llvmpipe[k] for k in gpu if gpu[k] > 0]
+    assert np.exp(np.mean(np.log(ratios))) > 10, ratios
+    with pytest.raises(ValueError, match="tolerances must be one of"):
+        crosscheck.Report([], {"renderer": "llvmpipe"}, tolerances="fast")
 
 
 def test_a_failed_check_writes_its_images_and_arrays(tmp_path):

@@ -40,7 +40,10 @@ silhouette can go to different sides in the two pipelines when a sample is withi
 error of it (GL's fill rule and snapping differ from fresnelfit's; ``fresnelfit.gl.raster``).
 Texture filtering on GPUs computes bilinear weights in fixed point (8 fractional bits is
 common), so linear lookups are allowed ``2^-8`` of the local texel range where llvmpipe itself
-agrees to ~1e-5.
+agrees to ~1e-5.  Those GPU bounds are 6 to 10,000 times what llvmpipe, where CI runs, differs
+by, so each check has two tolerances (:data:`TOLERANCES`): ``"llvmpipe"``, about 3 times the
+largest value measured there, when ``GL_RENDERER`` names Mesa's llvmpipe, and ``"gpu"`` for
+every other renderer, unknown ones included (:func:`tolerance_set`); the report names the set.
 """
 
 from __future__ import annotations
@@ -52,7 +55,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Check", "Report", "run"]
+from ._tolerances import TOLERANCES, describe, tolerance_set
+
+__all__ = ["TOLERANCES", "Check", "Report", "run", "tolerance_set"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,12 +82,22 @@ class Check:
 
 @dataclasses.dataclass
 class Report:
-    """The checks of one :func:`run`, the GL driver they ran on (``gl``) and the files written
-    for failures (``written``)."""
+    """The checks of one :func:`run`, the GL driver they ran on (``gl``), the files written
+    for failures (``written``) and the tolerance set applied (``tolerances``: a key of
+    :data:`TOLERANCES`; by default the one :func:`tolerance_set` picks for ``gl``)."""
 
     checks: list[Check]
     gl: dict
     written: list[Path] = dataclasses.field(default_factory=list)
+    tolerances: str | None = None
+
+    def __post_init__(self):
+        if self.tolerances is None:
+            self.tolerances = tolerance_set(self.gl)
+        elif self.tolerances not in TOLERANCES:
+            raise ValueError(
+                f"tolerances must be one of {sorted(TOLERANCES)} or None; got {self.tolerances!r}"
+            )
 
     @property
     def passed(self) -> bool:
@@ -96,6 +111,7 @@ class Report:
         """The table: quantity, GL path, max abs error, PSNR, statistic <= tolerance, result."""
         lines = [
             f"GL: {self.gl.get('renderer')} ({self.gl.get('version')})",
+            f"tolerances: {self.tolerances} ({describe(self.tolerances)})",
             "",
             "| quantity | GL path | max abs error | PSNR (dB) | statistic | value | tolerance "
             "| result |",
@@ -173,7 +189,7 @@ _STATISTICS: dict[str, Callable[[np.ndarray], float]] = {
 # The checks
 
 
-def _check_fresnel(ctx, col: _Collector) -> None:
+def _check_fresnel(ctx, col: _Collector, tol: dict) -> None:
     import jax.numpy as jnp
 
     from .. import fresnel
@@ -188,9 +204,8 @@ def _check_fresnel(ctx, col: _Collector) -> None:
     cos_c = np.sqrt(1 - (1 / inside) ** 2)
     far = np.abs(cos - cos_c) > 2e-3
     # Both sides follow the same formula operation for operation in float32 and agree to
-    # ~3e-7 on llvmpipe; 2e-6 (about 17 ulps of 1) leaves room for GPUs that fuse multiply-adds
-    # or round sqrt and division differently (GLSL allows 2.5 ulp for division).
-    tol = 2e-6
+    # ~3e-7 on llvmpipe; on GPUs 2e-6 (about 17 ulps of 1) leaves room for fused multiply-adds
+    # and other roundings of sqrt and division (GLSL allows 2.5 ulp for division).
     for method in ("fragment", "transform_feedback"):
         path = f"fresnel.glsl ({method})"
         cases = [
@@ -218,7 +233,14 @@ def _check_fresnel(ctx, col: _Collector) -> None:
             fn = "exact" if name.startswith("exact") else name
             got = glf.evaluate(ctx, fn, *args, method=method)
             col.add(
-                f"Fresnel {name} [{method}]", path, "fresnel", got, ref, "max |d|", tol, mask=mask
+                f"Fresnel {name} [{method}]",
+                path,
+                "fresnel",
+                got,
+                ref,
+                "max |d|",
+                tol[f"Fresnel {name}"],
+                mask=mask,
             )
         rs_rp = glf.evaluate(ctx, "exact_sp", cos, ior, 1.0, method=method)
         ref = np.stack(
@@ -231,7 +253,7 @@ def _check_fresnel(ctx, col: _Collector) -> None:
             rs_rp[..., 0],
             ref[..., 0],
             "max |d|",
-            tol,
+            tol["Fresnel s/p"],
         )
 
 
@@ -240,7 +262,7 @@ def _random_directions(n: int, seed: int) -> np.ndarray:
     return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
 
-def _check_maps(ctx, col: _Collector, probe) -> None:
+def _check_maps(ctx, col: _Collector, tol: dict, probe) -> None:
     import jax.numpy as jnp
 
     from .. import envmap
@@ -261,18 +283,18 @@ def _check_maps(ctx, col: _Collector, probe) -> None:
             if filt == "nearest":
                 # The same texel must be chosen, except for directions within float32 rounding
                 # of a texel boundary (the two pipelines compute s, t with different roundings):
-                # at most 0.1% of the lookups may differ at all.
-                col.add(q, path, "envmap sample", got, ref, "share |d| > 1e-3", 1e-3)
+                # on GPUs at most 0.1% of the lookups may differ at all.
+                t = tol["lookups (nearest)"]
+                col.add(q, path, "envmap sample", got, ref, "share |d| > 1e-3", t)
             else:
                 # Bilinear weights: float on llvmpipe (agreement ~1e-5 of the mean), 8-bit
                 # fixed point on many GPUs: up to 2^-9 of the 2x2 footprint's range.  The worst
                 # case (a footprint spanning the map's peak) is bounded by 2^-8 of the peak;
                 # typical lookups (the 99th percentile) by 2e-3 of the mean texel, several
                 # times what 2^-9 of a neighbour difference of this smooth probe gives.
-                col.add(q, path, "envmap sample", got, ref, "max |d|", scale / 256)
-                col.add(
-                    f"{q}, typical", path, "envmap sample", got / mean, ref / mean, "p99 |d|", 2e-3
-                )
+                col.add(q, path, "envmap sample", got, ref, "max |d|", scale * tol[q])
+                g, r, t = got / mean, ref / mean, tol[f"{q}, typical"]
+                col.add(f"{q}, typical", path, "envmap sample", g, r, "p99 |d|", t)
     cube = envmap.resample(probe, "cube", 32).with_mipmaps(weighting="box")
     lod = np.random.default_rng(2).uniform(0.0, 5.0, d.shape[0])
     with gle.GLCubeMap(ctx, np.asarray(cube.faces), mipmaps="gl") as glc:
@@ -288,7 +310,7 @@ def _check_maps(ctx, col: _Collector, probe) -> None:
         got,
         ref,
         "max |d|",
-        peak / 128,
+        peak * tol["cube trilinear lookups (GL mipmaps)"],
     )
     mean = float(np.mean(np.abs(np.asarray(cube.levels[0]))))
     col.add(
@@ -298,11 +320,11 @@ def _check_maps(ctx, col: _Collector, probe) -> None:
         got / mean,
         ref / mean,
         "p99 |d|",
-        2e-3,
+        tol["cube trilinear lookups (GL mipmaps), typical"],
     )
 
 
-def _check_raster(ctx, col: _Collector) -> None:
+def _check_raster(ctx, col: _Collector, tol: dict) -> None:
     import jax.numpy as jnp
 
     from .. import camera, mesh, raster
@@ -328,7 +350,7 @@ def _check_raster(ctx, col: _Collector) -> None:
         n_j = np.asarray(raster.interpolate(m.normals, frags, m.faces))
         cov_g, cov_j = out.coverage, ids >= 0
         # Coverage: only samples within rounding of a silhouette edge may differ (fill rules
-        # and snapping differ; fresnelfit.gl.raster): at most 0.5% of the covered pixels.
+        # and snapping differ; fresnelfit.gl.raster): on GPUs at most 0.5% of the covered pixels.
         union = max(1, int(np.sum(cov_g | cov_j)))
         share = float(np.sum(cov_g ^ cov_j)) / union
         col.add(
@@ -338,7 +360,7 @@ def _check_raster(ctx, col: _Collector) -> None:
             cov_g.astype(np.float64),
             cov_j.astype(np.float64),
             "share |d| > 1e-3",
-            5e-3,
+            tol["coverage"],
             value=share,
         )
         same = (out.triangle_id == ids) & cov_j
@@ -352,7 +374,7 @@ def _check_raster(ctx, col: _Collector) -> None:
             out.depth,
             np.asarray(frags.depth),
             "max |d|",
-            2e-6,
+            tol["depth"],
             mask=same,
         )
         col.add(
@@ -362,7 +384,7 @@ def _check_raster(ctx, col: _Collector) -> None:
             out.attributes,
             n_j,
             "max |d|",
-            1e-4,
+            tol["normals"],
             mask=same,
         )
 
@@ -400,7 +422,7 @@ def _shaded_scenes(probe):
     return scenes, cube
 
 
-def _check_shading(ctx, col: _Collector, probe) -> None:
+def _check_shading(ctx, col: _Collector, tol: dict, probe) -> None:
     from .. import camera, render
     from . import render as glrender
 
@@ -422,7 +444,7 @@ def _check_shading(ctx, col: _Collector, probe) -> None:
         # (the silhouette) beyond 1e-2.
         q = f"{name} (supersample {k})"
         g, r = got / mean, ref / mean
-        col.add(q, "shading.glsl", "render.render + shading", g, r, "p99 |d|", 2e-3)
+        col.add(q, "shading.glsl", "render.render + shading", g, r, "p99 |d|", tol["rendered"])
         col.add(
             f"{q}, silhouette",
             "shading.glsl",
@@ -430,7 +452,7 @@ def _check_shading(ctx, col: _Collector, probe) -> None:
             g,
             r,
             "share |d| > 1e-2",
-            1e-2,
+            tol["rendered, silhouette"],
         )
     # The per-pixel shading alone, away from rasterization: random normals and views.
     from . import shading as gls
@@ -459,11 +481,11 @@ def _check_shading(ctx, col: _Collector, probe) -> None:
             got / mean,
             ref / mean,
             "max |d|",
-            1 / 256,
+            tol[f"{name}: shade(n, v)"],
         )
 
 
-def _check_reflection_maps(ctx, col: _Collector) -> None:
+def _check_reflection_maps(ctx, col: _Collector, tol: dict) -> None:
     import jax.numpy as jnp
 
     import data_synth
@@ -478,7 +500,7 @@ def _check_reflection_maps(ctx, col: _Collector) -> None:
     with glrender.GLRenderer(ctx, room.scene) as r:
         faces = {m: r.render_cube(centre, n, method=m) for m in glrender.METHODS}
         # Faces: texels whose ray runs within rounding of a box edge may see the other side
-        # (1.5% of the texels beyond 1e-3 of the room's radiance 20; ~0.01% measured).
+        # (on GPUs 1.5% of the texels beyond 1e-3 of the room's radiance 20; llvmpipe: 1 texel).
         for method, got in faces.items():
             for k, face in enumerate(("+X", "-X", "+Y", "-Y", "+Z", "-Z")):
                 col.add(
@@ -488,7 +510,7 @@ def _check_reflection_maps(ctx, col: _Collector) -> None:
                     got[k],
                     ref_cube[k],
                     "share |d| > 1e-3",
-                    1.5e-2,
+                    tol["room cube face"],
                 )
         # The two GL methods draw the same pixels: identical texels.
         col.add(
@@ -498,7 +520,7 @@ def _check_reflection_maps(ctx, col: _Collector) -> None:
             faces["copy"],
             faces["fbo"],
             "max |d|",
-            0.0,
+            tol["room cube: FBO vs copy-to-texture"],
         )
         levels = r.render_cube(centre, 32, mipmaps=True)
         jax_levels = envmap.CubeMap(jnp.asarray(levels[0])).with_mipmaps(weighting="box")
@@ -515,7 +537,7 @@ def _check_reflection_maps(ctx, col: _Collector) -> None:
             np.array([worst]),
             np.zeros(1),
             "max |d|",
-            2e-5,
+            tol["room cube mip chain (glGenerateMipmap)"],
         )
         halves = r.render_dual_paraboloid(centre, n)
         # The paraboloid transform per vertex: both pipelines bend the same straight edges.
@@ -528,7 +550,7 @@ def _check_reflection_maps(ctx, col: _Collector) -> None:
                 halves[k],
                 ref_p[k],
                 "share |d| > 1e-3",
-                1.5e-2,
+                tol["room dual paraboloid"],
             )
         # Dynamic reflection: the GL-rendered cube sampled by GL's mirror shader, against JAX
         # sampling the same texels.
@@ -553,7 +575,7 @@ def _check_reflection_maps(ctx, col: _Collector) -> None:
             got / 20,
             ref / 20,
             "share |d| > 1e-2",
-            1e-2,
+            tol["dynamic reflection (GL cube in GL shading)"],
         )
 
 
@@ -593,6 +615,9 @@ def run(ctx=None, *, out=None, progress: Callable[[str], None] | None = None) ->
     released afterwards, if ``None``); ``out``: a folder for the images and arrays of failed
     checks (nothing is written when all pass); ``progress``: called with each group's name.
 
+    The tolerances are the set :func:`tolerance_set` picks for the context's renderer
+    (``Report.tolerances`` names it).
+
     **Raises:** :class:`~fresnelfit.gl.context.GLUnavailableError` when no context can be made.
     """
     from .. import envmap, io
@@ -611,6 +636,8 @@ def run(ctx=None, *, out=None, progress: Callable[[str], None] | None = None) ->
                 warnings.simplefilter("ignore", io.NegativeRadianceWarning)
                 probe = io.read_envmap(path)
         probe = envmap.resample(probe, "latlong", (64, 128))
+        info = gl_info(ctx)
+        tolerances = tolerance_set(info)
         col = _Collector()
         for name, fn, args in (
             ("Fresnel", _check_fresnel, ()),
@@ -621,8 +648,8 @@ def run(ctx=None, *, out=None, progress: Callable[[str], None] | None = None) ->
         ):
             if progress is not None:
                 progress(name)
-            fn(ctx, col, *args)
-        report = Report(col.checks, gl_info(ctx))
+            fn(ctx, col, TOLERANCES[tolerances], *args)
+        report = Report(col.checks, info, tolerances=tolerances)
         if out is not None and col.failed_arrays:
             report.written = _write_failures(col, Path(out))
         return report
