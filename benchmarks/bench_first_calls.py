@@ -146,7 +146,7 @@ def main() -> None:
         "fresnelfit/_cache.py",
         "fresnelfit/_programs.py",
         "fresnelfit/prefilter.py",
-        "fresnelfit/fit.py",
+        "fresnelfit/fit/_solve.py",
     )
     text = section(rows, machine_info(), git, date, args.runs, str(c))
     print(text)

@@ -157,7 +157,7 @@ def test_what_fitting_shades_is_what_render_draws(setup):
         rtol=1e-6,  # the same operations on the same samples; other fusions: a few ulps
         atol=1e-6,
     )
-    _, problem, _ = fit._prepare(
+    _, problem, _ = fit._problem._prepare(
         None, image, sphere, cam, env, guess, ("ior",), "coated", None, None, "l2", k, None
     )
     assert problem.environment.table is not None  # the exact sum, tabulated

@@ -98,6 +98,9 @@ def run_fits(out: Path, probe, *, objects, truth: dict, resolution: int, progres
                     "exponent_error": p["exponent"] / truth["exponent"] - 1,
                     "kd_error": p["kd"] - truth["kd"],
                     "residual_rms_relative": rms / mean,
+                    "misfit": result.misfit,
+                    "unidentified": result.unidentified,
+                    "warnings": result.warnings,
                     "iterations": result.iterations,
                     "converged": result.converged,
                     "seconds": seconds,
@@ -116,14 +119,14 @@ def table(rows, truth: dict) -> str:
     """The fit table, Markdown."""
     lines = [
         "| object | fitted with | IOR | R0 | exponent | kd | IOR error | exponent error | "
-        "kd error | residual RMS | time s |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "kd error | residual RMS | misfit | time s |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     t_r0 = _r0(truth["ior"])
     for obj in dict.fromkeys(r["object"] for r in rows):
         lines.append(
             f"| {obj} | truth (exact Fresnel) | {truth['ior']:.4f} | {t_r0:.4f} | "
-            f"{truth['exponent']:.2f} | {truth['kd']:.4f} | | | | | |"
+            f"{truth['exponent']:.2f} | {truth['kd']:.4f} | | | | | | |"
         )
         for r in rows:
             if r["object"] != obj:
@@ -134,6 +137,15 @@ def table(rows, truth: dict) -> str:
                 f"{r['exponent']:.2f} ± {r['exponent_stderr']:.1e} | "
                 f"{r['kd']:.4f} ± {r['kd_stderr']:.1e} | {100 * r['ior_error']:+.3f}% | "
                 f"{100 * r['exponent_error']:+.3f}% | {r['kd_error']:+.4f} | "
-                f"{100 * r['residual_rms_relative']:.2f}% | {r['seconds']:.1f} |"
+                f"{100 * r['residual_rms_relative']:.2f}% | {r['misfit']:.2g} | "
+                f"{r['seconds']:.1f} |"
             )
+    notes = [
+        f"- {r['object']}, fitted with {'Schlick' if r['model'] == 'schlick' else 'exact'}: {w}"
+        for r in rows
+        for w in r["warnings"]
+    ]
+    if notes:
+        lines += ["", "Warnings (misfit: the residual over the noise estimated from the image):"]
+        lines += notes
     return "\n".join(lines)

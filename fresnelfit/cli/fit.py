@@ -92,10 +92,13 @@ def _ior_r0(material) -> dict:
 
 
 def _py(x):
+    """Plain JSON numbers; a non-finite value (the infinite standard error of a parameter the
+    images do not identify) is ``null``, as JSON has no infinity."""
     import numpy as np
 
     a = np.asarray(x, np.float64)
-    return float(a) if a.ndim == 0 else [float(v) for v in a.ravel()]
+    one = lambda v: float(v) if np.isfinite(v) else None  # noqa: E731
+    return one(a) if a.ndim == 0 else [one(v) for v in a.ravel()]
 
 
 def _residual_png(path: Path, residual) -> None:
@@ -209,12 +212,17 @@ def _run_fit(args) -> int:
         "params": report_params,
         "derived": derived,
         "labels": result.labels,
-        "correlation": np.asarray(result.correlation, np.float64).tolist(),
-        "loss": result.loss,
-        "loss_history": result.loss_history,
+        "correlation": [_py(row) for row in np.atleast_2d(result.correlation)],
+        "loss": _py(result.loss),
+        "loss_history": _py(result.loss_history),
         "iterations": result.iterations,
         "converged": result.converged,
         "result": result.result,
+        "unidentified": result.unidentified,
+        "residual_rms": _py(result.residual_rms),
+        "noise_rms": _py(result.noise_rms),
+        "misfit": _py(result.misfit),
+        "warnings": result.warnings,
         "wall_time_s": result.wall_time,
     }
     _mkdir(out)  # removed again if writing fails
@@ -227,8 +235,13 @@ def _run_fit(args) -> int:
             write_png(out / f"fitted_{i:03d}.png", ds.images[i] + res)
 
     def fmt(x):
+        if x is None:
+            return "not identified"
         a = np.asarray(x, np.float64)
-        return f"{float(a):.6g}" if a.ndim == 0 else "(" + ", ".join(f"{v:.4g}" for v in a) + ")"
+        one = lambda v, f: "not identified" if v is None else format(v, f)  # noqa: E731
+        if a.ndim == 0:
+            return one(float(a), ".6g")
+        return "(" + ", ".join(one(v, ".4g") for v in x) + ")"
 
     print(f"fit of {len(ds.images)} view(s), {args.model} Fresnel, {ds.shader} shader")
     print()
@@ -249,5 +262,12 @@ def _run_fit(args) -> int:
         f"{state} ({result.result}) in {result.iterations} iterations, "
         f"{result.wall_time:.1f} s; loss {result.loss:.4g}"
     )
+    print(
+        f"residual RMS {result.residual_rms:.3g}, the images' noise (estimated from them) "
+        f"{result.noise_rms:.3g}: misfit {result.misfit:.3g} (about 1 when the model explains "
+        "the images)"
+    )
+    for text in result.warnings:
+        print(f"warning: {text}")
     print(f"report written to {(out / 'report.json').resolve()}")
     return 0 if result.converged else 1

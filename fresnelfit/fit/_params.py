@@ -3,7 +3,7 @@
 A fitted leaf of a :class:`~fresnelfit.shading.Material` is a :class:`_Param`: where it lives
 and the bijection between the unconstrained value the solver moves and the natural value the
 shader sees.  The parameters are module-level objects, the same in every call, so that compiled
-solver steps keyed on them are reused (``fresnelfit.fit._Spec``).
+solver steps keyed on them are reused (``fresnelfit.fit._problem._Spec``).
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import shading as _shading
-from .camera import Camera
+from .. import shading as _shading
+from ..camera import Camera
 
 # --------------------------------------------------------------------------------------------
 # Parameters and their bijections
@@ -150,6 +150,22 @@ def _as_list(x, name: str) -> list:
     return [x]
 
 
+def _check_mask(m, i: int):
+    """A view's mask as bool: bool, or numbers that are all 0 or 1 (weights are ``weights``)."""
+    if m is None or m.dtype == bool:
+        return m
+    if m.dtype.kind not in "uif":
+        raise TypeError(f"mask[{i}] must be bool (or 0/1 numbers); got dtype {m.dtype}")
+    bad = ~((m == 0) | (m == 1))
+    if bad.any():
+        r, c = (int(x) for x in np.argwhere(bad)[0])
+        raise ValueError(
+            f"mask[{i}] must be bool or hold only 0 and 1; {int(bad.sum())} values are neither "
+            f"(first at row {r}, column {c}: {m[r, c]!r}); pass per-pixel weights as weights="
+        )
+    return m == 1
+
+
 def _check_images(observed, cameras, environment, mask, weights):
     images = _as_list(observed, "observed")
     if len(images) == 1 and np.ndim(images[0]) == 4:
@@ -167,6 +183,17 @@ def _check_images(observed, cameras, environment, mask, weights):
     channels = environment.channels
     out = []
     for i, img in enumerate(images):
+        kind = np.asarray(img).dtype.kind
+        if kind != "f":
+            hint = (
+                " (an 8-bit image is display-encoded, not radiance: decode it to linear floats)"
+                if kind in "ui"
+                else ""
+            )
+            raise TypeError(
+                f"observed[{i}] must hold floating-point radiance; got dtype "
+                f"{np.asarray(img).dtype}{hint}"
+            )
         a = np.asarray(img, np.float64)
         if a.ndim != 3 or a.shape[-1] != channels:
             raise ValueError(
@@ -180,7 +207,7 @@ def _check_images(observed, cameras, environment, mask, weights):
                 f"observed[{i}] has shape {list(a.shape)}; observed[0] has "
                 f"{list(np.shape(images[0]))}: every view must have the same size"
             )
-        out.append(a.astype(np.float32))
+        out.append(a)
     h, w = out[0].shape[:2]
 
     def per_view(x, name, shapes):
@@ -207,10 +234,12 @@ def _check_images(observed, cameras, environment, mask, weights):
             arrays.append(a)
         return arrays
 
-    masks = per_view(mask, "mask", [(h, w)])
-    masks = [None if m is None else m.astype(bool) for m in masks]
+    masks = [_check_mask(m, i) for i, m in enumerate(per_view(mask, "mask", [(h, w)]))]
     wts = per_view(weights, "weights", [(h, w), (h, w, channels)])
     for i, wt in enumerate(wts):
         if wt is not None and (not np.all(np.isfinite(wt)) or np.any(wt < 0)):
             raise ValueError(f"weights[{i}] must be finite and >= 0")
-    return out, cams, masks, wts
+    # The fit's precision: float64 when JAX's 64-bit mode is on (optimistix's damped solves
+    # then make float64 constants, which a float32 fit cannot take), else float32.
+    dtype = np.float64 if jax.config.jax_enable_x64 else np.float32
+    return [a.astype(dtype) for a in out], cams, masks, wts

@@ -1,0 +1,62 @@
+r"""Fitting a material to images with optimistix: Fresnel (IOR, R0, conductor eta and k), the
+Phong exponent and the albedos, with uncertainties.
+
+    result = fit.fit(images, mesh, cameras, environment, guess, free=("ior", "exponent", "kd"))
+    result.params["ior"], result.stderr["ior"], result.converged
+
+**The model.**  Each view's image is :func:`fresnelfit.render.shade_samples` of the view's
+samples (rasterized once: the geometry and cameras are known, only the material is fitted) with
+a ``Coated`` or ``Plastic`` shader of the material; ``environment`` is a
+:class:`~fresnelfit.shading.Environment`.  Only the covered samples are shaded, and an exact
+Phong sum is tabulated once at their reflection directions
+(:meth:`~fresnelfit.shading.Environment.with_lookups`, up to :data:`TABLE_BYTES`), so an
+iteration costs one ``exp`` per sample and texel.  The residual is
+``sqrt(weight) * (image - observed)`` over every pixel, channel and view (pixels outside the
+mask have weight 0), or its Huber version ``sign(r) sqrt(2 huber(r))`` with ``loss="huber"``.
+
+**Parameters.**  ``free`` names leaves of the initial ``material``: ``"kd"``, ``"ks"``,
+``"exponent"`` (the material must be glossy), and those of its Fresnel model: ``"ior"``
+(``Dielectric``, ``SchlickTransmitted``), ``"r0"`` (``Schlick``), ``"eta"`` and ``"k"``
+(``Conductor``).  Each is optimised through a bijection onto its valid range and reported in
+natural units: ``ior = ior_outside + e^u`` (so ``ior > ior_outside``), ``r0``, ``kd`` and
+``ks`` in ``(0, 1)`` by a logistic, ``exponent``, ``eta``, ``k`` ``= e^u``.  A per-channel leaf
+(``kd`` of shape ``[C]``) is fitted per channel.
+
+**Solvers.**  The residual follows optimistix's contract, ``fn(params, args)`` with the data in
+``args``.  The default is ``optimistix.LevenbergMarquardt``; any optimistix least-squares
+solver (``Dogleg``, ``GaussNewton``, ...) or minimiser (``BFGS``, ...; it minimises half the
+sum of squares) can be passed.  Iterations run one compiled step at a time, so the loss of
+every iteration is kept and ``progress`` can show it.
+
+**Uncertainty, identifiability, goodness of fit** (:mod:`fresnelfit.fit._stats`).  At the
+solution, ``Cov_u = s^2 (J^T J)^{-1}`` (Gauss-Newton; ``J`` the Jacobian in the unconstrained
+parameters, ``s^2 = RSS / (n - p)``), mapped to natural units through the bijections'
+derivatives.  ``stderr`` is the square root of its diagonal.  A parameter the images do not
+constrain (a zero Jacobian column, or a share in a direction they constrain 1e4 times less than
+the best) is listed in ``unidentified``, with an infinite ``stderr``: the fit knows nothing of
+it.  ``misfit`` compares the residual with the images' noise, estimated from the images alone:
+about 1 when the model explains them, much more when it does not; ``warnings`` says so in
+words.  The intervals are first-order: they are right when the noise is Gaussian, the model is
+right and the fit is well determined (tests check their coverage).
+
+**Where it lives.**  ``_problem`` (the data of a fit: the covered samples, the residual, the
+memory estimate, the solver's static parts), ``_params`` (parameters and their bijections, the
+checks of the inputs), ``_solve`` (:func:`fit` and its compiled steps), ``_stats``
+(uncertainty, identifiability, goodness of fit), ``_batch`` (:func:`fit_batch`).
+"""
+
+from ._batch import BatchFitResult, fit_batch
+from ._problem import FREE, SAMPLE_BUCKET, TABLE_BYTES
+from ._solve import FitResult, fit
+from ._stats import STATIONARY_COSINE
+
+__all__ = [
+    "FREE",
+    "SAMPLE_BUCKET",
+    "STATIONARY_COSINE",
+    "TABLE_BYTES",
+    "BatchFitResult",
+    "FitResult",
+    "fit",
+    "fit_batch",
+]

@@ -1,0 +1,207 @@
+""":func:`fit_batch` (:mod:`fresnelfit.fit`): many observations of one view fitted as one
+``vmap``-ed solve, sharded over devices."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from .. import shading as _shading
+from .._validate import check_memory
+from ..camera import Camera
+from ..mesh import Mesh
+from . import _stats
+from ._params import _natural
+from ._problem import _fit_bytes, _labels, _prepare, _split, _terms_fn
+
+
+@dataclasses.dataclass
+class BatchFitResult:
+    """What :func:`fit_batch` found for ``B`` observations: ``params`` and ``stderr``
+    ``{name: [B, ...]}`` (natural units), ``loss`` ``[B]``, ``iterations`` ``[B]``,
+    ``converged`` ``[B]`` bool (the solver's test, or :data:`STATIONARY_COSINE` when it
+    stalled: then ``stalled`` is True), ``devices`` (how many the batch was sharded over),
+    ``wall_time`` (s, compilation included), and per observation, as :class:`FitResult`:
+    ``labels``, ``unidentified`` ``[B, P]`` bool over the labels (``stderr`` then ``inf``),
+    ``residual_rms``, ``noise_rms`` and ``misfit`` ``[B]``."""
+
+    params: dict
+    stderr: dict
+    loss: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    stalled: np.ndarray
+    devices: int
+    wall_time: float
+    labels: list[str] = dataclasses.field(default_factory=list)
+    unidentified: np.ndarray | None = None
+    residual_rms: np.ndarray | None = None
+    noise_rms: np.ndarray | None = None
+    misfit: np.ndarray | None = None
+
+
+def fit_batch(
+    observed,
+    mesh: Mesh,
+    camera: Camera,
+    environment: _shading.Environment,
+    material: _shading.Material,
+    *,
+    free=("ior", "exponent", "kd"),
+    shader: str = "coated",
+    mask=None,
+    weights=None,
+    loss: str = "l2",
+    huber_delta: float | None = None,
+    supersample: int = 1,
+    solver=None,
+    max_steps: int = 100,
+    devices=None,
+) -> BatchFitResult:
+    """Fit each of ``B`` observations ``[B, H, W, C]`` (one view each, all seen by
+    ``camera``) from the same initial ``material``: one ``vmap``-ed solve, its batch sharded
+    over ``devices`` (default ``jax.devices()``) with :mod:`jax.sharding`, so the same call
+    runs on several CPU devices, GPUs or hosts (with :func:`jax.distributed.initialize`).  The
+    batch is padded to a multiple of the device count (the padding is dropped).  Arguments as
+    :func:`fit` (``mask`` and ``weights`` shared by every observation); results equal fitting
+    each observation alone with :func:`fit`.
+    """
+    t0 = time.perf_counter()
+    obs = _check_radiance(observed, "observed")
+    if obs.ndim != 4:
+        raise ValueError(
+            f"observed must be a batch of images [B, H, W, C]; got shape {list(obs.shape)}"
+        )
+    if obs.shape[0] == 0:
+        raise ValueError(f"observed must hold at least one image; got shape {list(obs.shape)}")
+    devs = _check_devices(devices)
+    if not np.all(np.isfinite(obs)):
+        bad = sorted({int(i) for i in np.nonzero(~np.isfinite(obs))[0]})[:5]
+        raise ValueError(f"observed has NaN or Inf values (in batch entries {bad})")
+    if not isinstance(camera, Camera):
+        raise TypeError(f"camera must be one fresnelfit.camera.Camera; got {type(camera).__name__}")
+    spec, problem, u0 = _prepare(
+        solver,
+        obs[0],
+        mesh,
+        camera,
+        environment,
+        material,
+        free,
+        shader,
+        mask,
+        weights,
+        loss,
+        supersample,
+        huber_delta,
+    )
+    params, solver = spec.params, spec.solver
+    per_device = -(-obs.shape[0] // len(devs))
+    one = _fit_bytes(
+        problem.background.size // problem.background.shape[-1],
+        problem.background.shape[-1],
+        problem.normal.shape[0],
+        environment,
+        material,
+        sum(int(np.size(p.where(material))) for p in params),
+    )
+    check_memory(
+        one * per_device,
+        f"a batch of {obs.shape[0]} fits ({per_device} at once on each of {len(devs)} devices)",
+        hint="split the batch, or give more devices",
+    )
+    residual, fn = spec.residual(), spec.objective()
+    b = obs.shape[0]
+    pad = (-b) % len(devs)
+    batch = np.concatenate([obs, np.repeat(obs[:1], pad, axis=0)]) if pad else obs
+    mesh_ = jax.sharding.Mesh(np.array(devs), ("batch",))
+    sharding = jax.sharding.NamedSharding(mesh_, jax.sharding.PartitionSpec("batch"))
+    batch = jnp.asarray(batch, problem.observed.dtype)[:, None]  # [B, 1, H, W, C]
+    batch = jax.device_put(batch, sharding)
+    terms = _terms_fn(residual, params, material)
+
+    def solve_one(target):
+        prob = eqx.tree_at(lambda q: q.observed, problem, target)
+        solve = optx.minimise if isinstance(solver, optx.AbstractMinimiser) else optx.least_squares
+        sol = solve(fn, solver, u0, prob, has_aux=True, max_steps=max_steps, throw=False)
+        u, steps = sol.value, sol.stats["num_steps"]
+        r, jac, d = terms(u, prob)
+        return (
+            _natural(u, params, material),
+            r,
+            jac,
+            d,
+            steps,
+            sol.result == optx.RESULTS.successful,
+        )
+
+    out = jax.jit(jax.vmap(solve_one))(batch)
+    natural, r, jac, d, steps, success = jax.tree_util.tree_map(lambda x: np.asarray(x)[:b], out)
+    fitted_w = np.asarray(problem.sqrt_w) > 0
+    n = int(fitted_w.sum())
+    stationary = np.array([_stats.stationary(r[i], jac[i]) for i in range(b)])
+    sqrt_w = np.asarray(problem.sqrt_w, np.float64)
+    scales = [float(np.linalg.norm(sqrt_w[0] * obs[i])) for i in range(b)]
+    stats = [_stats.covariance(r[i], jac[i], d[i], n, scales[i]) for i in range(b)]
+    per = [_split(st[2], params, u0) for st in stats]
+    stderr = {q.name: np.stack([np.asarray(s[q.name]) for s in per]) for q in params}
+    losses = 0.5 * np.einsum("bi,bi->b", r.astype(np.float64), r.astype(np.float64))
+    converged = success | stationary
+    # The residual image of each fit: r is sqrt(w) (image - observed).
+    quality = []
+    for i in range(b):
+        res = np.where(fitted_w, r[i].reshape(sqrt_w.shape) / np.where(fitted_w, sqrt_w, 1), 0)
+        quality.append(_stats.goodness(res, obs[i][None], fitted_w))
+    return BatchFitResult(
+        params={k: np.asarray(v, np.float64) for k, v in natural.items()},
+        stderr=stderr,
+        loss=np.asarray(losses, np.float64),
+        iterations=np.asarray(steps),
+        converged=np.asarray(converged),
+        stalled=np.asarray(converged & ~success),
+        devices=len(devs),
+        wall_time=time.perf_counter() - t0,
+        labels=_labels(params, u0),
+        unidentified=np.stack([st[3] for st in stats]),
+        residual_rms=np.array([q["residual_rms"] for q in quality]),
+        noise_rms=np.array([q["noise_rms"] for q in quality]),
+        misfit=np.array([q["misfit"] for q in quality]),
+    )
+
+
+def _check_radiance(observed, name: str) -> np.ndarray:
+    """``observed`` as float64, refused unless it holds floating-point radiance."""
+    try:
+        a = np.asarray(observed)
+    except ValueError:  # ragged
+        raise ValueError(f"{name} must be one array of images; got ragged lists") from None
+    if a.dtype.kind != "f":
+        hint = (
+            " (an 8-bit image is display-encoded, not radiance: decode it to linear floats)"
+            if a.dtype.kind in "ui"
+            else ""
+        )
+        raise TypeError(f"{name} must hold floating-point radiance; got dtype {a.dtype}{hint}")
+    return a.astype(np.float64)
+
+
+def _check_devices(devices) -> list:
+    """``devices``: ``None`` (every device) or a non-empty sequence of ``jax.Device``."""
+    if devices is None:
+        return list(jax.devices())
+    if isinstance(devices, str) or not isinstance(devices, list | tuple):
+        raise TypeError(
+            f"devices must be None or a list of jax devices (e.g. jax.devices()); got {devices!r}"
+        )
+    if not devices:
+        raise ValueError("devices must name at least one device; got an empty list")
+    for i, dev in enumerate(devices):
+        if not isinstance(dev, jax.Device):
+            raise TypeError(f"devices[{i}] must be a jax.Device; got {type(dev).__name__}")
+    return list(devices)

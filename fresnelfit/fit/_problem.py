@@ -1,0 +1,353 @@
+"""The data of one fit (:mod:`fresnelfit.fit`): the samples the mesh covers in every view, the
+residual, the memory a fit needs, and the solver's static parts."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from jax.flatten_util import ravel_pytree
+
+from .. import render as _render
+from .. import shading as _shading
+from .._validate import check_memory
+from ..mesh import Mesh
+from ._params import _check_free, _check_images, _natural, _Param, _with
+
+#: The names ``free`` accepts, by where they live.
+FREE = ("kd", "ks", "exponent", "ior", "r0", "eta", "k")
+
+
+_SHADERS = {"coated": _shading.Coated, "plastic": _shading.Plastic}
+
+
+_LOSSES = ("l2", "huber")
+
+
+def _to_py(x):
+    a = np.asarray(x, np.float64)
+    return float(a) if a.ndim == 0 else a
+
+
+def _labels(params, u) -> list[str]:
+    out = []
+    for p in params:
+        shape = np.shape(u[p.name])
+        if shape == ():
+            out.append(p.name)
+        else:
+            out.extend(f"{p.name}[{i}]" for i in range(int(np.prod(shape))))
+    return out
+
+
+class _Problem(eqx.Module):
+    """The data of one fit (the ``args`` of the residual): the ``M`` samples the mesh covers,
+    all views together (unit ``normal`` and ``view`` ``[M, 3]``, their flat ``index`` into
+    ``background`` ``[V, kH, kW, C]``, the radiance of the uncovered samples), targets
+    ``[V, H, W, C]``, sqrt weights, environment (tabulated at the samples' reflection
+    directions when its specular is the exact Phong sum) and base material."""
+
+    normal: jax.Array
+    view: jax.Array
+    index: jax.Array
+    background: jax.Array
+    observed: jax.Array  # [V, H, W, C]
+    sqrt_w: jax.Array  # [V, H, W, C]
+    environment: _shading.Environment
+    material: _shading.Material
+    huber_delta: jax.Array | None
+    supersample: int = eqx.field(static=True)
+
+    def images(self, shader) -> jax.Array:
+        """``shader`` at the covered samples, the background elsewhere, box-filtered:
+        ``[V, H, W, C]`` (what :func:`fresnelfit.render.shade_samples` gives per view, for
+        the covered samples' cost only)."""
+        colour = shader(self.normal, self.view)
+        bg = self.background
+        v, kh, kw, c = bg.shape
+        flat = bg.reshape(-1, c).astype(colour.dtype)
+        # Padding samples write to one scratch row past the end, dropped again.
+        flat = jnp.concatenate([flat, jnp.zeros((1, c), flat.dtype)])
+        flat = flat.at[self.index].set(colour)[:-1]
+        box = lambda x: _render._box(x, self.supersample)  # noqa: E731
+        return jax.vmap(box)(flat.reshape(v, kh, kw, c))
+
+
+#: The covered samples of a fit are padded to a multiple of this many: fits of other objects
+#: (or views) at the same image size then share one compilation.
+SAMPLE_BUCKET = 2048
+
+
+#: The largest Phong table (``PhongTable``, bytes) a fit makes; above it, the exact Phong sum
+#: is evaluated afresh at each iteration (slower, bounded memory).
+TABLE_BYTES = 1 << 30
+
+
+def _residual_fn(params: tuple[_Param, ...], shader_cls):
+    def residual(u, problem: _Problem):
+        material = _with(problem.material, params, _natural(u, params, problem.material))
+        images = problem.images(shader_cls(material, problem.environment))
+        r = problem.sqrt_w * (images - problem.observed)
+        if problem.huber_delta is not None:
+            d = problem.huber_delta
+            a = jnp.abs(r)
+            huber = jnp.where(a <= d, 0.5 * r * r, d * (a - 0.5 * d))
+            r = jnp.sign(r) * jnp.sqrt(2 * huber)
+        # The fit's precision (the observed images'): under JAX's 64-bit mode a float32 fit's
+        # constants (the mesh's, the map's) would otherwise promote it.
+        return r.astype(problem.observed.dtype)
+
+    return residual
+
+
+def _tabulated(environment, material, normal, view):
+    """``environment`` with its exact Phong sum tabulated at the samples' reflection
+    directions (:meth:`~fresnelfit.shading.Environment.with_lookups`) when that is what the
+    shader evaluates and the table fits in :data:`TABLE_BYTES`; else as it is."""
+    if environment.specular_method != "exact" or material.exponent is None:
+        return environment
+    texels = int(np.count_nonzero(np.asarray(environment.map.solid_angles()) > 0))
+    if 8.0 * normal.shape[0] * texels > TABLE_BYTES:
+        return environment
+    # r = reflect(v, n) as the shaders compute it, in NumPy (eager JAX would compile each
+    # operation; the table needs the directions, not the shader's rounding of them).
+    n, v = (np.asarray(x, np.float64) for x in (normal, view))
+    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    r = 2 * np.sum(n * v, axis=-1, keepdims=True) * n - v
+    return environment.with_lookups(r.astype(np.float32))
+
+
+#: Bytes a fit holds per (covered sample, texel) pair when it sums the exact Phong lobe (or the
+#: exact irradiance) over every texel at each iteration: the solver's linearization keeps the
+#: sum's intermediates (measured, LM and 3 parameters: 11.7 x 4 bytes per pair at the peak of a
+#: step, 413k samples x 384 texels); and when a PhongTable holds it (8 per pair, as
+#: TABLE_BYTES counts, once while made and once kept).
+_BYTES_PER_PAIR = {"sum": 48, "table": 16}
+
+
+#: Bytes per covered sample besides (its normal, view, index; the shader's working set under
+#: forward-mode derivatives, about 100 floats measured), and per supersample kept while the
+#: views are set up (position, normal, view, mask, background, fragments).
+_BYTES_PER_COVERED, _BYTES_PER_SAMPLE = 512, 64
+
+
+_MEMORY_HINT = (
+    "fit fewer or smaller views, a smaller supersample, a smaller environment map "
+    "(envmap.resample) or specular='chain'"
+)
+
+
+def _fit_bytes(samples: int, channels: int, covered=None, env=None, material=None, p=0) -> float:
+    """The estimated working set of one fit: the views' ``samples`` alone (before
+    rasterizing), or with the ``covered`` samples, the environment's strategies and ``p`` flat
+    parameters."""
+    nbytes = samples * (_BYTES_PER_SAMPLE + 4 * channels)
+    if covered is not None:
+        texels = int(np.count_nonzero(np.asarray(env.map.solid_angles()) > 0))
+        pairs = 0
+        if env.specular_method == "exact" and material.exponent is not None:
+            tabled = 8.0 * covered * texels <= TABLE_BYTES
+            pairs += _BYTES_PER_PAIR["table" if tabled else "sum"]
+        if env.irradiance_method == "brute":
+            pairs += _BYTES_PER_PAIR["sum"]
+        residuals = samples * channels  # an upper bound of the pixels' residuals
+        nbytes += covered * (_BYTES_PER_COVERED + pairs * texels) + 24 * residuals * (p + 1)
+    return nbytes
+
+
+def _check_fit_memory(what: str, *args) -> None:
+    """Refuse (:class:`~fresnelfit._validate.RequestTooLargeError`) a fit whose estimated
+    working set (:func:`_fit_bytes` of ``args``) exceeds the memory available, before
+    allocating it."""
+    check_memory(_fit_bytes(*args), what, hint=_MEMORY_HINT)
+
+
+def _prepare(
+    solver,
+    observed,
+    mesh,
+    cameras,
+    environment,
+    material,
+    free,
+    shader,
+    mask,
+    weights,
+    loss,
+    supersample,
+    huber_delta,
+):
+    if not isinstance(mesh, Mesh):
+        raise TypeError(f"mesh must be a fresnelfit.mesh.Mesh; got {type(mesh).__name__}")
+    if not isinstance(environment, _shading.Environment):
+        raise TypeError(
+            "environment must be a fresnelfit.shading.Environment; got "
+            f"{type(environment).__name__}"
+        )
+    if not isinstance(material, _shading.Material):
+        raise TypeError(
+            f"material must be a fresnelfit.shading.Material; got {type(material).__name__}"
+        )
+    if shader not in _SHADERS:
+        raise ValueError(f"shader must be one of {tuple(_SHADERS)}; got {shader!r}")
+    if loss not in _LOSSES:
+        raise ValueError(f"loss must be one of {_LOSSES}; got {loss!r}")
+    params = _check_free(free, material)
+    shader_cls = _SHADERS[shader]
+    shader_cls(material, environment)  # checks the material suits the shader (Plastic: IOR)
+    images, cams, masks, wts = _check_images(observed, cameras, environment, mask, weights)
+    dtype = images[0].dtype
+    h, w, c = images[0].shape
+    k = _render._check_supersample(supersample)
+    what = f"a fit of {len(cams)} view(s) of {h}x{w} pixels, supersample {k}"
+    _check_fit_memory(what, len(cams) * k * k * h * w, c)
+    kw = {}
+    if len(cams) > 1:  # the views share one compiled rasterizer
+        clips = [cam.project(mesh.vertices) for cam in cams]
+        kw = _render._shared_capacities(clips, mesh.faces, (k * h, k * w), kw)
+    samples, sqrt_w = [], []
+    for i, cam in enumerate(cams):
+        s = _render.view_samples(mesh, cam, (h, w), channels=c, supersample=k, background=0.0, **kw)
+        samples.append(s)
+        covered = np.asarray(s.mask).reshape(h, k, w, k).all(axis=(1, 3))
+        m = covered if masks[i] is None else masks[i]
+        wt = (
+            np.ones((h, w, c))
+            if wts[i] is None
+            else np.broadcast_to(wts[i].reshape(h, w, -1), (h, w, c))
+        )
+        wt = wt * m[..., None]
+        if not np.any(wt > 0):
+            raise ValueError(
+                f"view {i} has no pixel to fit: its mask (or weights) is all zero"
+                + (
+                    " (the default mask keeps the pixels the mesh covers fully)"
+                    if masks[i] is None
+                    else ""
+                )
+            )
+        sqrt_w.append(np.sqrt(wt))
+    delta = None
+    if loss == "huber":
+        delta = (
+            0.01 * float(np.mean(np.abs(np.stack(images)))) if huber_delta is None else huber_delta
+        )
+        if not (np.isfinite(delta) and delta > 0):
+            raise ValueError(f"huber_delta must be a positive number; got {huber_delta!r}")
+        delta = jnp.asarray(delta, dtype)
+    covered = np.concatenate([np.asarray(s.mask).ravel() for s in samples])
+    index = np.flatnonzero(covered)
+    if index.size == 0:
+        raise ValueError("the mesh covers no pixel of any view: check the cameras and the mesh")
+    # Padded to a multiple of SAMPLE_BUCKET (copies of the first sample, written to a scratch
+    # row), so that views of other objects at the same image size reuse the compiled steps.
+    pad = (-index.size) % SAMPLE_BUCKET
+    picked = np.concatenate([index, np.full(pad, index[0])])
+    normal, view = (
+        jnp.asarray(
+            np.concatenate([np.asarray(getattr(s, a)).reshape(-1, 3) for s in samples])[picked]
+        )
+        for a in ("normal", "view")
+    )
+    index = np.concatenate([index, np.full(pad, covered.size)])
+    n_params = sum(int(np.size(p.where(material))) for p in params)
+    _check_fit_memory(what, covered.size, c, picked.size, environment, material, n_params)
+    environment = _tabulated(environment, material, normal, view)
+    problem = _Problem(
+        normal,
+        view,
+        jnp.asarray(index, jnp.int32),
+        jnp.stack([s.background for s in samples]),
+        jnp.asarray(np.stack(images)),
+        jnp.asarray(np.stack(sqrt_w), dtype),
+        environment,
+        material,
+        delta,
+        samples[0].supersample,
+    )
+    spec = _Spec(params, shader_cls, _check_solver(solver))
+    u0 = {p.name: jnp.asarray(p.inverse(p.where(material), material), dtype) for p in params}
+    return spec, problem, u0
+
+
+def _default_solver():
+    return optx.LevenbergMarquardt(rtol=1e-5, atol=1e-7)
+
+
+def _check_solver(solver):
+    if solver is None:
+        return _default_solver()
+    if not isinstance(solver, optx.AbstractLeastSquaresSolver | optx.AbstractMinimiser):
+        raise TypeError(
+            "solver must be an optimistix least-squares solver or minimiser (e.g. "
+            "optimistix.Dogleg(rtol, atol), optimistix.BFGS(rtol, atol)); got "
+            f"{type(solver).__name__}"
+        )
+    return solver
+
+
+@dataclasses.dataclass(frozen=True)
+class _Spec:
+    """What a fit's compiled functions depend on besides the data: the free parameters, the
+    shader class and the solver.  Hashable and equal across calls, so ``eqx.filter_jit``
+    (which treats it as static) compiles each structure once per process; picklable (a
+    module-level shader class and solver), so a later process loads what an earlier one
+    compiled (:mod:`fresnelfit._programs`)."""
+
+    params: tuple[_Param, ...]
+    shader_cls: type
+    solver: Any
+
+    def residual(self):
+        return _residual_fn(self.params, self.shader_cls)
+
+    def objective(self):
+        """``fn(y, args) -> (out, aux)`` as the solver wants it: the residual for least
+        squares, half its sum of squares for a minimiser; aux is the loss."""
+        residual, minimiser = self.residual(), isinstance(self.solver, optx.AbstractMinimiser)
+
+        def fn(u, problem):
+            r = residual(u, problem)
+            loss = 0.5 * jnp.sum(r * r)
+            return (loss if minimiser else r), loss
+
+        return fn
+
+
+def _flat(u: dict, params) -> tuple[jax.Array, Callable]:
+    """``u`` as one vector in the order of ``params`` (the order of ``labels``; a dict would
+    ravel in sorted-key order), and the map back to a dict."""
+    flat, unravel = ravel_pytree([u[p.name] for p in params])
+    return flat, lambda v: dict(zip((p.name for p in params), unravel(v), strict=True))
+
+
+def _terms_fn(residual, params, material):
+    """``terms(u, problem) -> (r, J, D)``: the flat residual, its Jacobian in the flat
+    unconstrained parameters (in ``params`` order) and the bijections' derivatives."""
+
+    def terms(u, problem):
+        flat, unravel = _flat(u, params)
+        r_of = lambda v: residual(unravel(v), problem).ravel()  # noqa: E731
+        d = _flat({q.name: q.derivative(u[q.name], material) for q in params}, params)[0]
+        return r_of(flat), jax.jacfwd(r_of)(flat), d
+
+    return terms
+
+
+def _split(flat_values, params, u) -> dict:
+    """A flat vector (``params`` order) as ``{name: float or array}`` shaped as ``u``."""
+    out, offset = {}, 0
+    for p in params:
+        shape = np.shape(u[p.name])
+        size = int(np.prod(shape))
+        block = np.asarray(flat_values[offset : offset + size])
+        out[p.name] = float(block[0]) if shape == () else block.reshape(shape)
+        offset += size
+    return out

@@ -1,0 +1,319 @@
+""":func:`fit` (:mod:`fresnelfit.fit`): the solver run one compiled step at a time, and what it
+found."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from .. import _programs
+from .. import shading as _shading
+from ..mesh import Mesh
+from . import _stats
+from ._params import _natural, _with
+from ._problem import _labels, _prepare, _Spec, _split, _terms_fn, _to_py
+
+
+@dataclasses.dataclass
+class FitResult:
+    """What :func:`fit` found.
+
+    ``params``, ``stderr``: ``{name: value}`` in natural units (floats, or arrays for
+    per-channel leaves); ``material``: the fitted Material; ``labels``: the flat parameter
+    names (``"kd[0]"``, ...) that index ``covariance`` and ``correlation``; ``residuals``: the
+    final ``image - observed`` of each view (0 outside the mask); ``loss``: half the sum of
+    squared residuals; ``loss_history``: the loss after each iteration (the first entry is
+    the start); ``iterations``, ``converged``, ``result`` (optimistix's result message),
+    ``wall_time`` (s, compilation included); ``unidentified``: the labels the images do not
+    constrain (their ``stderr`` is ``inf``: module docstring); ``residual_rms`` (over the
+    fitted pixels and channels), ``noise_rms`` (the images' noise, estimated from them alone)
+    and ``misfit`` (the ratio: about 1 when the model explains the images); ``warnings``: what
+    a reader must know before trusting the numbers (not converged, unidentified parameters, a
+    misfit), in words; with several starts, ``starts``: each start's ``(params, loss,
+    converged)`` and ``spread``: the standard deviation of each parameter over the starts that
+    converged to the best loss's neighbourhood.
+    """
+
+    params: dict
+    stderr: dict
+    material: _shading.Material
+    labels: list[str]
+    covariance: np.ndarray
+    correlation: np.ndarray
+    residuals: list[np.ndarray]
+    loss: float
+    loss_history: list[float]
+    iterations: int
+    converged: bool
+    result: str
+    wall_time: float
+    unidentified: list[str] = dataclasses.field(default_factory=list)
+    residual_rms: float = math.nan
+    noise_rms: float = math.nan
+    misfit: float = math.nan
+    warnings: list[str] = dataclasses.field(default_factory=list)
+    starts: list = dataclasses.field(default_factory=list)
+    spread: dict = dataclasses.field(default_factory=dict)
+
+    def interval(self, name: str, level: float = 0.95):
+        """The two-sided ``level`` interval of parameter ``name`` (normal approximation)."""
+        from scipy.stats import norm
+
+        z = float(norm.ppf(0.5 + level / 2))
+        v, s = np.asarray(self.params[name]), np.asarray(self.stderr[name])
+        return v - z * s, v + z * s
+
+
+_TAGS = frozenset()
+
+
+def _init_state(spec: _Spec, u, problem):
+    fn = spec.objective()
+    f_struct, aux_struct = jax.eval_shape(fn, u, problem)
+    return spec.solver.init(fn, u, problem, {}, f_struct, aux_struct, _TAGS)
+
+
+@_programs.jit
+def _init(spec: _Spec, u, problem):
+    """The arrays of the solver's initial state, as a flat list.  The rest of a state
+    (closures over the objective, which no later process could be handed) is made again
+    inside each step, so that the steps' arguments and results are arrays and plain values
+    (:mod:`fresnelfit._programs` keeps them across processes)."""
+    return jax.tree.leaves(eqx.filter(_init_state(spec, u, problem), eqx.is_array))
+
+
+@_programs.jit
+def _step(spec: _Spec, u, arrays, problem):
+    """One solver step from the state's flat ``arrays``: ``(u, arrays, loss, done, result)``,
+    ``loss`` the loss at the returned ``u`` when the state holds it (Gauss-Newton family:
+    its aux), else ``None``."""
+    state0 = _init_state(spec, u, problem)
+    dynamic, rest = eqx.partition(state0, eqx.is_array)
+    state = eqx.combine(jax.tree.unflatten(jax.tree.structure(dynamic), arrays), rest)
+    fn = spec.objective()
+    u, state, _ = spec.solver.step(fn, u, problem, {}, state, _TAGS)
+    done, result = spec.solver.terminate(fn, u, problem, {}, state, _TAGS)
+    loss = state.aux if isinstance(spec.solver, optx.AbstractGaussNewton) else None
+    return u, jax.tree.leaves(eqx.filter(state, eqx.is_array)), loss, done, result
+
+
+@_programs.jit
+def _loss(spec: _Spec, u, problem):
+    return spec.objective()(u, problem)[1]
+
+
+@_programs.jit
+def _terms(spec: _Spec, u, problem, material):
+    return _terms_fn(spec.residual(), spec.params, material)(u, problem)
+
+
+@_programs.jit
+def _images(spec: _Spec, material, problem):
+    return problem.images(spec.shader_cls(material, problem.environment))
+
+
+def _run(spec: _Spec, u, problem, max_steps: int, progress=None):
+    """Iterate ``spec.solver`` from ``u`` one compiled step at a time, keeping the loss."""
+    state = _init(spec, u, problem)
+    history = [float(_loss(spec, u, problem))]
+    result = optx.RESULTS.nonlinear_max_steps_reached
+    steps = 0
+    for steps in range(1, max_steps + 1):
+        # A Gauss-Newton-family state holds the loss at the point its step returns (the last
+        # accepted one), so the history costs no extra evaluation; others recompute it.
+        u, state, loss, done, res = _step(spec, u, state, problem)
+        history.append(float(_loss(spec, u, problem) if loss is None else loss))
+        if progress is not None:
+            progress(steps, history[-1])
+        if bool(done):
+            result = res
+            break
+    converged = bool(result == optx.RESULTS.successful)
+    return u, history, steps, converged, _message(result)
+
+
+def _message(result) -> str:
+    for name in ("successful", "nonlinear_max_steps_reached", "nonlinear_divergence", "singular"):
+        r = getattr(optx.RESULTS, name, None)
+        if r is not None and result == r:
+            return name
+    return str(result)
+
+
+def _random_start(params, material, rng) -> dict:
+    out = {}
+    for p in params:
+        shape = np.shape(p.where(material))
+        lo = np.asarray(p.lo(material), np.float64)
+        if p.name == "ior":
+            x = lo * rng.uniform(1.1, 3.0, shape)
+        elif p.name == "exponent":
+            x = np.exp(rng.uniform(math.log(2.0), math.log(1e3), shape))
+        elif p.name in ("eta", "k"):
+            x = rng.uniform(0.1, 4.0, shape)
+        else:  # kd, ks, r0 in (0, 1)
+            x = rng.uniform(0.05, 0.95, shape)
+        out[p.name] = p.inverse(x, material)
+    return out
+
+
+def fit(
+    observed,
+    mesh: Mesh,
+    cameras,
+    environment: _shading.Environment,
+    material: _shading.Material,
+    *,
+    free=("ior", "exponent", "kd"),
+    shader: str = "coated",
+    mask=None,
+    weights=None,
+    loss: str = "l2",
+    huber_delta: float | None = None,
+    supersample: int = 1,
+    solver=None,
+    max_steps: int = 100,
+    starts: int = 1,
+    key=None,
+    progress: Callable[[int, float], None] | None = None,
+) -> FitResult:
+    """Fit the ``free`` parameters of ``material`` to ``observed`` (module docstring).
+
+    **Arguments:** ``observed``: an image ``[H, W, C]`` or a list (or ``[V, H, W, C]``), with
+    ``cameras`` one :class:`~fresnelfit.camera.Camera` or a list of the same length; ``mesh``
+    (with normals); ``environment``; ``material``: the initial guess, whose Fresnel model says
+    what ``"ior"``/``"r0"``/``"eta"``/``"k"`` mean; ``shader``: ``"coated"`` or
+    ``"plastic"``; ``mask``: ``[H, W]`` bool per view (default: the pixels the mesh covers
+    fully); ``weights``: ``[H, W]`` or ``[H, W, C]`` per view; ``loss``: ``"l2"`` or
+    ``"huber"`` (``huber_delta``, default 1% of the mean observed value); ``supersample``:
+    as :func:`fresnelfit.render.render`; ``solver``: an optimistix least-squares solver or
+    minimiser (default Levenberg-Marquardt, rtol 1e-5, atol 1e-7: float32 residuals); ``max_steps``;
+    ``starts``: the number of starts (the first is ``material``, the others drawn from
+    ``key``, a JAX PRNG key, across the parameters' valid ranges: IOR 1.1 to 3 times
+    ``ior_outside``, exponent 2 to 1000 log-uniformly, albedos and R0 0.05 to 0.95);
+    ``progress(iteration, loss)`` is called after each iteration.
+
+    **Returns:** a :class:`FitResult` (the best start's).
+
+    **Raises** ``ValueError``/``TypeError`` before any solving for mismatched image and
+    camera counts, images of the wrong size or with NaN, an all-zero mask, unknown free names,
+    an initial value outside a parameter's valid range, bad options.
+    """
+    t0 = time.perf_counter()
+    if isinstance(starts, bool) or not isinstance(starts, int) or starts < 1:
+        raise ValueError(f"starts must be a positive int; got {starts!r}")
+    if isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1:
+        raise ValueError(f"max_steps must be a positive int; got {max_steps!r}")
+    if progress is not None and not callable(progress):
+        raise TypeError(
+            f"progress must be None or a function progress(iteration, loss); got {progress!r}"
+        )
+    spec, problem, u0 = _prepare(
+        solver,
+        observed,
+        mesh,
+        cameras,
+        environment,
+        material,
+        free,
+        shader,
+        mask,
+        weights,
+        loss,
+        supersample,
+        huber_delta,
+    )
+    params = spec.params
+    rng = np.random.default_rng(
+        None if key is None else np.asarray(jax.random.key_data(key)).ravel().tolist()
+    )
+    runs = []
+    for i in range(starts):
+        u = (
+            u0
+            if i == 0
+            else {
+                k: jnp.asarray(v, problem.observed.dtype)
+                for k, v in _random_start(params, material, rng).items()
+            }
+        )
+        runs.append(_run(spec, u, problem, max_steps, progress if i == 0 else None))
+    best = min(
+        range(starts), key=lambda i: runs[i][1][-1] if np.isfinite(runs[i][1][-1]) else np.inf
+    )
+    u, history, steps, converged, message = runs[best]
+    natural = _natural(u, params, material)
+    fitted = _with(material, params, natural)
+    r, jac, d = _terms(spec, u, problem, material)
+    if not converged and _stats.stationary(r, jac):
+        converged, message = True, f"stationary ({message}: no accepted step to stop on)"
+    fitted_w = np.asarray(problem.sqrt_w) > 0
+    scale = float(np.linalg.norm(problem.sqrt_w * problem.observed))
+    cov, corr, sd, unknown = _stats.covariance(r, jac, d, int(fitted_w.sum()), scale)
+    stderr = _split(sd, params, u)
+    images = _images(spec, fitted, problem)
+    residuals = list(np.asarray((images - problem.observed) * fitted_w))
+    labels = _labels(params, u)
+    quality = _stats.goodness(residuals, np.asarray(problem.observed), fitted_w)
+    unidentified = [lab for lab, bad in zip(labels, unknown, strict=True) if bad]
+    start_info, spread = [], {}
+    if starts > 1:
+        for uu, hist, _, conv, _ in runs:
+            start_info.append(
+                ({k: _to_py(v) for k, v in _natural(uu, params, material).items()}, hist[-1], conv)
+            )
+        best_loss = history[-1]
+        near = [s for s in start_info if s[1] <= best_loss * 1.01 + 1e-12]
+        for p in params:
+            spread[p.name] = _to_py(np.std([np.asarray(s[0][p.name]) for s in near], axis=0))
+    return FitResult(
+        params={k: _to_py(v) for k, v in natural.items()},
+        stderr=stderr,
+        material=fitted,
+        labels=labels,
+        covariance=cov,
+        correlation=corr,
+        residuals=residuals,
+        loss=history[-1],
+        loss_history=history,
+        iterations=steps,
+        converged=converged,
+        result=message,
+        wall_time=time.perf_counter() - t0,
+        unidentified=unidentified,
+        residual_rms=quality["residual_rms"],
+        noise_rms=quality["noise_rms"],
+        misfit=quality["misfit"],
+        warnings=_warnings(converged, message, unidentified, quality),
+        starts=start_info,
+        spread=spread,
+    )
+
+
+def _warnings(converged: bool, message: str, unidentified, quality: dict) -> list[str]:
+    """What a reader of a fit must know before trusting its numbers, in words."""
+    out = []
+    if not converged:
+        out.append(f"the solver did not converge ({message}): the values are where it stopped")
+    if unidentified:
+        out.append(
+            f"not identified by the images: {', '.join(unidentified)} (their standard errors "
+            "are infinite: the images do not change with them, or only with a combination of "
+            "them)"
+        )
+    if quality["misfit_warning"]:
+        out.append(
+            f"the model does not explain the images: the residual RMS "
+            f"{quality['residual_rms']:.3g} is {quality['misfit']:.1f} times the noise "
+            f"estimated from the images ({quality['noise_rms']:.3g}); the standard errors "
+            "understate the error (check the camera, the environment, the model)"
+        )
+    return out

@@ -1,0 +1,248 @@
+"""Fits that say when they know nothing (fresnelfit.fit): unidentified parameters get an
+infinite standard error and are named, a model that does not explain the images is flagged by
+its misfit against the images' own noise, fit and fit_batch agree, both precisions work, memory
+is estimated before anything large is allocated, and bad arguments get clear errors.
+
+A 24^2 view of a coated sphere under a small cube keeps each fit to a second or two; the truth
+is fresnelfit's own render (independent references are tests/test_fit_references.py's).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import jax
+import numpy as np
+import pytest
+
+from fresnelfit import _validate, camera, envmap, fit, mesh, render, shading
+from fresnelfit.fit import _stats
+
+RES = (24, 24)
+TRUTH = shading.Material(0.35, 1.0, 40.0, shading.Dielectric(1.6))
+GUESS = shading.Material(0.3, 1.0, 30.0, shading.Dielectric(1.4))
+
+
+def _cam(eye=(0.3, 0.5, 2.8)):
+    return camera.Camera.look_at(eye, (0, 0, 0), (0, 1, 0), 0.75, 1.0, 0.1, 10.0)
+
+
+def _sky():
+    d = np.asarray(envmap.CubeMap(np.zeros((6, 8, 8, 1), np.float32)).texel_directions())
+    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    sun = 3 * np.exp(12 * (d @ [0.4, 0.8, 0.45] - 1))[..., None]
+    sky = 0.4 + 0.6 * (d[..., 1:2] > 0) + sun
+    tint = np.random.default_rng(0).uniform(0.9, 1.1, (6, 8, 8, 3))
+    return envmap.CubeMap((sky * tint).astype(np.float32))
+
+
+@pytest.fixture(scope="module")
+def scene():
+    env, sphere = shading.Environment(_sky()), mesh.uv_sphere(16, 32)
+    image = np.asarray(render.render(render.Scene(sphere, shading.Coated(TRUTH, env)), _cam(), RES))
+    return env, sphere, image
+
+
+def test_a_fit_the_images_determine_names_nothing(scene):
+    env, sphere, image = scene
+    result = fit.fit(image, sphere, _cam(), env, GUESS)
+    assert result.converged and result.unidentified == [] and result.warnings == []
+    assert all(0 < s < 1e-3 for s in result.stderr.values())
+    assert result.misfit < 0.1  # noise-free data of the fitted model: rounding alone
+
+
+def test_a_black_environment_identifies_nothing(scene):
+    env, sphere, image = scene
+    black = shading.Environment(envmap.CubeMap(np.zeros((6, 8, 8, 3), np.float32)))
+    result = fit.fit(image, sphere, _cam(), black, GUESS, free=("ior", "kd"))
+    assert result.unidentified == ["ior", "kd"]
+    assert result.stderr == {"ior": math.inf, "kd": math.inf}
+    lo, hi = result.interval("ior")
+    assert lo == -math.inf and hi == math.inf
+    assert np.all(np.isnan(result.covariance))
+    assert any("not identified" in w for w in result.warnings)
+
+
+def test_a_mask_on_background_only_identifies_nothing(scene):
+    env, sphere, image = scene
+    mask = np.zeros(RES, bool)
+    mask[0, 0] = True  # a corner the sphere does not cover
+    result = fit.fit(image, sphere, _cam(), env, GUESS, free=("ior", "kd"), mask=mask)
+    assert result.unidentified == ["ior", "kd"] and math.isinf(result.stderr["kd"])
+
+
+def test_an_exponent_that_changes_nothing_is_not_identified(scene):
+    _, sphere, _ = scene
+    # Under a constant map every normalized lobe integrates to the same value: the images say
+    # nothing of the exponent (its Jacobian column is float32 rounding), all of IOR and kd.
+    const = shading.Environment(envmap.CubeMap(np.ones((6, 8, 8, 3), np.float32)))
+    scene_ = render.Scene(sphere, shading.Coated(TRUTH, const))
+    image = np.asarray(render.render(scene_, _cam(), RES))
+    result = fit.fit(image, sphere, _cam(), const, GUESS)
+    assert result.unidentified == ["exponent"]
+    assert math.isinf(result.stderr["exponent"])
+    assert abs(result.params["ior"] - 1.6) < 1e-4 and result.stderr["ior"] < 1e-3
+
+
+def test_a_start_the_solver_cannot_move_is_not_identified_and_flagged(scene):
+    env, sphere, image = scene
+    stuck = shading.Material(0.3, 1.0, 1e-30, shading.Dielectric(1.4))
+    result = fit.fit(image, sphere, _cam(), env, stuck)
+    assert "exponent" in result.unidentified and math.isinf(result.stderr["exponent"])
+    assert result.misfit > 10 and any("does not explain" in w for w in result.warnings)
+
+
+def test_rank_deficient_combinations_are_not_identified():
+    # Two columns that are one column (kd times the light, say): neither is identified; the
+    # third, independent one keeps its Gauss-Newton standard error.
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(2, 200))
+    jac = np.stack([a, 2 * a, b], axis=1)
+    r = rng.normal(scale=0.01, size=200)
+    cov, corr, sd, unknown = _stats.covariance(r, jac, np.ones(3), 200, scale=10.0)
+    assert unknown.tolist() == [True, True, False]
+    assert math.isinf(sd[0]) and math.isinf(sd[1])
+    # b's error is that of the model with the degenerate pair merged into one column (the
+    # identified subspace), computed here by a plain inverse.
+    s2 = r @ r / (200 - 3)
+    merged = np.stack([a, b], axis=1)
+    want = math.sqrt(s2 * np.linalg.inv(merged.T @ merged)[1, 1])
+    assert sd[2] == pytest.approx(want, rel=1e-9)
+    assert np.isnan(cov[0, 2]) and corr[2, 2] == 1.0
+    # Full rank, with the bijections' derivatives: the plain Gauss-Newton formula.
+    jac, d = rng.normal(size=(200, 3)), np.array([0.5, 3.0, 1e-2])
+    cov, _, sd, unknown = _stats.covariance(r, jac, d, 200, scale=10.0)
+    want = (r @ r / 197) * np.linalg.inv(jac.T @ jac) * np.outer(d, d)
+    assert not unknown.any() and np.allclose(cov, want, rtol=1e-9)
+
+
+def test_misfit_is_about_one_for_the_right_model_and_large_for_a_wrong_one(scene):
+    env, sphere, image = scene
+    sigma = 0.01 * float(image.mean())
+    noisy = image + np.random.default_rng(3).normal(0, sigma, image.shape)
+    right = fit.fit(noisy.astype(np.float32), sphere, _cam(), env, GUESS)
+    # Immerkaer's estimator is unbiased for white noise on a locally linear image; the
+    # sphere's shading adds a little (the noise-free image alone reads 0.2 sigma).
+    assert 0.8 < right.misfit < 1.25 and right.noise_rms == pytest.approx(sigma, rel=0.2)
+    assert right.warnings == []
+    # The camera 0.3 units off: a confident-looking fit that the images contradict.
+    wrong = fit.fit(image, sphere, _cam((0.3, 0.5, 3.1)), env, GUESS)
+    assert wrong.misfit > 10 and any("does not explain" in w for w in wrong.warnings)
+    # The chained specular interpolates the lobe: exact data are not its model either.
+    chain = shading.Environment(env.map, specular="chain")
+    chained = fit.fit(image, sphere, _cam(), chain, GUESS)
+    assert chained.misfit > 3 and any("does not explain" in w for w in chained.warnings)
+
+
+@pytest.mark.parametrize("case", ["zero image", "black environment", "normal"])
+def test_fit_and_fit_batch_agree(scene, case):
+    env, sphere, image = scene
+    free = ("ior", "kd")
+    if case == "zero image":
+        image = np.zeros_like(image)
+    elif case == "black environment":
+        env = shading.Environment(envmap.CubeMap(np.zeros((6, 8, 8, 3), np.float32)))
+    one = fit.fit(image, sphere, _cam(), env, GUESS, free=free, max_steps=30)
+    batch = fit.fit_batch(image[None], sphere, _cam(), env, GUESS, free=free, max_steps=30)
+    assert bool(batch.converged[0]) == one.converged
+    assert [lab for lab, u in zip(batch.labels, batch.unidentified[0], strict=True) if u] == (
+        one.unidentified
+    )
+    for name in free:
+        s1, sb = one.stderr[name], float(batch.stderr[name][0])
+        assert (math.isinf(s1) and math.isinf(sb)) or sb == pytest.approx(s1, rel=1e-3)
+    assert float(batch.misfit[0]) == pytest.approx(one.misfit, rel=1e-3, abs=1e-6)
+
+
+@pytest.mark.x64
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_fitting_works_with_64_bit_mode_on(scene, dtype):
+    env, sphere, image = scene
+    result = fit.fit(image.astype(dtype), sphere, _cam(), env, GUESS)
+    assert result.converged
+    assert abs(result.params["ior"] - 1.6) < 1e-4 and abs(result.params["kd"] - 0.35) < 1e-4
+    batch = fit.fit_batch(image.astype(dtype)[None], sphere, _cam(), env, GUESS)
+    assert bool(batch.converged[0]) and abs(float(batch.params["kd"][0]) - 0.35) < 1e-4
+
+
+def test_memory_is_estimated_before_allocating(scene, monkeypatch):
+    # Each request would need a few times the limit set here (not more: were the estimate
+    # broken, the test must not exhaust the machine).
+    env, sphere, image = scene
+    monkeypatch.setenv("FRESNELFIT_MEMORY_LIMIT", str(256 * 2**20))
+    with pytest.raises(_validate.RequestTooLargeError, match="supersample 24"):
+        fit.fit(image, sphere, _cam(), env, GUESS, supersample=24)  # about 0.8 GiB
+    # 500 views: refused from their sample count alone, before any is rasterized.
+    monkeypatch.setenv("FRESNELFIT_MEMORY_LIMIT", str(16 * 2**20))
+    with pytest.raises(_validate.RequestTooLargeError, match="500 view"):
+        fit.fit([image] * 500, sphere, [_cam()] * 500, env, GUESS)
+    # A batch holds all its fits at once (per device).
+    monkeypatch.setenv("FRESNELFIT_MEMORY_LIMIT", str(300 * 2**20))
+    with pytest.raises(_validate.RequestTooLargeError, match="batch of 64 fits"):
+        fit.fit_batch(np.stack([image] * 64), sphere, _cam(), env, GUESS)
+
+
+def test_bad_arguments_get_clear_errors(scene):
+    env, sphere, image = scene
+    cam = _cam()
+    with pytest.raises(ValueError, match="at least one device"):
+        fit.fit_batch(image[None], sphere, cam, env, GUESS, devices=[])
+    with pytest.raises(TypeError, match="list of jax devices"):
+        fit.fit_batch(image[None], sphere, cam, env, GUESS, devices="cpu")
+    with pytest.raises(ValueError, match="at least one image"):
+        fit.fit_batch(image[None][:0], sphere, cam, env, GUESS)
+    with pytest.raises(TypeError, match="progress must be None or a function"):
+        fit.fit(image, sphere, cam, env, GUESS, progress="yes")
+    as_bytes = (np.clip(image, 0, 1) * 255).astype(np.uint8)
+    with pytest.raises(TypeError, match="floating-point radiance; got dtype uint8"):
+        fit.fit(as_bytes, sphere, cam, env, GUESS)
+    with pytest.raises(TypeError, match="floating-point radiance"):
+        fit.fit_batch(as_bytes[None], sphere, cam, env, GUESS)
+    for bad in (np.full(RES, 0.4), np.where(np.eye(24, dtype=bool), np.nan, 1.0)):
+        with pytest.raises(ValueError, match="mask.0. must be bool or hold only 0 and 1"):
+            fit.fit(image, sphere, cam, env, GUESS, mask=bad)
+    with pytest.raises(TypeError, match="mask.0. must be bool"):
+        fit.fit(image, sphere, cam, env, GUESS, mask=np.full(RES, "no"))
+    # 0/1 numbers are a mask like bools.
+    ones = np.ones(RES)
+    assert fit.fit(image, sphere, cam, env, GUESS, mask=ones, max_steps=1).iterations == 1
+
+
+def test_the_cli_prints_what_the_fit_does_not_know(tmp_path, scene, capsys):
+    from fresnelfit import cli, dataset
+    from fresnelfit import io as fio
+
+    env, sphere, image = scene
+    path = tmp_path / "env.exr"
+    fio.write_envmap(path, envmap.CubeMap(np.zeros((6, 8, 8, 3), np.float32)), "cube_strip")
+    ds = dataset.write(
+        tmp_path / "ds",
+        [image],
+        [_cam()],
+        mesh={"generator": "uv_sphere", "args": {"n_lat": 16, "n_lon": 32}},
+        environment=path,
+        guess=GUESS,
+    )
+    code = cli.main(["fit", str(ds), "--free", "ior,kd", "--max-steps", "5"])
+    out = capsys.readouterr().out
+    assert code in (0, 1)
+    assert "not identified" in out and "warning: not identified by the images: ior, kd" in out
+    assert "misfit" in out
+    # Strict JSON: an infinite standard error is null, never Infinity.
+    text = (ds / "fit" / "report.json").read_text()
+    report = json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in report.json"))
+    assert report["params"]["ior"]["stderr"] is None and report["unidentified"] == ["ior", "kd"]
+
+
+def test_the_misfit_statistic_reads_white_noise_unbiased():
+    # The estimator itself, on a linear ramp plus white noise: exact to its sampling error.
+    rng = np.random.default_rng(1)
+    yy, xx = np.mgrid[0:64, 0:64]
+    ramp = (0.3 + 0.004 * xx + 0.002 * yy)[None, ..., None]
+    for sigma in (1e-3, 1e-2):
+        noisy = ramp + rng.normal(0, sigma, ramp.shape)
+        est = _stats.noise_rms(noisy, np.ones(ramp.shape, bool))
+        assert est == pytest.approx(sigma, rel=0.05)  # 62^2 samples: about 1% sampling error
+    assert _stats.noise_rms(ramp, np.ones(ramp.shape, bool)) < 1e-12  # a linear image: none
+    assert jax.numpy.isnan(_stats.noise_rms(ramp, np.zeros(ramp.shape, bool)))
