@@ -4,10 +4,10 @@ fresnelfit's own kept programs, in a per-user folder that only its owner can wri
 Every new Python process or Jupyter kernel would otherwise compile fresnelfit's programs again
 (seconds each on a laptop CPU).  Importing fresnelfit points JAX's persistent cache at
 ``$FRESNELFIT_CACHE_DIR``, else ``$XDG_CACHE_HOME/fresnelfit/jax``, else
-``~/.cache/fresnelfit/jax``, and caches every compilation (JAX's default skips those under
-1 s, but fresnelfit's first calls are made of many shorter ones; ``benchmarks/RESULTS.md``
-measures what caching them saves); a later process then loads the compiled programs instead of
-compiling them (a warm first call).
+``~/.cache/fresnelfit/jax``, and caches every compilation (JAX's default skips short ones, but
+fresnelfit's first calls are made of many short ones; ``benchmarks/RESULTS.md`` measures what
+caching them saves); a later process then loads the compiled programs instead of compiling
+them (a warm first call).
 
 * ``FRESNELFIT_CACHE_DIR=/some/folder`` moves the cache; ``FRESNELFIT_CACHE_DIR=off`` (or ``0``,
   ``none``, an empty string) leaves JAX's configuration untouched and keeps nothing.
