@@ -55,7 +55,10 @@ Output files are written all or nothing: each goes to a temporary name beside it
 every one is renamed into place only when all were written, so a failure leaves no new file and
 keeps existing ones unchanged.  Writing to a symbolic link writes its target (the link stays);
 an existing file keeps its permissions; read-only files are not replaced; convert and prefilter
-refuse to overwrite their input (also through links) unless given --force.
+refuse to overwrite their input (also through links) unless given --force.  fit never writes
+over a file of its dataset, never through a link that leads out of --out, and never into an
+output folder reached through a link the dataset holds (a dataset from elsewhere cannot make it
+write outside the folder you chose).
 """
 
 
