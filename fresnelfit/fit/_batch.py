@@ -17,7 +17,7 @@ from .._validate import check_memory
 from ..camera import Camera
 from ..mesh import Mesh
 from . import _stats
-from ._params import _natural
+from ._params import _check_radiance, _natural
 from ._problem import _fit_bytes, _labels, _prepare, _split, _terms_fn
 
 
@@ -173,22 +173,6 @@ def fit_batch(
         noise_rms=np.array([q["noise_rms"] for q in quality]),
         misfit=np.array([q["misfit"] for q in quality]),
     )
-
-
-def _check_radiance(observed, name: str) -> np.ndarray:
-    """``observed`` as float64, refused unless it holds floating-point radiance."""
-    try:
-        a = np.asarray(observed)
-    except ValueError:  # ragged
-        raise ValueError(f"{name} must be one array of images; got ragged lists") from None
-    if a.dtype.kind != "f":
-        hint = (
-            " (an 8-bit image is display-encoded, not radiance: decode it to linear floats)"
-            if a.dtype.kind in "ui"
-            else ""
-        )
-        raise TypeError(f"{name} must hold floating-point radiance; got dtype {a.dtype}{hint}")
-    return a.astype(np.float64)
 
 
 def _check_devices(devices) -> list:

@@ -150,6 +150,22 @@ def _as_list(x, name: str) -> list:
     return [x]
 
 
+def _check_radiance(observed, name: str) -> np.ndarray:
+    """``observed`` as float64, refused unless it holds floating-point radiance."""
+    try:
+        a = np.asarray(observed)
+    except ValueError:  # ragged
+        raise ValueError(f"{name} must be one array of images; got ragged lists") from None
+    if a.dtype.kind != "f":
+        hint = (
+            " (an 8-bit image is display-encoded, not radiance: decode it to linear floats)"
+            if a.dtype.kind in "ui"
+            else ""
+        )
+        raise TypeError(f"{name} must hold floating-point radiance; got dtype {a.dtype}{hint}")
+    return a.astype(np.float64)
+
+
 def _check_mask(m, i: int):
     """A view's mask as bool: bool, or numbers that are all 0 or 1 (weights are ``weights``)."""
     if m is None or m.dtype == bool:
@@ -183,18 +199,7 @@ def _check_images(observed, cameras, environment, mask, weights):
     channels = environment.channels
     out = []
     for i, img in enumerate(images):
-        kind = np.asarray(img).dtype.kind
-        if kind != "f":
-            hint = (
-                " (an 8-bit image is display-encoded, not radiance: decode it to linear floats)"
-                if kind in "ui"
-                else ""
-            )
-            raise TypeError(
-                f"observed[{i}] must hold floating-point radiance; got dtype "
-                f"{np.asarray(img).dtype}{hint}"
-            )
-        a = np.asarray(img, np.float64)
+        a = _check_radiance(img, f"observed[{i}]")
         if a.ndim != 3 or a.shape[-1] != channels:
             raise ValueError(
                 f"observed[{i}] must be an image [H, W, C] with C = {channels} (the "
