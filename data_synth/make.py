@@ -22,14 +22,16 @@ fully.
 Arguments (:class:`ArgumentError`, a ``ValueError`` naming the argument, otherwise): ``n`` an
 integer in [1, 100000] (sample folders have five digits), ``seed`` an integer in
 [0, 2**32 - 1] (``PRNGKey`` keeps 32 bits outside JAX's 64-bit mode: a larger seed would
-silently repeat a smaller one's samples), ``noise`` a finite number >= 0, ``resolution`` in
+silently repeat a smaller one's samples), ``noise`` a number in [0, 1000] (times the mean
+pixel: more is no image, and float32 pixels overflow), ``resolution`` in
 [8, 4096] (below 8 a torus may cover no pixel fully, and the noise has no scale), ``views`` in
 [1, 1000], ``cube`` in [1, 512].
 
 Resuming (:class:`CollectionError`, a ``ValueError``, when refused).  A run records its settings
 before it writes a sample (``.data_synth.settings.json`` until the manifest exists, then the
-manifest), and a later run in the same folder must use the same seed, renderer, noise,
-resolution, views, cube, environments and objects (in the same order): a run with other
+manifest; a record left by a run that wrote no sample is replaced), and a later run in the
+same folder must use the same seed, renderer, noise, resolution, views, cube, environments and
+objects (in the same order): a run with other
 settings is refused, naming each setting with the collection's value and the one asked for
 (samples left without any record, by a data_synth older than this check, are kept unchecked).
 Only ``n`` may change, and only grow (the run then extends the collection); an ``n`` smaller
@@ -77,6 +79,9 @@ _LOCK = ".data_synth.lock"
 _TMP_PREFIX = ".data_synth.tmp."
 _SAMPLE = re.compile(r"sample_(\d{5,})")
 MAX_N, MAX_SEED = 100_000, 2**32 - 1
+#: The largest noise (a multiple of the mean pixel): beyond it the noise alone is the image,
+#: and float32 pixels overflow long before 1e38.
+MAX_NOISE = 1e3
 # (name, lowest, highest) of the size arguments; the bounds are the module docstring's.
 _SIZES = (("resolution", 8, 4096), ("views", 1, 1000), ("cube", 1, 512))
 # The settings a resume must repeat, in the order the manifest lists them.
@@ -170,6 +175,11 @@ def make(
     n = _integer("n", n, 1, MAX_N)
     settings = _settings(seed, renderer, noise, resolution, views, cube, environments_, objects)
     out = Path(out)
+    if out.is_symlink() and not out.exists():
+        raise CollectionError(
+            f"{out} is a symbolic link to {os.readlink(out)}, which does not exist: make that "
+            "folder, or choose another output folder"
+        )
     out.mkdir(parents=True, exist_ok=True)
     with _locked(out):
         draws = _check_resume(out, n, settings)
@@ -198,9 +208,9 @@ def _settings(seed, renderer, noise, resolution, views, cube, envs, objects) -> 
     if (
         isinstance(noise, bool)
         or not isinstance(noise, numbers.Real)
-        or not (math.isfinite(noise) and noise >= 0)
+        or not (math.isfinite(noise) and 0 <= noise <= MAX_NOISE)
     ):
-        raise ArgumentError("noise", "a finite number >= 0", noise)
+        raise ArgumentError("noise", f"a finite number from 0 to {MAX_NOISE:g}", noise)
     values = zip(_SIZES, (resolution, views, cube), strict=True)
     sizes = {name: _integer(name, v, lo, hi) for (name, lo, hi), v in values}
     names = {}
@@ -316,6 +326,11 @@ def _check_resume(out: Path, n: int, settings: dict) -> dict:
     """Refuse (CollectionError) a run that would not continue the collection in ``out``; returns
     the draws of the samples its manifest lists, each checked against its entry."""
     manifest, saved = _load(out / MANIFEST), _load(out / _SETTINGS)
+    if manifest is None and saved is not None and not _on_disk(out):
+        # A run recorded its settings but wrote no sample (it failed, or was killed, first):
+        # there is nothing to continue, so this run's settings replace its record.
+        (out / _SETTINGS).unlink()
+        saved = None
     records = []
     if manifest is not None:
         records.append((MANIFEST, _recorded(out / MANIFEST, manifest, _FORMAT, legacy=True)))

@@ -22,12 +22,19 @@ them (a warm first call).
 so whoever can write the folder can run code as its user.  fresnelfit therefore
 
 * creates every folder it makes with mode ``0700`` (whatever the umask);
-* uses a folder only when it, and each folder above it, is safe as ssh requires of its keys:
-  the cache folder and its ``plans/`` and ``programs/`` owned by the user and writable by
-  nobody else, and every folder above owned by the user or root and writable by nobody else
-  (or sticky, as ``/tmp``: then no one else can move the cache folder away).  An unsafe folder
-  is not used at all, neither by JAX nor by fresnelfit: a :class:`CacheWarning` says so once,
-  naming the folder and what is wrong, and the process compiles without a cache;
+* resolves the folder's path component by component (:func:`_resolve`) and uses it only when
+  it is safe as ssh requires of its keys: every folder a name is looked up in on the way owned
+  by the user or root and writable by nobody else (or sticky, as ``/tmp``), every symbolic
+  link on the way the user's or root's (no one else can point it elsewhere after the check),
+  and the cache folder and its ``plans/`` and ``programs/`` owned by the user and writable by
+  nobody else.  JAX and fresnelfit are then handed the resolved path.  An unsafe folder is not
+  used: a :class:`CacheWarning` says so once, naming the folder, what is wrong and what is not
+  used (the whole cache, or only a subfolder), and the process compiles without it;
+* makes a cache folder that others can enter private (JAX writes its entries with the umask's
+  mode, 0666 under ``umask 000``): its group and other bits are cleared and the entries others
+  could have written are removed (:func:`_private`); a folder that others can enter and that
+  holds more than cache entries is not fresnelfit's to change, and is refused;
+* refuses a folder it cannot write (one warning, instead of one from JAX per compilation);
 * reads back only regular files owned by the user and writable by nobody else, opened without
   following a link (:func:`read_file`), and never unpickles anything: plans are ``.npz`` read
   with ``allow_pickle=False`` plus JSON, programs are ``jax.export``'s serialized form plus
@@ -40,9 +47,11 @@ missing.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import os
+import re
 import stat
 import tempfile
 import warnings
@@ -127,30 +136,69 @@ def untrusted_reason(path: Path, *, own: bool = True) -> str | None:
         return f"{path} is owned by user id {st.st_uid}, not by you ({uid})"
     if not own and st.st_uid not in (0, uid):
         return (
-            f"{path}, a folder above it, is owned by user id {st.st_uid}, who could replace "
-            "the cache folder"
+            f"{path}, a folder on the way to it, is owned by user id {st.st_uid}, who could "
+            "replace what it holds"
         )
     if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
         if not own and st.st_mode & stat.S_ISVTX:
             return None  # sticky, as /tmp: no one else may move our entries
+        who = "its group" if st.st_mode & stat.S_IWGRP else "others"
+        where = "" if own else ", a folder on the way to it,"
         return (
-            f"{path} is writable by {'its group' if st.st_mode & stat.S_IWGRP else 'others'} "
-            f"(mode {_mode(st)}; `chmod go-w {path}` makes it private)"
+            f"{path}{where} is writable by {who} (mode {_mode(st)}; `chmod go-w {path}` "
+            "makes it private)"
         )
     return None
 
 
-def _chain_reason(path: Path) -> str | None:
-    """:func:`untrusted_reason` for ``path`` and every folder above it (its real path)."""
-    real = Path(os.path.realpath(path))
-    reason = untrusted_reason(real)
-    if reason is not None:
-        return reason
-    for parent in real.parents:
-        reason = untrusted_reason(parent, own=False)
+#: Symbolic links followed at most when resolving the cache folder's path (as the system's).
+_MAX_LINKS = 40
+
+
+def _resolve(path: Path) -> tuple[Path, str | None]:
+    """``path`` resolved component by component as the system resolves it, and why it may not
+    be trusted (``None`` if it may): every folder a name is looked up in must pass
+    :func:`untrusted_reason` (the user's or root's, writable by nobody else unless sticky), and
+    every symbolic link on the way must be the user's or root's, so that no one else can change
+    where the path leads once it is checked.  A missing tail comes back as it would be made,
+    inside the last folder that exists (checked)."""
+    absolute = Path(path).absolute()
+    parts = list(absolute.parts[1:])
+    current = Path(absolute.anchor)
+    links = 0
+    while parts:
+        part = parts.pop(0)
+        if part in ("", "."):
+            continue
+        if part == "..":
+            current = current.parent
+            continue
+        reason = untrusted_reason(current, own=False)
         if reason is not None:
-            return reason
-    return None
+            return current, reason
+        step = current / part
+        try:
+            st = os.lstat(step)
+        except FileNotFoundError:
+            return Path(current, part, *parts), None
+        except OSError as err:
+            return step, f"{step} cannot be inspected ({err.strerror})"
+        if not stat.S_ISLNK(st.st_mode):
+            current = step
+            continue
+        if st.st_uid not in (0, os.geteuid()):
+            return step, (
+                f"{step}, on the way to it, is a symbolic link owned by user id {st.st_uid}, "
+                "who could point it elsewhere"
+            )
+        links += 1
+        if links > _MAX_LINKS:
+            return step, f"{step}: too many symbolic links"
+        target = Path(os.readlink(step))
+        parts = [*(target.parts[1:] if target.is_absolute() else target.parts), *parts]
+        if target.is_absolute():
+            current = Path(target.anchor)
+    return current, None
 
 
 def _make_private(path: Path) -> None:
@@ -170,51 +218,107 @@ def _make_private(path: Path) -> None:
         os.chmod(p, 0o700)  # mkdir's mode is masked by the umask only downwards; be exact
 
 
+#: What a cache folder holds: JAX's entries and lock file, fresnelfit's subfolders.
+_CACHE_ENTRY = re.compile(r".+-(cache|atime)|\.lockfile|plans|programs")
+
+
+def _private(path: Path, *, sub: bool) -> str | None:
+    """Make the cache folder ``path`` (the user's own, writable by nobody else) private, or
+    say why it cannot be used (module docstring).  A folder others can enter has its group and
+    other bits cleared, if it holds nothing but cache entries (a subfolder: always), and the
+    entries others could have written, or that are not the user's regular files, are removed
+    (deleting cache entries is always safe)."""
+    st = os.stat(path)
+    if not stat.S_IMODE(st.st_mode) & 0o077:
+        return None
+    names = os.listdir(path)
+    if not sub and not all(_CACHE_ENTRY.fullmatch(n) for n in names):
+        return (
+            f"{path} can be entered by others (mode {_mode(st)}) and holds more than "
+            f"compiled programs (`chmod 700 {path}` makes it private)"
+        )
+    os.chmod(path, 0o700)
+    for name in names:
+        entry = path / name
+        try:
+            est = os.lstat(entry)
+        except OSError:
+            continue
+        if stat.S_ISDIR(est.st_mode):
+            continue  # plans/, programs/: checked as folders of their own
+        if not (
+            stat.S_ISREG(est.st_mode)
+            and est.st_uid == os.geteuid()
+            and not est.st_mode & (stat.S_IWGRP | stat.S_IWOTH)
+        ):
+            with contextlib.suppress(OSError):
+                os.unlink(entry)
+    return None
+
+
 @functools.cache
-def _warn_once(path: str, reason: str) -> None:
+def _warn_once(path: str, reason: str, sub: str | None) -> None:
+    if sub is None:
+        what = (
+            f"fresnelfit does not use the cache folder {path}: {reason}. Compiled programs "
+            "and plans are neither read from nor written to it, JAX's included"
+        )
+    else:
+        what = (
+            f"fresnelfit does not use {path}: {reason}. Its {sub} are neither read from nor "
+            "written to it (JAX's compilation cache in the folder above is used as before)"
+        )
     warnings.warn(
-        f"fresnelfit does not use the cache folder {path}: {reason}. Compiled programs and "
-        "plans are neither read from nor written to it (set FRESNELFIT_CACHE_DIR to a private "
-        "folder, or to 'off')",
+        f"{what} (set FRESNELFIT_CACHE_DIR to a private folder, or to 'off')",
         CacheWarning,
         stacklevel=3,
     )
 
 
-#: Folders found safe in this process (by path): a kept program or plan checks its folder
-#: once, not at every call.
-_SAFE: set[str] = set()
+def _writable(path: Path) -> bool:
+    """Whether the user may, and means to, write in ``path``: its owner's write bit is set (a
+    folder made read-only is respected, by root too) and the system allows it."""
+    return bool(os.stat(path).st_mode & stat.S_IWUSR) and os.access(path, os.W_OK | os.X_OK)
+
+
+#: Cache folders made private in this process (:func:`_private` runs once per folder).
+_PRIVATE: set[Path] = set()
 
 
 def folder(sub: str | None = None, *, create: bool = True) -> Path | None:
-    """The cache folder (``sub``: its subfolder ``plans`` or ``programs``), made with mode
-    0700 when missing and ``create``; ``None`` when the cache is off, the folder is missing
-    and not ``create``-d, it cannot be made, or it is not safe (then a :class:`CacheWarning`,
-    once per folder and reason)."""
-    root = cache_dir()
-    if root is None:
+    """The cache folder (``sub``: its subfolder ``plans`` or ``programs``) as a resolved path,
+    made with mode 0700 when missing and ``create``; ``None`` when the cache is off, the
+    folder is missing and not ``create``-d, or it cannot be made, written or trusted (module
+    docstring; then a :class:`CacheWarning`, once per folder and reason)."""
+    typed = cache_dir()
+    if typed is None:
         return None
-    path = root if sub is None else root / sub
-    key = str(path)
-    if key in _SAFE:
-        if os.path.isdir(path):
-            return path
-        _SAFE.discard(key)  # deleted since (always allowed): checked again when made anew
-    # The cache folder and those above it first: nothing is made inside an unsafe one.
-    for target, check in ((root, _chain_reason), (path, untrusted_reason)):
+    root, reason = _resolve(typed)
+    if reason is not None:
+        _warn_once(str(typed), reason, None)
+        return None
+    # The cache folder first (nothing is made inside an unsafe one), then the subfolder.
+    steps = [(root, None)] + ([] if sub is None else [(root / sub, sub)])
+    for target, name in steps:
         if not os.path.lexists(target):
             if not create:
                 return None
             try:
                 _make_private(target)
-            except OSError:  # a read-only home: run without the cache rather than fail
+            except OSError as err:
+                _warn_once(str(target), f"it cannot be made ({err.strerror})", name)
                 return None
-        reason = check(target)
+        reason = untrusted_reason(target)
+        if reason is None and target not in _PRIVATE:
+            reason = _private(target, sub=name is not None)
+            if reason is None:
+                _PRIVATE.add(target)
+        if reason is None and not _writable(target):
+            reason = "it is read-only (nothing compiled could be kept)"
         if reason is not None:
-            _warn_once(str(root), reason)
+            _warn_once(str(target), reason, name)
             return None
-    _SAFE.add(key)
-    return path
+    return steps[-1][0]
 
 
 def read_file(directory: Path, name: str) -> bytes | None:

@@ -301,7 +301,7 @@ class Program:
         except TypeError:
             return None
         if entry is None:
-            treedef, mask, avals, config, folder = shape
+            treedef, mask, avals, config, _ = shape
             # The arguments with a marker for each array, rebuilt by JAX so that dicts come in
             # its order (sorted keys), not in their order of insertion: pickled, they are the
             # structure and the static values (the treedef's text is not stable: it shows the
@@ -316,12 +316,11 @@ class Program:
             arrays = [x for x, m in zip(leaves, mask, strict=True) if m]
             # The folder is checked (private, the user's: fresnelfit._cache) before anything
             # is read from or written to it; an unsafe one keeps nothing (a warning said why).
-            if key is None or _cache.folder("programs") != folder:
+            safe = None if key is None else _cache.folder("programs")
+            if safe is None:
                 entry = _JITTED
             else:
-                entry = _load(folder, key, arrays) or self._compile(
-                    folder, key, leaves, treedef, mask
-                )
+                entry = _load(safe, key, arrays) or self._compile(safe, key, leaves, treedef, mask)
             self._memory[fast] = entry
         return entry
 

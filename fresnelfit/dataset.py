@@ -61,6 +61,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import math
 import os
 import re
@@ -87,6 +88,8 @@ __all__ = [
 FORMAT = "fresnelfit-dataset"
 VERSION = 1
 SCENE = "scene.json"
+_MAX_SUPERSAMPLE = 64  # as fresnelfit.render
+_MAX_BANDS = 32  # SH bands of an environment's irradiance (32^2 coefficients per channel)
 # The deepest nesting of lists and objects scene.json may have (a valid one has 5: the rows of
 # a view's matrix); deeper ones are refused before Python's recursion limit is near.
 _MAX_DEPTH = 32
@@ -353,10 +356,17 @@ def _load_mesh(root: Path, path: Path, where: str, files: list):
     from . import mesh as _mesh
 
     resolver, refused = _confined_resolver(root, path.parent, where, files)
+    # trimesh logs a traceback of its own when a texture the resolver refused cannot be
+    # loaded; the refusal is raised below, in one line.
+    log = logging.getLogger("trimesh")
+    level = log.level
+    log.setLevel(logging.CRITICAL)
     try:
         mesh = _mesh.load(path, resolver=resolver)
     except (ValueError, OSError) as err:
         raise (refused[0] if refused else DatasetError(f"{where}: {err}")) from None
+    finally:
+        log.setLevel(level)
     if refused:
         raise refused[0]
     return mesh
@@ -387,7 +397,7 @@ def _read_mesh(root: Path, d, where: str, files: list):
         raise DatasetError(f"{where}.args: {err}") from None
 
 
-def _read_image(path: Path, where: str) -> np.ndarray:
+def _read_image(path: Path, where: str, *, finite: bool = True) -> np.ndarray:
     from . import io as fio
 
     try:
@@ -396,12 +406,45 @@ def _read_image(path: Path, where: str) -> np.ndarray:
         raise DatasetError(f"{where}: cannot read {path.name}: {err}") from None
     if image.ndim == 2:
         image = image[..., None]
-    return np.asarray(image, np.float32)
+    image = np.asarray(image, np.float32)
+    bad = ~np.isfinite(image)
+    if finite and bad.any():
+        _fail(where, f"{path.name} has {int(bad.sum())} NaN or Inf values")
+    return image
+
+
+def _environment_options(env: dict, where: str) -> dict:
+    """The ``irradiance``, ``bands`` and ``specular`` options of the environment object,
+    checked here so that a bad one names scene.json (not a later Environment)."""
+    from . import shading
+
+    options = {key: env[key] for key in ("irradiance", "bands", "specular") if key in env}
+    for key, allowed in (("irradiance", shading._IRRADIANCE), ("specular", shading._SPECULAR)):
+        if key in options and options[key] not in allowed:
+            _fail(f"{where}.{key}", f"expected one of {list(allowed)}, got {options[key]!r}")
+    bands = options.get("bands", 2)
+    if isinstance(bands, bool) or not isinstance(bands, int) or not 0 <= bands <= _MAX_BANDS:
+        _fail(f"{where}.bands", f"expected an integer from 0 to {_MAX_BANDS}, got {bands!r}")
+    return options
+
+
+def _check_channels(d: dict, channels: int, where: str) -> None:
+    """Per-channel material values (``kd``, ``ks``, the Fresnel parameters) must have one
+    value, or one per channel of the images."""
+    fields = [(f"{where}.{k}", d.get(k)) for k in ("kd", "ks")]
+    fresnel = d.get("fresnel") if isinstance(d.get("fresnel"), dict) else {}
+    fields += [(f"{where}.fresnel.{k}", v) for k, v in fresnel.items() if k != "model"]
+    for field, value in fields:
+        if isinstance(value, list) and len(value) not in (1, channels):
+            _fail(
+                field,
+                f"expected one number or {channels} (one per image channel), got {len(value)}",
+            )
 
 
 def _read_mask(path: Path, where: str, shape: tuple) -> np.ndarray:
     """The mask EXR ``path`` as bool ``[H, W]``: its first channel, every value 0 or 1."""
-    values = _read_image(path, where)[..., 0]
+    values = _read_image(path, where, finite=False)[..., 0]  # NaN: "neither 0 nor 1" below
     if values.shape != shape:
         _fail(where, f"{path.name} is {list(values.shape)}; the image is {list(shape)}")
     bad = ~((values == 0) | (values == 1))
@@ -470,18 +513,20 @@ def read(path: str | os.PathLike) -> Dataset:
         _fail(where, "expected a JSON object at the top")
     if scene.get("format") != FORMAT:
         _fail(f"{where}: format", f"expected {FORMAT!r}, got {scene.get('format')!r}")
-    if scene.get("version") != VERSION:
+    if type(scene.get("version")) is not int or scene["version"] != VERSION:
         _fail(f"{where}: version", f"expected {VERSION}, got {scene.get('version')!r}")
     shader = scene.get("shader", "coated")
     if shader not in _SHADERS:
         _fail(f"{where}: shader", f"expected one of {list(_SHADERS)}, got {shader!r}")
     k = scene.get("supersample", 1)
-    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
-        _fail(f"{where}: supersample", f"expected a positive integer, got {k!r}")
+    if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= _MAX_SUPERSAMPLE:
+        _fail(
+            f"{where}: supersample", f"expected an integer from 1 to {_MAX_SUPERSAMPLE}, got {k!r}"
+        )
 
     env = _get(scene, "environment", f"{where}:", dict)
     m = _read_environment(root, env, f"{where}: environment", files)
-    options = {key: env[key] for key in ("irradiance", "bands", "specular") if key in env}
+    options = _environment_options(env, f"{where}: environment")
 
     mesh = _read_mesh(root, _get(scene, "mesh", f"{where}:"), f"{where}: mesh", files)
     views = _get(scene, "views", f"{where}:", list)
@@ -525,8 +570,10 @@ def read(path: str | os.PathLike) -> Dataset:
     truth = guess = None
     if scene.get("truth") is not None:
         truth = material_from_json(scene["truth"], f"{where}: truth")
+        _check_channels(scene["truth"], images[0].shape[-1], f"{where}: truth")
     if scene.get("guess") is not None:
         guess = material_from_json(scene["guess"], f"{where}: guess")
+        _check_channels(scene["guess"], images[0].shape[-1], f"{where}: guess")
     return Dataset(
         root, scene, images, cameras, masks, mesh, m, options, shader, k, truth, guess, files
     )

@@ -142,7 +142,7 @@ def _another_user(path) -> None:
 def fresh(tmp_path, monkeypatch):
     """The cache in ``tmp_path/cache`` for this process, with no earlier verdicts."""
     monkeypatch.setenv("FRESNELFIT_CACHE_DIR", str(tmp_path / "cache"))
-    monkeypatch.setattr(_cache, "_SAFE", set())
+    monkeypatch.setattr(_cache, "_PRIVATE", set())
     _cache._warn_once.cache_clear()
     yield tmp_path / "cache"
     _cache._warn_once.cache_clear()
@@ -239,3 +239,85 @@ def test_a_program_file_holds_no_pickle(fresh):
     exported = jax.export.deserialize(bytearray(unpacked[1]))
     assert exported.in_avals[-1].shape == (4, 3)
     assert _programs._unpack(data, "_project-" + "0" * 32) is None  # another key's file
+
+
+def test_the_path_to_the_folder_is_checked_link_by_link(fresh, tmp_path, monkeypatch):
+    # A link on the way, owned by another user: they could point it elsewhere after the check.
+    real = tmp_path / "real"
+    real.mkdir(mode=0o700)
+    (tmp_path / "safe").mkdir(mode=0o755)
+    link = tmp_path / "safe" / "cache"
+    link.symlink_to(real)
+    monkeypatch.setenv("FRESNELFIT_CACHE_DIR", str(link / "jax"))
+    assert _cache.folder() == real / "jax"  # the user's own link: used, resolved
+    assert _cache.folder("programs") == real / "jax" / "programs"
+    _another_user(link)
+    with pytest.warns(_cache.CacheWarning, match="symbolic link owned by user id 65534"):
+        assert _cache.folder() is None
+    # The user's own link, but in a folder others can write (a group's project folder): they
+    # could replace the link.
+    shared = tmp_path / "project"
+    shared.mkdir()
+    shared.chmod(0o2775)
+    (shared / "cache").symlink_to(real)
+    monkeypatch.setenv("FRESNELFIT_CACHE_DIR", str(shared / "cache" / "jax"))
+    with pytest.warns(_cache.CacheWarning, match="a folder on the way to it, is writable by"):
+        assert _cache.folder() is None
+
+
+def test_jax_is_handed_the_resolved_folder(tmp_path):
+    real = tmp_path / "real"
+    real.mkdir(mode=0o700)
+    (tmp_path / "link").symlink_to(real)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
+    env["FRESNELFIT_CACHE_DIR"] = str(tmp_path / "link" / "jax")
+    code = "import jax, fresnelfit; print(jax.config.jax_compilation_cache_dir)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert out.stdout.strip() == str(real / "jax")  # re-pointing the link later changes nothing
+
+
+def test_a_cache_folder_others_can_enter_is_made_private(fresh):
+    # JAX writes its entries with the umask's mode: under umask 000 they are 0666, and a 0755
+    # folder would let anyone rewrite them.
+    fresh.mkdir(mode=0o755)
+    fresh.chmod(0o755)
+    entry = fresh / ("jit_f-" + "0" * 64 + "-cache")
+    entry.write_bytes(b"planted")
+    entry.chmod(0o666)
+    kept = fresh / ("jit_g-" + "1" * 64 + "-cache")
+    kept.write_bytes(b"ours")
+    kept.chmod(0o644)
+    assert _cache.folder() == fresh
+    assert stat.S_IMODE(fresh.stat().st_mode) == 0o700
+    assert not entry.exists() and kept.exists()  # what others could write is gone
+    # A folder others can enter that holds more than a cache is not fresnelfit's to change.
+    other = fresh.parent / "home"
+    other.mkdir(mode=0o755)
+    other.chmod(0o755)
+    (other / "notes.txt").write_text("mine")
+    os.environ["FRESNELFIT_CACHE_DIR"] = str(other)  # restored by the fixture's monkeypatch
+    with pytest.warns(_cache.CacheWarning, match="can be entered by others"):
+        assert _cache.folder() is None
+    assert stat.S_IMODE(other.stat().st_mode) == 0o755
+
+
+def test_a_refused_subfolder_says_what_is_still_used(fresh):
+    fresh.mkdir(mode=0o700)
+    (fresh.parent / "elsewhere").mkdir(mode=0o700)
+    (fresh / "programs").symlink_to(fresh.parent / "elsewhere")
+    with pytest.warns(_cache.CacheWarning) as caught:
+        assert _cache.folder("programs") is None
+    text = str(caught[0].message)
+    assert "programs" in text and "is a symbolic link" in text
+    assert "JAX's compilation cache in the folder above is used as before" in text
+    assert _cache.folder() == fresh  # the cache folder itself is fine
+
+
+def test_a_read_only_folder_is_said_once_not_at_every_compilation(tmp_path):
+    folder = tmp_path / "ro"
+    folder.mkdir(mode=0o500)
+    folder.chmod(0o500)
+    run = _child(folder)
+    assert run["jax_cache"] is None and len(run["warnings"]) == 1
+    assert "read-only" in run["warnings"][0]
+    assert list(folder.iterdir()) == []

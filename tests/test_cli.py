@@ -297,3 +297,20 @@ def test_prefilter_rejects_bad_combinations_and_writes_nothing(
     assert list(tmp_path.iterdir()) == []
     with pytest.raises(SystemExit):
         cli.main(["prefilter", str(small_probe), str(tmp_path / "o.exr"), "--exponent", "0"])
+
+
+def test_the_console_script_leaves_a_late_interrupt_alone(monkeypatch, capsys):
+    """Once ``fresnelfit`` has written its results, a Ctrl-C during the interpreter's shutdown
+    must not break JAX's exit handlers into a traceback: the console entry ignores it."""
+    import signal
+
+    from fresnelfit import cli
+
+    monkeypatch.setattr(sys, "argv", ["fresnelfit", "--version"])
+    before = signal.getsignal(signal.SIGINT)
+    try:
+        assert cli.console() == 0
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, before)
+    assert capsys.readouterr().out.strip()  # the version

@@ -207,6 +207,7 @@ BAD_NUMBERS = [
     ("noise", "inf"),
     ("noise", "nan"),
     ("noise", "-0.5"),
+    ("noise", "1e39"),  # finite, but its pixels overflow float32
     ("n", "0"),
     ("n", "100001"),
     ("seed", "-1"),
@@ -280,3 +281,27 @@ def test_a_damaged_manifest_is_a_clear_error_and_is_not_rewritten(
     err = capsys.readouterr().err
     assert err.startswith(f"data_synth: error: {out / 'manifest.json'} ") and message in err, err
     assert _tree(out) == before
+
+
+def test_a_run_that_wrote_no_sample_does_not_bind_the_next(tmp_path, capsys, monkeypatch):
+    # The first run fails before its first sample (a memory limit it cannot meet): its record
+    # of settings holds nothing to continue, so another run may choose other settings.
+    out = tmp_path / "c"
+    monkeypatch.setenv("FRESNELFIT_MEMORY_LIMIT", str(2**20))
+    assert data_synth_main(["make", "--out", str(out), "--n", "1", *TINY]) == 2
+    assert not list(out.glob("sample_*"))
+    monkeypatch.delenv("FRESNELFIT_MEMORY_LIMIT")
+    other = [*TINY[: TINY.index("--resolution") + 1], "16", *TINY[TINY.index("--resolution") + 2 :]]
+    assert data_synth_main(["make", "--out", str(out), "--n", "1", *other]) == 0, (
+        capsys.readouterr()
+    )
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["resolution"] == 16
+
+
+def test_an_output_that_is_a_dangling_link_is_named(tmp_path, capsys):
+    out = tmp_path / "link"
+    out.symlink_to(tmp_path / "missing")
+    assert data_synth_main(["make", "--out", str(out), "--n", "1", *TINY]) == 2
+    err = capsys.readouterr().err
+    assert "is a symbolic link to" in err and "which does not exist" in err

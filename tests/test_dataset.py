@@ -107,7 +107,7 @@ MALFORMED = [
     (_set(["truth", "fresnel", "model"], "glass"), "truth.fresnel.model: expected one of"),
     (_set(["truth", "kd"], -0.1), r"truth.kd: expected a number >= 0"),
     (_set(["shader"], "phong"), "shader: expected one of"),
-    (_set(["supersample"], 0), "supersample: expected a positive integer"),
+    (_set(["supersample"], 0), "supersample: expected an integer from 1 to 64"),
 ]
 
 

@@ -293,3 +293,63 @@ def test_masks_hold_only_zero_and_one(root, bad):
         r"\(first at row 5, column 3",
     ):
         dataset.read(root)
+
+
+# ---- fields a fit would trip on later are refused here, naming scene.json -----------------------
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda s: s["truth"].update(kd=[0.1, 0.2]), r"truth.kd: expected one number or 3"),
+        (lambda s: s.update(version=True), r"version: expected 1, got True"),
+        (lambda s: s.update(supersample=65), r"supersample: expected an integer from 1 to 64"),
+        (lambda s: s["environment"].update(irradiance="bogus"), r"irradiance: expected one of"),
+        (lambda s: s["environment"].update(specular=7), r"specular: expected one of"),
+        (lambda s: s["environment"].update(bands=10**6), r"bands: expected an integer from 0"),
+    ],
+)
+def test_fields_a_fit_needs_are_checked_when_read(root, change, message):
+    _edit(root, change)
+    with pytest.raises(dataset.DatasetError, match=r"scene\.json.*" + message):
+        dataset.read(root)
+
+
+def test_an_image_with_nan_is_refused_when_read(root):
+    image, _ = fio.read_exr(root / "view_000.exr")
+    image = np.array(image)
+    image[3, 4, 0] = np.nan
+    fio.write_exr(root / "view_000.exr", image)
+    with pytest.raises(dataset.DatasetError, match=r"views\[0\]\.image: view_000\.exr has 1 NaN"):
+        dataset.read(root)
+
+
+def test_an_output_that_is_a_folder_is_refused_before_fitting(root, capsys, monkeypatch):
+    from fresnelfit import fit
+
+    (root / "fit" / "report.json").mkdir(parents=True)
+
+    def no_fit(*args, **kwargs):
+        raise AssertionError("the fit ran before its outputs were checked")
+
+    monkeypatch.setattr(fit, "fit", no_fit)
+    code, err = _fit([root], capsys)
+    assert code == 2 and "is a folder" in err
+
+
+def test_a_refused_mesh_texture_prints_one_line_not_a_traceback(root, caplog):
+    # A PLY naming a texture outside the dataset: trimesh logs its own traceback when the
+    # (refusing) resolver cannot give it the image; only the refusal is shown.
+    (root.parent / "outside" / "tex.png").write_bytes(b"\x89PNG\r\n\x1a\n")
+    ply = (
+        "ply\nformat ascii 1.0\ncomment TextureFile ../outside/tex.png\nelement vertex 3\n"
+        "property float x\nproperty float y\nproperty float z\nproperty float s\n"
+        "property float t\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
+        "0 0 0 0 0\n1 0 0 1 0\n0 1 0 0 1\n3 0 1 2\n"
+    )
+    (root / "object.ply").write_text(ply)
+    _edit(root, lambda s: s.update(mesh={"file": "object.ply"}))
+    with caplog.at_level("DEBUG"), pytest.raises(dataset.DatasetError, match="outside the dataset"):
+        dataset.read(root)
+    # (With no logging set up, as in the CLI, Python prints such records with the traceback.)
+    assert [r.getMessage() for r in caplog.records if r.name.startswith("trimesh")] == []

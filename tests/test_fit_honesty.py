@@ -49,11 +49,13 @@ def test_a_fit_the_images_determine_names_nothing(scene):
     result = fit.fit(image, sphere, _cam(), env, GUESS)
     assert result.converged and result.unidentified == [] and result.warnings == []
     assert all(0 < s < 1e-3 for s in result.stderr.values())
-    assert result.misfit < 0.1  # noise-free data of the fitted model: rounding alone
+    # Noise-free data of the fitted model: what is left is float32 rounding, far below the
+    # images' scale (no misfit warning, whatever its ratio to the rounding's own roughness).
+    assert result.residual_rms < 1e-6 * float(np.sqrt(np.mean(image**2)))
 
 
 def test_a_black_environment_identifies_nothing(scene):
-    env, sphere, image = scene
+    _, sphere, image = scene
     black = shading.Environment(envmap.CubeMap(np.zeros((6, 8, 8, 3), np.float32)))
     result = fit.fit(image, sphere, _cam(), black, GUESS, free=("ior", "kd"))
     assert result.unidentified == ["ior", "kd"]
@@ -122,13 +124,18 @@ def test_misfit_is_about_one_for_the_right_model_and_large_for_a_wrong_one(scene
     sigma = 0.01 * float(image.mean())
     noisy = image + np.random.default_rng(3).normal(0, sigma, image.shape)
     right = fit.fit(noisy.astype(np.float32), sphere, _cam(), env, GUESS)
-    # Immerkaer's estimator is unbiased for white noise on a locally linear image; the
-    # sphere's shading adds a little (the noise-free image alone reads 0.2 sigma).
+    # The residual of the right model is the noise itself: white, read to about 10% from a
+    # 24^2 view's few hundred pixels.
     assert 0.8 < right.misfit < 1.25 and right.noise_rms == pytest.approx(sigma, rel=0.2)
     assert right.warnings == []
-    # The camera 0.3 units off: a confident-looking fit that the images contradict.
-    wrong = fit.fit(image, sphere, _cam((0.3, 0.5, 3.1)), env, GUESS)
-    assert wrong.misfit > 10 and any("does not explain" in w for w in wrong.warnings)
+    # Schlick's curve is not exact Fresnel's: under 1% noise its residual holds structure the
+    # noise cannot make (measured 1.7 to 2.0 over three noise draws).
+    schlick = shading.Material(0.3, 1.0, 30.0, shading.Schlick.from_ior(1.4))
+    approx = fit.fit(noisy.astype(np.float32), sphere, _cam(), env, schlick, free=("r0", "kd"))
+    assert approx.misfit > 1.5 and any("does not explain" in w for w in approx.warnings)
+    # The camera 0.3 units off: a confident-looking fit that the images contradict (7 to 9).
+    wrong = fit.fit(noisy.astype(np.float32), sphere, _cam((0.3, 0.5, 3.1)), env, GUESS)
+    assert wrong.misfit > 5 and any("does not explain" in w for w in wrong.warnings)
     # The chained specular interpolates the lobe: exact data are not its model either.
     chain = shading.Environment(env.map, specular="chain")
     chained = fit.fit(image, sphere, _cam(), chain, GUESS)
@@ -152,7 +159,9 @@ def test_fit_and_fit_batch_agree(scene, case):
     for name in free:
         s1, sb = one.stderr[name], float(batch.stderr[name][0])
         assert (math.isinf(s1) and math.isinf(sb)) or sb == pytest.approx(s1, rel=1e-3)
-    assert float(batch.misfit[0]) == pytest.approx(one.misfit, rel=1e-3, abs=1e-6)
+    # (On a zero image the residual's noise is float32 rounding, which the two paths round
+    # differently: 0.1% apart in the ratio.)
+    assert float(batch.misfit[0]) == pytest.approx(one.misfit, rel=1e-2)
 
 
 @pytest.mark.x64
@@ -200,10 +209,17 @@ def test_bad_arguments_get_clear_errors(scene):
     with pytest.raises(TypeError, match="floating-point radiance"):
         fit.fit_batch(as_bytes[None], sphere, cam, env, GUESS)
     for bad in (np.full(RES, 0.4), np.where(np.eye(24, dtype=bool), np.nan, 1.0)):
-        with pytest.raises(ValueError, match="mask.0. must be bool or hold only 0 and 1"):
+        with pytest.raises(ValueError, match=r"mask.0. must be bool or hold only 0 and 1"):
             fit.fit(image, sphere, cam, env, GUESS, mask=bad)
-    with pytest.raises(TypeError, match="mask.0. must be bool"):
+    with pytest.raises(TypeError, match=r"mask.0. must be bool"):
         fit.fit(image, sphere, cam, env, GUESS, mask=np.full(RES, "no"))
+    with pytest.raises(TypeError, match=r"weights.0. must be numbers"):
+        fit.fit(image, sphere, cam, env, GUESS, weights=np.full(RES, "1"))
+    with pytest.raises(TypeError, match="huber_delta must be a positive number"):
+        fit.fit(image, sphere, cam, env, GUESS, loss="huber", huber_delta="0.1")
+    d = jax.devices()[0]
+    with pytest.raises(ValueError, match=r"devices\[1\] .* is listed twice"):
+        fit.fit_batch(image[None], sphere, cam, env, GUESS, devices=[d, d])
     # 0/1 numbers are a mask like bools.
     ones = np.ones(RES)
     assert fit.fit(image, sphere, cam, env, GUESS, mask=ones, max_steps=1).iterations == 1
@@ -213,7 +229,7 @@ def test_the_cli_prints_what_the_fit_does_not_know(tmp_path, scene, capsys):
     from fresnelfit import cli, dataset
     from fresnelfit import io as fio
 
-    env, sphere, image = scene
+    _, _, image = scene
     path = tmp_path / "env.exr"
     fio.write_envmap(path, envmap.CubeMap(np.zeros((6, 8, 8, 3), np.float32)), "cube_strip")
     ds = dataset.write(
@@ -235,14 +251,52 @@ def test_the_cli_prints_what_the_fit_does_not_know(tmp_path, scene, capsys):
     assert report["params"]["ior"]["stderr"] is None and report["unidentified"] == ["ior", "kd"]
 
 
-def test_the_misfit_statistic_reads_white_noise_unbiased():
-    # The estimator itself, on a linear ramp plus white noise: exact to its sampling error.
+def test_the_noise_estimate_reads_white_noise_and_ignores_sparse_edges():
+    # The estimator itself, on a linear ramp plus white noise: exact to its sampling error
+    # (the median of 62^2 responses: about 2%), also with a few sharp steps (a silhouette
+    # error) that a mean would take for noise.
     rng = np.random.default_rng(1)
     yy, xx = np.mgrid[0:64, 0:64]
     ramp = (0.3 + 0.004 * xx + 0.002 * yy)[None, ..., None]
+    everywhere = np.ones(ramp.shape, bool)
     for sigma in (1e-3, 1e-2):
         noisy = ramp + rng.normal(0, sigma, ramp.shape)
-        est = _stats.noise_rms(noisy, np.ones(ramp.shape, bool))
-        assert est == pytest.approx(sigma, rel=0.05)  # 62^2 samples: about 1% sampling error
-    assert _stats.noise_rms(ramp, np.ones(ramp.shape, bool)) < 1e-12  # a linear image: none
+        assert _stats.noise_rms(noisy, everywhere) == pytest.approx(sigma, rel=0.06)
+        stepped = noisy.copy()
+        stepped[0, 30:34] += 0.5  # four rows of 64 (6%) jump by 50 sigma or more
+        assert _stats.noise_rms(stepped, everywhere) == pytest.approx(sigma, rel=0.15)
+    assert _stats.noise_rms(ramp, everywhere) < 1e-12  # a linear image holds no noise
     assert jax.numpy.isnan(_stats.noise_rms(ramp, np.zeros(ramp.shape, bool)))
+
+
+def test_small_radiance_or_weights_do_not_stop_the_solver_at_its_start(scene):
+    # The residual is divided by the images' own scale: an absolute tolerance would otherwise
+    # end the first iteration on radiance in units of 1e-6, or weights of 1e-12.
+    env, sphere, image = scene
+    tiny = shading.Environment(envmap.CubeMap(np.asarray(env.map.faces) * 1e-6))
+    for result in (
+        fit.fit(image * 1e-6, sphere, _cam(), tiny, GUESS),
+        fit.fit(image, sphere, _cam(), env, GUESS, weights=np.full(RES, 1e-12)),
+    ):
+        assert result.converged and result.iterations > 3
+        assert abs(result.params["ior"] - 1.6) < 1e-4 and abs(result.params["kd"] - 0.35) < 1e-4
+    batch = fit.fit_batch((image * 1e-6)[None], sphere, _cam(), tiny, GUESS)
+    assert abs(float(batch.params["ior"][0]) - 1.6) < 1e-4
+    assert float(batch.loss[0]) < 1e-20  # reported in the images' units
+
+
+def test_a_sparse_mask_leaves_the_misfit_unknown_not_infinite(scene):
+    env, sphere, image = scene
+    noisy = image + np.random.default_rng(4).normal(0, 0.01 * image.mean(), image.shape)
+    checker = (np.add.outer(np.arange(24), np.arange(24)) % 2 == 0) & (image[..., 0] > 0)
+    result = fit.fit(noisy.astype(np.float32), sphere, _cam(), env, GUESS, mask=checker)
+    assert math.isnan(result.misfit) and math.isnan(result.noise_rms)
+    assert not any("does not explain" in w for w in result.warnings)
+    assert any("noise could not be estimated" in w for w in result.warnings)
+    assert abs(result.params["ior"] - 1.6) < 0.02  # a good fit all the same
+    # One pixel, three channels, three parameters: no residual left to estimate errors from.
+    one = np.zeros(RES, bool)
+    one[12, 12] = True
+    single = fit.fit(image, sphere, _cam(), env, GUESS, mask=one, max_steps=5)
+    assert not any(math.isfinite(v) for v in single.stderr.values())  # NaN, or inf if unknown
+    assert any("only 3 residuals for 3 parameters" in w for w in single.warnings)

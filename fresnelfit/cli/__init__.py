@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import signal
 import sys
 import warnings
 from pathlib import Path
@@ -419,3 +420,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2 if expected else 1
     finally:
         _MADE_DIRS.clear()
+
+
+def console() -> int:
+    """The ``fresnelfit`` console script and ``python -m fresnelfit``: :func:`main`, after
+    which an interrupt no longer breaks the interpreter's shutdown (JAX's exit handlers would
+    otherwise print a traceback for a Ctrl-C that comes once the results are written)."""
+    try:
+        return main()
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)

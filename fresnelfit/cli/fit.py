@@ -124,7 +124,7 @@ def _check_out(out: Path, ds) -> None:
     """Refuse, before fitting, an output folder inside the dataset that is or is reached through
     a symbolic link there (a dataset may ship one), an output that a link leads out of ``out``,
     and an output that is one of the dataset's files (also through links and hard links)."""
-    from .._files import check_not_inputs, check_within, link_inside
+    from .._files import check_not_inputs, check_within, link_inside, resolve_target
 
     link = link_inside(out, ds.root)
     if link is not None:
@@ -136,6 +136,9 @@ def _check_out(out: Path, ds) -> None:
     outputs = _output_files(out, len(ds.images))
     check_within(outputs, out)
     check_not_inputs(outputs, ds.files, advice="choose another --out folder")
+    if out.is_dir():  # an output that is a folder or a read-only file: before fitting
+        for path in outputs:
+            resolve_target(path)
 
 
 def _run_fit(args) -> int:

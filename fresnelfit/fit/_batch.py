@@ -18,7 +18,7 @@ from ..camera import Camera
 from ..mesh import Mesh
 from . import _stats
 from ._params import _check_radiance, _natural
-from ._problem import _fit_bytes, _labels, _prepare, _split, _terms_fn
+from ._problem import _fit_bytes, _labels, _prepare, _residual_scale, _split, _terms_fn
 
 
 @dataclasses.dataclass
@@ -127,7 +127,8 @@ def fit_batch(
     terms = _terms_fn(residual, params, material)
 
     def solve_one(target):
-        prob = eqx.tree_at(lambda q: q.observed, problem, target)
+        scale = _residual_scale(problem.sqrt_w, target)
+        prob = eqx.tree_at(lambda q: (q.observed, q.scale), problem, (target, scale))
         solve = optx.minimise if isinstance(solver, optx.AbstractMinimiser) else optx.least_squares
         sol = solve(fn, solver, u0, prob, has_aux=True, max_steps=max_steps, throw=False)
         u, steps = sol.value, sol.stats["num_steps"]
@@ -139,10 +140,15 @@ def fit_batch(
             d,
             steps,
             sol.result == optx.RESULTS.successful,
+            scale,
         )
 
     out = jax.jit(jax.vmap(solve_one))(batch)
-    natural, r, jac, d, steps, success = jax.tree_util.tree_map(lambda x: np.asarray(x)[:b], out)
+    natural, r, jac, d, steps, success, units = jax.tree_util.tree_map(
+        lambda x: np.asarray(x)[:b], out
+    )
+    r = r.astype(np.float64) * units[:, None]  # in the images' units (see _residual_scale)
+    jac = jac.astype(np.float64) * units[:, None, None]
     fitted_w = np.asarray(problem.sqrt_w) > 0
     n = int(fitted_w.sum())
     stationary = np.array([_stats.stationary(r[i], jac[i]) for i in range(b)])
@@ -188,4 +194,6 @@ def _check_devices(devices) -> list:
     for i, dev in enumerate(devices):
         if not isinstance(dev, jax.Device):
             raise TypeError(f"devices[{i}] must be a jax.Device; got {type(dev).__name__}")
+        if dev in devices[:i]:
+            raise ValueError(f"devices[{i}] ({dev}) is listed twice: name each device once")
     return list(devices)

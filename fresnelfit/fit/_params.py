@@ -242,7 +242,11 @@ def _check_images(observed, cameras, environment, mask, weights):
     masks = [_check_mask(m, i) for i, m in enumerate(per_view(mask, "mask", [(h, w)]))]
     wts = per_view(weights, "weights", [(h, w), (h, w, channels)])
     for i, wt in enumerate(wts):
-        if wt is not None and (not np.all(np.isfinite(wt)) or np.any(wt < 0)):
+        if wt is None:
+            continue
+        if wt.dtype.kind not in "buif":
+            raise TypeError(f"weights[{i}] must be numbers (>= 0); got dtype {wt.dtype}")
+        if not np.all(np.isfinite(wt)) or np.any(wt < 0):
             raise ValueError(f"weights[{i}] must be finite and >= 0")
     # The fit's precision: float64 when JAX's 64-bit mode is on (optimistix's damped solves
     # then make float64 constants, which a float32 fit cannot take), else float32.

@@ -51,7 +51,9 @@ class _Problem(eqx.Module):
     all views together (unit ``normal`` and ``view`` ``[M, 3]``, their flat ``index`` into
     ``background`` ``[V, kH, kW, C]``, the radiance of the uncovered samples), targets
     ``[V, H, W, C]``, sqrt weights, environment (tabulated at the samples' reflection
-    directions when its specular is the exact Phong sum) and base material."""
+    directions when its specular is the exact Phong sum) and base material.  ``scale``
+    (:func:`_residual_scale`) divides the residual, so that the solver's tolerances are
+    relative to the images' own scale."""
 
     normal: jax.Array
     view: jax.Array
@@ -62,6 +64,7 @@ class _Problem(eqx.Module):
     environment: _shading.Environment
     material: _shading.Material
     huber_delta: jax.Array | None
+    scale: jax.Array
     supersample: int = eqx.field(static=True)
 
     def images(self, shader) -> jax.Array:
@@ -93,9 +96,9 @@ def _residual_fn(params: tuple[_Param, ...], shader_cls):
     def residual(u, problem: _Problem):
         material = _with(problem.material, params, _natural(u, params, problem.material))
         images = problem.images(shader_cls(material, problem.environment))
-        r = problem.sqrt_w * (images - problem.observed)
+        r = problem.sqrt_w * (images - problem.observed) / problem.scale
         if problem.huber_delta is not None:
-            d = problem.huber_delta
+            d = problem.huber_delta / problem.scale
             a = jnp.abs(r)
             huber = jnp.where(a <= d, 0.5 * r * r, d * (a - 0.5 * d))
             r = jnp.sign(r) * jnp.sqrt(2 * huber)
@@ -104,6 +107,18 @@ def _residual_fn(params: tuple[_Param, ...], shader_cls):
         return r.astype(problem.observed.dtype)
 
     return residual
+
+
+def _residual_scale(sqrt_w, observed) -> jax.Array:
+    """The RMS of the weighted observed images over the fitted entries (1 where they are all
+    0).  The residual is divided by it: the default solver's absolute tolerance would
+    otherwise stop at once on images of small values or weights (radiance in units of 1e-6,
+    weights of 1e-12), reporting the start as converged.  The covariance and the misfit do
+    not depend on it; losses are reported in the images' units."""
+    fitted = sqrt_w > 0
+    weighted = jnp.where(fitted, sqrt_w * observed, 0)
+    rms = jnp.sqrt(jnp.sum(weighted * weighted) / jnp.maximum(jnp.sum(fitted), 1))
+    return jnp.where(rms > 0, rms, 1.0).astype(observed.dtype)
 
 
 def _tabulated(environment, material, normal, view):
@@ -239,6 +254,8 @@ def _prepare(
         delta = (
             0.01 * float(np.mean(np.abs(np.stack(images)))) if huber_delta is None else huber_delta
         )
+        if isinstance(delta, bool) or not isinstance(delta, int | float | np.number):
+            raise TypeError(f"huber_delta must be a positive number or None; got {delta!r}")
         if not (np.isfinite(delta) and delta > 0):
             raise ValueError(f"huber_delta must be a positive number; got {huber_delta!r}")
         delta = jnp.asarray(delta, dtype)
@@ -260,16 +277,18 @@ def _prepare(
     n_params = sum(int(np.size(p.where(material))) for p in params)
     _check_fit_memory(what, covered.size, c, picked.size, environment, material, n_params)
     environment = _tabulated(environment, material, normal, view)
+    observed, weights = jnp.asarray(np.stack(images)), jnp.asarray(np.stack(sqrt_w), dtype)
     problem = _Problem(
         normal,
         view,
         jnp.asarray(index, jnp.int32),
         jnp.stack([s.background for s in samples]),
-        jnp.asarray(np.stack(images)),
-        jnp.asarray(np.stack(sqrt_w), dtype),
+        observed,
+        weights,
         environment,
         material,
         delta,
+        _residual_scale(weights, observed),
         samples[0].supersample,
     )
     spec = _Spec(params, shader_cls, _check_solver(solver))

@@ -121,16 +121,18 @@ def _images(spec: _Spec, material, problem):
 
 
 def _run(spec: _Spec, u, problem, max_steps: int, progress=None):
-    """Iterate ``spec.solver`` from ``u`` one compiled step at a time, keeping the loss."""
+    """Iterate ``spec.solver`` from ``u`` one compiled step at a time, keeping the loss (in
+    the images' units: the solver's residual is divided by ``problem.scale``)."""
+    units = float(problem.scale) ** 2
     state = _init(spec, u, problem)
-    history = [float(_loss(spec, u, problem))]
+    history = [units * float(_loss(spec, u, problem))]
     result = optx.RESULTS.nonlinear_max_steps_reached
     steps = 0
     for steps in range(1, max_steps + 1):
         # A Gauss-Newton-family state holds the loss at the point its step returns (the last
         # accepted one), so the history costs no extra evaluation; others recompute it.
         u, state, loss, done, res = _step(spec, u, state, problem)
-        history.append(float(_loss(spec, u, problem) if loss is None else loss))
+        history.append(units * float(_loss(spec, u, problem) if loss is None else loss))
         if progress is not None:
             progress(steps, history[-1])
         if bool(done):
@@ -253,11 +255,14 @@ def fit(
     natural = _natural(u, params, material)
     fitted = _with(material, params, natural)
     r, jac, d = _terms(spec, u, problem, material)
+    units = float(problem.scale)  # the residual and Jacobian in the images' units
+    r, jac = np.asarray(r, np.float64) * units, np.asarray(jac, np.float64) * units
     if not converged and _stats.stationary(r, jac):
         converged, message = True, f"stationary ({message}: no accepted step to stop on)"
     fitted_w = np.asarray(problem.sqrt_w) > 0
     scale = float(np.linalg.norm(problem.sqrt_w * problem.observed))
-    cov, corr, sd, unknown = _stats.covariance(r, jac, d, int(fitted_w.sum()), scale)
+    n_fitted = int(fitted_w.sum())
+    cov, corr, sd, unknown = _stats.covariance(r, jac, d, n_fitted, scale)
     stderr = _split(sd, params, u)
     images = _images(spec, fitted, problem)
     residuals = list(np.asarray((images - problem.observed) * fitted_w))
@@ -292,28 +297,39 @@ def fit(
         residual_rms=quality["residual_rms"],
         noise_rms=quality["noise_rms"],
         misfit=quality["misfit"],
-        warnings=_warnings(converged, message, unidentified, quality),
+        warnings=_warnings(converged, message, unidentified, quality, n_fitted, len(labels)),
         starts=start_info,
         spread=spread,
     )
 
 
-def _warnings(converged: bool, message: str, unidentified, quality: dict) -> list[str]:
+def _warnings(converged: bool, message: str, unidentified, quality: dict, n: int, p: int):
     """What a reader of a fit must know before trusting its numbers, in words."""
     out = []
     if not converged:
         out.append(f"the solver did not converge ({message}): the values are where it stopped")
+    if n <= p:
+        out.append(
+            f"only {n} residuals for {p} parameters: nothing is left to estimate the errors "
+            "from (the standard errors are NaN)"
+        )
     if unidentified:
         out.append(
             f"not identified by the images: {', '.join(unidentified)} (their standard errors "
             "are infinite: the images do not change with them, or only with a combination of "
             "them)"
         )
-    if quality["misfit_warning"]:
+    if math.isnan(quality["misfit"]):
+        out.append(
+            "the images' noise could not be estimated (no fitted pixel has its 3x3 "
+            "neighbourhood fitted), so nothing says whether the model explains them"
+        )
+    elif quality["misfit_warning"]:
         out.append(
             f"the model does not explain the images: the residual RMS "
-            f"{quality['residual_rms']:.3g} is {quality['misfit']:.1f} times the noise "
-            f"estimated from the images ({quality['noise_rms']:.3g}); the standard errors "
-            "understate the error (check the camera, the environment, the model)"
+            f"{quality['residual_rms']:.3g} is {quality['misfit']:.1f} times the noise in it "
+            f"({quality['noise_rms']:.3g}, estimated from its pixel-to-pixel variation); the "
+            "standard errors understate the error (check the camera, the environment, the "
+            "model; or the noise is not white)"
         )
     return out

@@ -24,16 +24,22 @@ its columns scaled to unit length (so the test does not depend on the parameters
 entries, so a direction 1e4 times less constrained than the best one is already indefinite to
 a part in a hundred, and its standard error would be at least 1e4 times the best one's.
 
-**Goodness of fit.**  The noise level of the observed images is estimated from the images
-alone, without the model (Immerkaer, "Fast noise variance estimation", 1996): the mean absolute
-response to the 3x3 mask ``[[1, -2, 1], [-2, 4, -2], [1, -2, 1]]`` over the fitted pixels
-whose 3x3 neighbourhood is fitted too, times ``sqrt(pi / 2) / 6``.  It is unbiased for white
-Gaussian noise on a locally linear image; shading's curvature and edges add to it, so it can
-only overstate the noise.  ``misfit = residual RMS / noise estimate`` is then about 1 when the
-model explains the images down to their noise, and much larger when it does not (the wrong
-camera, a prefiltered chain's interpolated lobe, another Fresnel model); :data:`MISFIT_RATIO`
-is the level at which the fit warns, unless the residual is also below :data:`NEGLIGIBLE` of
-the images' RMS (noise-free images of a model that fits to float32 rounding).
+**Goodness of fit.**  The residual image (fitted minus observed) holds the images' noise and
+whatever the model does not explain.  Its white-noise part is estimated from its pixel-to-pixel
+variation alone (after Immerkaer, "Fast noise variance estimation", 1996): the response to the
+3x3 mask ``[[1, -2, 1], [-2, 4, -2], [1, -2, 1]]`` (zero on any locally linear image; white
+noise of deviation ``sigma`` gives a response of deviation ``6 sigma``) at the fitted pixels
+whose 3x3 neighbourhood is fitted too, as ``1.4826 median |response| / 6`` (the median, so
+that the few sharp errors at a wrong silhouette are not taken for noise).  ``misfit = residual
+RMS / that estimate`` is about 1 when the residual is white noise (the model explains the
+images down to their noise), and larger when the residual holds structure the noise cannot
+make: 1.7 to 2 for Schlick fitted to exact images with 1% noise, 7 to 9 for a camera 0.3 units
+off, far more on noise-free images (``tests/test_fit_honesty.py``).  Above
+:data:`MISFIT_RATIO` a fit warns, unless the residual is below :data:`NEGLIGIBLE` of the images'
+RMS (noise-free images of a model that fits to float32 rounding).  The estimate assumes white
+noise: a photograph's demosaiced noise is correlated between neighbours, which lowers the
+estimate and raises the misfit.  A mask too sparse to hold a fitted 3x3 neighbourhood leaves
+the noise, and the misfit, unknown (NaN, and a warning says so).
 """
 
 from __future__ import annotations
@@ -62,8 +68,10 @@ RCOND = 1e-4
 SENSITIVITY = 1e-4
 #: A parameter takes part in an unidentified direction when its weight in it exceeds this.
 NULL_WEIGHT = 1e-3
-#: The misfit (residual RMS over the images' noise estimate) above which a fit warns.
-MISFIT_RATIO = 3.0
+#: The misfit (residual RMS over its white-noise estimate) above which a fit warns: white noise
+#: reads 1 to within about 10% on a 24^2 view's few hundred pixels (the median's sampling error
+#: there is about 5%), so 1.5 is far beyond chance.
+MISFIT_RATIO = 1.5
 #: A residual RMS below this fraction of the images' RMS is negligible (never a misfit).
 NEGLIGIBLE = 1e-4
 #: A stalled solve (no accepted step to stop on, as happens at a float32 minimum) counts as
@@ -88,7 +96,8 @@ def covariance(r, jac, d, n: int, scale: float):
     norm of the weighted observed images.  ``unidentified`` is a bool ``[p]``."""
     r, jac, d = (np.asarray(x, np.float64) for x in (r, jac, d))
     p = jac.shape[1]
-    s2 = float(r @ r) / max(n - p, 1)
+    # No residual left over the parameters: nothing to estimate the errors from.
+    s2 = float(r @ r) / (n - p) if n > p else math.nan
     steps = np.linalg.norm(jac, axis=0)  # what a unit step of each u does to the images
     with np.errstate(divide="ignore", invalid="ignore"):
         norms = steps / np.abs(d)  # the natural-unit columns' norms: dr/dx = (dr/du) / (dx/du)
@@ -108,7 +117,8 @@ def covariance(r, jac, d, n: int, scale: float):
     cov[unidentified, :] = np.nan
     cov[:, unidentified] = np.nan
     diag = np.diag(cov).copy()
-    sd = np.where(unidentified, np.inf, np.sqrt(np.maximum(np.nan_to_num(diag, nan=0.0), 0)))
+    with np.errstate(invalid="ignore"):
+        sd = np.where(unidentified, np.inf, np.sqrt(np.maximum(diag, 0)))  # NaN stays NaN
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(sd, sd)
     np.fill_diagonal(corr, np.where(unidentified, np.nan, 1.0))
@@ -119,11 +129,12 @@ _MASK = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float64)
 
 
 def noise_rms(images, weights) -> float:
-    """The noise estimate of ``images`` ``[V, H, W, C]`` over pixels of non-zero ``weights``
-    (module docstring); NaN when no fitted pixel has a fitted 3x3 neighbourhood."""
+    """The white-noise estimate of ``images`` ``[V, H, W, C]`` (the residuals) over entries of
+    non-zero ``weights`` (module docstring); NaN when no fitted pixel has a fitted 3x3
+    neighbourhood."""
     images = np.asarray(images, np.float64)
     inside = np.asarray(weights) > 0
-    total, count = 0.0, 0
+    responses = []
     for img, w in zip(images, inside, strict=True):
         h, wd = img.shape[:2]
         if h < 3 or wd < 3:
@@ -134,28 +145,30 @@ def noise_rms(images, weights) -> float:
             for j in range(3):
                 response += _MASK[i, j] * img[i : h - 2 + i, j : wd - 2 + j]
                 ok &= w[i : h - 2 + i, j : wd - 2 + j]
-        total += float(np.abs(response[ok]).sum())
-        count += int(ok.sum())
-    if count == 0:
+        responses.append(response[ok])
+    values = np.concatenate(responses) if responses else np.zeros(0)
+    if values.size == 0:
         return math.nan
-    return math.sqrt(math.pi / 2) / 6 * total / count
+    return 1.4826 * float(np.median(np.abs(values))) / 6
 
 
 def goodness(residuals, observed, weights) -> dict:
     """``residual_rms`` (unweighted, over the fitted pixels and channels), ``noise_rms``
-    (:func:`noise_rms`), ``misfit`` (their ratio) and whether it is a misfit (module
-    docstring)."""
+    (:func:`noise_rms` of the residuals), ``misfit`` (their ratio; NaN when the noise cannot
+    be estimated) and whether it is a misfit (module docstring)."""
     res = np.asarray(residuals, np.float64)
     inside = np.asarray(weights) > 0
     fitted = res[inside]
     residual_rms = float(np.sqrt(np.mean(fitted**2))) if fitted.size else math.nan
     scale = float(np.sqrt(np.mean(np.asarray(observed, np.float64)[inside] ** 2)))
-    noise = noise_rms(observed, weights)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        misfit = residual_rms / noise if noise > 0 else math.inf if residual_rms > 0 else 0.0
-    plain = bool(
-        misfit > MISFIT_RATIO and residual_rms > NEGLIGIBLE * scale and np.isfinite(residual_rms)
-    )
+    noise = noise_rms(res, weights)
+    if math.isnan(noise):
+        misfit = math.nan
+    elif noise > 0:
+        misfit = residual_rms / noise
+    else:
+        misfit = math.inf if residual_rms > 0 else 1.0
+    plain = bool(misfit > MISFIT_RATIO and residual_rms > NEGLIGIBLE * scale)
     return {
         "residual_rms": residual_rms,
         "noise_rms": noise,
