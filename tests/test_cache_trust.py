@@ -26,8 +26,9 @@ import pytest
 from fresnelfit import _cache, _programs, camera, envmap
 from fresnelfit import prefilter as P
 
-# A 16^2 render and a fast Phong prefiltering (plans/ and programs/), reporting the JAX cache
-# folder in use, the warnings and the image.
+# A few of fresnelfit's kept programs (the camera's, the fast prefilter's sums) and a fast
+# Phong plan: programs/ and plans/, small enough to compile in a second or two.  The child
+# reports the JAX cache folder in use, the CacheWarnings and its results.
 CHILD = r"""
 import json, os, sys, warnings
 if len(sys.argv) > 1:
@@ -36,19 +37,17 @@ warnings.simplefilter("always")
 with warnings.catch_warnings(record=True) as caught:
     import jax
     import numpy as np
-    from fresnelfit import camera, envmap, mesh, prefilter, render, shading
-    cube = envmap.CubeMap(np.full((6, 4, 4, 3), 0.5, np.float32) * np.arange(1, 4))
-    env = shading.Environment(cube)
-    m = shading.Material(0.3, 1.0, 20.0, shading.Dielectric(1.5))
-    scene = render.Scene(mesh.uv_sphere(8, 16), shading.Coated(m, env))
+    from fresnelfit import camera, envmap, prefilter
     cam = camera.Camera.look_at((0.3, 0.4, 2.5), (0, 0, 0), (0, 1, 0), 0.8, 1.0, 0.1, 10.0)
-    image = np.asarray(render.render(scene, cam, (16, 16)))
-    prefilter.phong(cube, 9.0, method="fast")
+    points = np.linspace(-1, 1, 15, dtype=np.float32).reshape(5, 3)
+    clip = np.asarray(camera._project(cam, points))
+    cube = envmap.CubeMap(np.linspace(0.1, 2, 6 * 4 * 4 * 3, dtype=np.float32).reshape(6, 4, 4, 3))
+    lobe = np.asarray(prefilter.phong(cube, 9.0, method="fast").levels[0])
 print(json.dumps({
     "jax_cache": jax.config.jax_compilation_cache_dir,
     "warnings": [f"{w.category.__name__}: {w.message}" for w in caught
                  if w.category.__name__ == "CacheWarning"],
-    "image": image.tolist(),
+    "image": [clip.tolist(), lobe.tolist()],
 }))
 """
 
@@ -97,7 +96,7 @@ def test_folders_are_made_private_whatever_the_umask(tmp_path):
 def test_a_planted_file_in_the_users_own_folder_never_runs(tmp_path):
     first = _child(tmp_path / "cache")
     marker = tmp_path / "planted-code-ran"
-    assert _plant(tmp_path / "cache", marker) >= 5
+    assert _plant(tmp_path / "cache", marker) >= 4
     second = _child(tmp_path / "cache")
     assert not marker.exists()  # nothing read back is unpickled
     assert second["image"] == first["image"] and second["warnings"] == []
