@@ -51,7 +51,13 @@ mesh reader asks for: an OBJ's ``mtllib`` and textures, glTF buffers and images,
 texture; the images; the masks) is first resolved with every symbolic link followed
 (``os.path.realpath``) and refused with a :class:`DatasetError` naming the field and the file
 unless it is a regular file (not a folder, pipe or device) inside the dataset folder's resolved
-path.  Links that stay inside are followed; nothing outside is read.  :attr:`Dataset.files`
+path.  Links that stay inside are followed; nothing outside is read.  Each file is opened once,
+and read only through that descriptor: the resolved path is opened without following a link at
+its end and must still be the file that was checked (same device and inode) and lie inside the
+folder, so a file or folder swapped for a link while it is read is refused (a
+:class:`DatasetError`, as is any error of the file system).  A name that is no valid file name
+(a lone surrogate) is refused; an OpenEXR image whose data window is not its display window
+too.  :attr:`Dataset.files`
 lists the files read: ``fresnelfit fit`` refuses an output that is one of them (also through a
 link or a hard link), one that a link leads out of its output folder, and an output folder
 inside the dataset that is, or is reached through, a link there.
@@ -66,7 +72,6 @@ import math
 import os
 import re
 import shutil
-import stat
 import tempfile
 import warnings
 from pathlib import Path
@@ -163,25 +168,17 @@ def _get(d: dict, key: str, where: str, kind=None, required: bool = True):
     return value
 
 
-def _confine(root: Path, path: Path, where: str, shown: str, *, missing_ok: bool = False) -> Path:
-    """``path`` with every symbolic link followed, if that is a regular file inside the dataset
-    folder ``root`` (itself resolved); a :class:`DatasetError` at ``where`` naming ``shown``
-    otherwise.  A missing file is refused too, unless ``missing_ok``."""
-    base = Path(os.path.realpath(root))
-    real = Path(os.path.realpath(path))
-    if real != base and base not in real.parents:
-        _fail(where, f"{shown!r} is outside the dataset folder (it resolves to {real})")
+def _open(root: Path, path: Path, where: str, shown: str, *, missing_ok: bool = False):
+    """``(resolved path, open binary file)`` of ``path`` if it is a regular file inside the
+    dataset folder ``root``, opened once (:func:`fresnelfit.io._open.open_inside`: read only
+    from that descriptor); a :class:`DatasetError` at ``where`` naming ``shown`` otherwise.  A
+    missing file is refused too, unless ``missing_ok`` (``FileNotFoundError``)."""
+    from .io._open import Refused, open_inside
+
     try:
-        mode = os.stat(real).st_mode
-    except FileNotFoundError:
-        if missing_ok:
-            return real
-        _fail(where, f"no file {shown!r} in {root}")
-    except OSError as err:
-        _fail(where, f"cannot read {shown!r}: {err.strerror}")
-    if not stat.S_ISREG(mode):
-        _fail(where, f"{shown!r} is not a regular file (a folder, pipe or device)")
-    return real
+        return open_inside(root, path, shown, missing_ok=missing_ok)
+    except Refused as err:
+        raise DatasetError(f"{where}: {err}") from None
 
 
 def _name(rel, where: str) -> str:
@@ -190,10 +187,19 @@ def _name(rel, where: str) -> str:
     return rel
 
 
-def _file(root: Path, rel, where: str) -> Path:
-    """The file ``rel`` (a name in scene.json) of the dataset in ``root``, resolved and checked
-    by :func:`_confine`."""
-    return _confine(root, root / _name(rel, where), where, rel)
+def _file(root: Path, rel, where: str):
+    """The file ``rel`` (a name in scene.json) of the dataset in ``root``, opened by
+    :func:`_open`."""
+    return _open(root, root / _name(rel, where), where, rel)
+
+
+def _read_bytes(f, where: str, shown: str) -> bytes:
+    """All of the open file ``f`` (closed after); an OSError is a DatasetError."""
+    try:
+        with f:
+            return f.read()
+    except OSError as err:
+        raise DatasetError(f"{where}: cannot read {shown!r}: {err.strerror or err}") from None
 
 
 def _nesting(value) -> int:
@@ -213,10 +219,11 @@ def _read_scene(root: Path) -> tuple[Path, dict]:
     scene_path = root / SCENE
     if not scene_path.is_symlink() and not scene_path.exists():
         raise DatasetError(f"{root}: not a dataset folder (no {SCENE})")
-    real = _confine(root, scene_path, str(scene_path), SCENE)
+    _, f = _open(root, scene_path, str(scene_path), SCENE)
+    text = _read_bytes(f, str(scene_path), SCENE)
     deep = f"{scene_path}: lists and objects nested more than {_MAX_DEPTH} levels deep"
     try:
-        scene = json.loads(real.read_text(encoding="utf-8"))
+        scene = json.loads(text.decode("utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise DatasetError(f"{scene_path}: not valid JSON: {err}") from None
     except RecursionError:
@@ -315,60 +322,27 @@ def material_to_json(material) -> dict:
     return {"kd": num(material.kd), "ks": num(material.ks), "exponent": exponent, "fresnel": fd}
 
 
-def _confined_resolver(root: Path, folder: Path, where: str, files: list):
-    """A trimesh resolver for the files a mesh in ``folder`` names, each checked by
-    :func:`_confine` before it is opened and added to ``files``; and the list of its refusals
-    (trimesh drops a resolver's errors for materials: they are raised after loading)."""
-    from trimesh.resolvers import Resolver
+def _load_mesh(root: Path, path: Path, f, where: str, files: list):
+    """The mesh file ``path`` read from its open file ``f`` (:func:`fresnelfit.mesh.load`'s
+    steps), every file the mesh names read once from inside the dataset and added to
+    ``files`` (:func:`fresnelfit.io._open.confined_resolver`)."""
+    from .io._open import confined_resolver, load_mesh
 
-    refused: list[DatasetError] = []
-
-    class Confined(Resolver):
-        def __init__(self, folder: Path):
-            self.folder = folder
-
-        def get(self, name):
-            name = str(name).strip()
-            try:
-                real = _confine(root, self.folder / name, where, name, missing_ok=True)
-            except DatasetError as err:
-                refused.append(err)
-                raise
-            data = real.read_bytes()  # a missing file: FileNotFoundError, as trimesh's own
-            files.append(real)
-            return data
-
-        def write(self, name, data):
-            raise PermissionError(f"{where}: reading a dataset writes nothing ({name!r})")
-
-        def namespaced(self, namespace):
-            return Confined(self.folder / namespace)
-
-        def keys(self):
-            return iter(())
-
-    return Confined(folder), refused
-
-
-def _load_mesh(root: Path, path: Path, where: str, files: list):
-    """:func:`fresnelfit.mesh.load` of the mesh file ``path``, with every file the mesh names
-    confined to the dataset."""
-    from . import mesh as _mesh
-
-    resolver, refused = _confined_resolver(root, path.parent, where, files)
+    resolver, refused = confined_resolver(root, path.parent, files)
     # trimesh logs a traceback of its own when a texture the resolver refused cannot be
     # loaded; the refusal is raised below, in one line.
     log = logging.getLogger("trimesh")
     level = log.level
     log.setLevel(logging.CRITICAL)
     try:
-        mesh = _mesh.load(path, resolver=resolver)
+        with f:
+            mesh = load_mesh(f, path, resolver)
     except (ValueError, OSError) as err:
-        raise (refused[0] if refused else DatasetError(f"{where}: {err}")) from None
+        raise DatasetError(f"{where}: {refused[0] if refused else err}") from None
     finally:
         log.setLevel(level)
     if refused:
-        raise refused[0]
+        raise DatasetError(f"{where}: {refused[0]}")
     return mesh
 
 
@@ -378,9 +352,9 @@ def _read_mesh(root: Path, d, where: str, files: list):
     if not isinstance(d, dict):
         _fail(where, f"expected an object, got {d!r}")
     if "file" in d:
-        path = _file(root, d["file"], f"{where}.file")
+        path, f = _file(root, d["file"], f"{where}.file")
         files.append(path)
-        mesh = _load_mesh(root, path, f"{where}.file", files)
+        mesh = _load_mesh(root, path, f, f"{where}.file", files)
         try:
             return mesh.with_normals()
         except ValueError as err:
@@ -397,11 +371,13 @@ def _read_mesh(root: Path, d, where: str, files: list):
         raise DatasetError(f"{where}.args: {err}") from None
 
 
-def _read_image(path: Path, where: str, *, finite: bool = True) -> np.ndarray:
-    from . import io as fio
+def _read_image(path: Path, f, where: str, *, finite: bool = True) -> np.ndarray:
+    """The EXR ``path`` read from its open file ``f`` (closed after)."""
+    from .io.openexr import _read_exr_stream
 
     try:
-        image, _ = fio.read_exr(path)
+        with f:
+            image, _ = _read_exr_stream(f, path)
     except (ValueError, OSError) as err:
         raise DatasetError(f"{where}: cannot read {path.name}: {err}") from None
     if image.ndim == 2:
@@ -442,9 +418,10 @@ def _check_channels(d: dict, channels: int, where: str) -> None:
             )
 
 
-def _read_mask(path: Path, where: str, shape: tuple) -> np.ndarray:
-    """The mask EXR ``path`` as bool ``[H, W]``: its first channel, every value 0 or 1."""
-    values = _read_image(path, where, finite=False)[..., 0]  # NaN: "neither 0 nor 1" below
+def _read_mask(path: Path, f, where: str, shape: tuple) -> np.ndarray:
+    """The mask EXR ``path`` (open as ``f``) as bool ``[H, W]``: its first channel, every value
+    0 or 1."""
+    values = _read_image(path, f, where, finite=False)[..., 0]  # NaN: "neither 0 nor 1" below
     if values.shape != shape:
         _fail(where, f"{path.name} is {list(values.shape)}; the image is {list(shape)}")
     bad = ~((values == 0) | (values == 1))
@@ -460,22 +437,30 @@ def _read_mask(path: Path, where: str, shape: tuple) -> np.ndarray:
 
 def _read_environment(root: Path, env: dict, ew: str, files: list):
     """The environment map of ``scene.json``'s ``environment`` object (``ew`` names it), every
-    file it is read from (after ``{face}``/``{half}`` expansion) checked and added to ``files``."""
+    file it is read from (after ``{face}``/``{half}`` expansion) opened once by :func:`_open`
+    and added to ``files``."""
     from . import envmap
-    from . import io as fio
-    from .io.maps import _input_paths
+    from .io.maps import _build_map, _input_paths, _read_arrays
 
     path = root / _name(_get(env, "file", ew), f"{ew}.file")
     try:
         inputs = _input_paths(path, env.get("layout"))
     except (ValueError, TypeError) as err:
         raise DatasetError(f"{ew}.layout: {err}") from None
-    for p in inputs:
-        files.append(_confine(root, p, f"{ew}.file", os.path.relpath(p, root)))
+    opened: dict = {}
     try:
-        m = fio.read_envmap(path, env.get("layout"), convention=env.get("convention"))
-    except (ValueError, OSError) as err:
-        raise DatasetError(f"{ew}.file: cannot read {path.name}: {err}") from None
+        for p in inputs:
+            real, opened[p] = _open(root, p, f"{ew}.file", os.path.relpath(p, root))
+            files.append(real)
+        layout, convention = env.get("layout"), env.get("convention")
+        try:
+            a = _read_arrays(path, layout, "raise", None, convention, opened.__getitem__)
+        except (ValueError, OSError) as err:
+            raise DatasetError(f"{ew}.file: cannot read {path.name}: {err}") from None
+    finally:
+        for f in opened.values():
+            f.close()
+    m = _build_map(a.kind, a.layers, a.rotation, a.convention)
     resample = env.get("resample")
     if resample is not None:
         if not isinstance(resample, dict) or "kind" not in resample:
@@ -535,9 +520,9 @@ def read(path: str | os.PathLike) -> Dataset:
     images, cameras, masks = [], [], []
     for i, v in enumerate(views):
         vw = f"{where}: views[{i}]"
-        image_path = _file(root, _get(v, "image", vw), f"{vw}.image")
+        image_path, f = _file(root, _get(v, "image", vw), f"{vw}.image")
         files.append(image_path)
-        image = _read_image(image_path, f"{vw}.image")
+        image = _read_image(image_path, f, f"{vw}.image")
         if images and image.shape != images[0].shape:
             _fail(
                 f"{vw}.image",
@@ -561,9 +546,9 @@ def read(path: str | os.PathLike) -> Dataset:
             raise DatasetError(f"{vw}: {err}") from None
         mask = None
         if v.get("mask") is not None:
-            mask_path = _file(root, v["mask"], f"{vw}.mask")
+            mask_path, f = _file(root, v["mask"], f"{vw}.mask")
             files.append(mask_path)
-            mask = _read_mask(mask_path, f"{vw}.mask", image.shape[:2])
+            mask = _read_mask(mask_path, f, f"{vw}.mask", image.shape[:2])
         images.append(image)
         cameras.append(cam)
         masks.append(mask)

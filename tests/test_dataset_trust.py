@@ -10,6 +10,7 @@ and a mask that is not 0/1 are DatasetErrors.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
@@ -353,3 +354,168 @@ def test_a_refused_mesh_texture_prints_one_line_not_a_traceback(root, caplog):
         dataset.read(root)
     # (With no logging set up, as in the CLI, Python prints such records with the traceback.)
     assert [r.getMessage() for r in caplog.records if r.name.startswith("trimesh")] == []
+
+
+# ---- each file is opened once: what was checked is what is read (audit 2, ND01/ND02) ----------
+
+
+def _swap_after(monkeypatch, owner, name: str, target: Path, swap) -> list:
+    """Patch ``owner.name`` (os.stat, os.path.realpath) so that its first call on ``target``
+    runs ``swap()`` before returning: the dataset's owner replacing a file between the check
+    and the open, deterministically.  Returns a list that holds True once it has swapped."""
+    real, swapped = getattr(owner, name), []
+
+    def patched(p, *args, **kwargs):
+        out = real(p, *args, **kwargs)
+        if not swapped and isinstance(p, str | os.PathLike) and Path(os.fspath(p)) == target:
+            swapped.append(True)
+            swap()
+        return out
+
+    monkeypatch.setattr(owner, name, patched)
+    return swapped
+
+
+def _link_to(path: Path, target: Path) -> None:
+    """Replace ``path`` by a symbolic link to ``target`` in one rename (as the audit's flipper)."""
+    link = path.with_name(".swap")
+    link.symlink_to(target)
+    os.replace(link, path)
+
+
+def _outside_copy(root: Path, name: str) -> Path:
+    """A file outside the dataset that reads as well as ``name`` does, with other contents:
+    images of 7.0, an all-zero mask, another mesh or material."""
+    out = root.parent / "outside" / name
+    if name.endswith(".exr"):
+        image, _ = fio.read_exr(root / name)
+        fio.write_exr(out, np.full(image.shape, 0.0 if "mask" in name else 7.0, np.float32))
+    elif name.endswith(".obj"):
+        out.write_text(OBJ.format(mtl="object.mtl").replace("v 1 1 0", "v 2 2 0"))
+    else:
+        out.write_text("newmtl m\nKd 1 0 0\n")
+    return out
+
+
+@pytest.mark.parametrize(
+    "name,field",
+    [
+        ("view_000.exr", r"views\[0\]\.image"),
+        ("mask_000.exr", r"views\[0\]\.mask"),
+        ("environment.exr", r"environment\.file"),
+        ("env_nx.exr", r"environment\.file"),  # one face of env_{face}.exr
+        ("object.obj", r"mesh\.file"),
+        ("object.mtl", r"mesh\.file"),  # read by the mesh's resolver
+    ],
+)
+def test_a_file_replaced_by_a_link_after_its_check_is_not_read(root, monkeypatch, name, field):
+    if name == "env_nx.exr":
+        _faces(root, "cube", "env_{face}.exr")
+    if name.startswith("object"):
+        _obj(root, "object.mtl")
+        (root / "object.mtl").write_text("newmtl m\nKd 0.5 0.5 0.5\n")
+    secret = _outside_copy(root, name)
+    path = root / name
+    swapped = _swap_after(
+        monkeypatch, os, "stat", Path(os.path.realpath(path)), lambda: _link_to(path, secret)
+    )
+    # Before, the file was opened again by name after the check, through the new link: the
+    # outside file's pixels (or mesh) came back.
+    with pytest.raises(
+        dataset.DatasetError, match=rf"{field}: '{name}' was replaced by a symbolic link after"
+    ):
+        dataset.read(root)
+    assert swapped and path.is_symlink()
+
+
+def _view_in_folder(root: Path) -> Path:
+    """The view image moved to ``views/view_000.exr``; an outside folder holding an image of
+    the same name, ``elsewhere/view_000.exr``, of 7.0."""
+    (root / "views").mkdir()
+    os.replace(root / "view_000.exr", root / "views" / "view_000.exr")
+    _edit(root, lambda s: s["views"][0].update(image="views/view_000.exr"))
+    (root.parent / "elsewhere").mkdir()
+    fio.write_exr(root.parent / "elsewhere" / "view_000.exr", np.full((RES, RES, 3), 7.0))
+    return root.parent / "elsewhere"
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="needs /proc/self/fd (Linux)")
+def test_a_folder_replaced_by_a_link_while_the_path_is_checked_is_not_read(root, monkeypatch):
+    elsewhere = _view_in_folder(root)
+
+    def swap():  # after the links were followed, before the file is looked at
+        os.replace(root / "views", root / "views.old")
+        (root / "views").symlink_to(elsewhere)
+
+    swapped = _swap_after(monkeypatch, os.path, "realpath", root / "views/view_000.exr", swap)
+    # The file's own name is no link (O_NOFOLLOW passes) and it is the file stat saw: only
+    # where the open file lies shows that it is outside.
+    with pytest.raises(
+        dataset.DatasetError,
+        match=r"views\[0\]\.image: 'views/view_000\.exr' is outside the dataset folder \(it "
+        rf"was opened at {elsewhere}/view_000\.exr\)",
+    ):
+        dataset.read(root)
+    assert swapped
+
+
+def test_an_error_while_following_links_is_a_dataset_error(root, monkeypatch):
+    # os.path.realpath raises EINVAL when a link it found is a file by the time it reads it
+    # (the audit's flipper: "OSError: [Errno 22] Invalid argument", not a DatasetError).
+    real, path = os.path.realpath, root / "view_000.exr"
+
+    def racing(p, *args, **kwargs):
+        if Path(os.fspath(p)) == path:
+            raise OSError(errno.EINVAL, "Invalid argument", str(p))
+        return real(p, *args, **kwargs)
+
+    monkeypatch.setattr(os.path, "realpath", racing)
+    with pytest.raises(
+        dataset.DatasetError,
+        match=r"views\[0\]\.image: cannot follow the links to 'view_000\.exr': Invalid argument",
+    ):
+        dataset.read(root)
+
+
+# ---- file names scene.json may hold, and images it may name (audit 2, ND04, ND36) ---------------
+
+
+def test_a_file_name_no_file_system_can_hold_is_a_dataset_error(root):
+    # "\ud800" is valid JSON but no file name (a lone surrogate cannot be encoded).
+    _edit(root, lambda s: s["views"][0].update(image="\ud800.exr"))
+    with pytest.raises(
+        dataset.DatasetError, match=r"views\[0\]\.image: '\\ud800\.exr' is not a valid file name"
+    ):
+        dataset.read(root)
+
+
+def test_a_file_name_that_is_not_utf8_is_read(root):
+    # The file b"\xff.exr" is "\udcff.exr" to Python (and in scene.json).
+    image, _ = fio.read_exr(root / "view_000.exr")
+    os.rename(root / "view_000.exr", os.fsencode(root) + b"/\xff.exr")
+    _edit(root, lambda s: s["views"][0].update(image="\udcff.exr"))
+    ds = dataset.read(root)
+    np.testing.assert_array_equal(ds.images[0], image)
+    assert Path(os.fsdecode(os.fsencode(root) + b"/\xff.exr")).resolve() in ds.files
+
+
+def test_an_image_whose_data_window_is_not_its_display_window_is_refused(root):
+    # The middle 8 x 8 of the view stored as the data window of a 16 x 16 frame: read before as
+    # an 8 x 8 image (a fit then failed with a large misfit blamed on the camera or model).
+    import OpenEXR
+
+    image, _ = fio.read_exr(root / "view_000.exr")
+    header = {
+        "compression": OpenEXR.ZIP_COMPRESSION,
+        "type": OpenEXR.scanlineimage,
+        "displayWindow": (np.array([0, 0], np.int32), np.array([RES - 1] * 2, np.int32)),
+        "dataWindow": (np.array([4, 4], np.int32), np.array([11, 11], np.int32)),
+    }
+    with OpenEXR.File(header, {"RGB": np.ascontiguousarray(image[4:12, 4:12])}) as f:
+        f.write(str(root / "view_000.exr"))
+    with pytest.raises(
+        dataset.DatasetError,
+        match=r"views\[0\]\.image: cannot read view_000\.exr: .*the data window \(columns 4 to "
+        r"11, rows 4 to 11\) is not the display window \(columns 0 to 15, rows 0 to 15\)",
+    ):
+        dataset.read(root)

@@ -4,6 +4,7 @@ arguments are checked at the public boundary (ValueError/TypeError naming the ar
 
 from __future__ import annotations
 
+import os
 import struct
 from pathlib import Path
 
@@ -111,6 +112,50 @@ def test_exr_chunk_counts_are_checked_before_reading_the_table(tmp_path):
         path.write_bytes(_insert_attr(data, b"chunkCount", b"int", struct.pack("<i", count)))
         with pytest.raises(ValueError, match=rf"c\.exr: .*{match}"):
             io.read_exr(path)
+
+
+def _windowed_exr(path: Path, image: np.ndarray, origin: tuple[int, int], display: int) -> Path:
+    """An EXR storing ``image`` as its data window at (column, row) ``origin`` of a
+    ``display`` x ``display`` display window (write_exr always writes the two equal)."""
+    import OpenEXR
+
+    (x0, y0), (h, w) = origin, image.shape[:2]
+    header = {
+        "compression": OpenEXR.ZIP_COMPRESSION,
+        "type": OpenEXR.scanlineimage,
+        "displayWindow": (np.array([0, 0], np.int32), np.array([display - 1] * 2, np.int32)),
+        "dataWindow": (np.array([x0, y0], np.int32), np.array([x0 + w - 1, y0 + h - 1], np.int32)),
+    }
+    with OpenEXR.File(header, {"RGB": np.ascontiguousarray(image, np.float32)}) as f:
+        f.write(str(path))
+    return path
+
+
+def test_exr_whose_data_window_is_not_its_display_window_is_refused(tmp_path):
+    # A 4 x 4 data window at (2, 2) in an 8 x 8 frame: read before as a 4 x 4 image, as if the
+    # stored pixels were the whole picture.
+    path = _windowed_exr(tmp_path / "w.exr", np.ones((4, 4, 3)), (2, 2), 8)
+    windows = (
+        r"w\.exr: the data window \(columns 2 to 5, rows 2 to 5\) is not the display window "
+        r"\(columns 0 to 7, rows 0 to 7\)"
+    )
+    with pytest.raises(ValueError, match=windows):
+        io.read_exr(path)
+    with pytest.raises(ValueError, match=windows):
+        io.read_envmap(path, "sphere")
+    # The same file with the two windows equal is read.
+    path = _windowed_exr(tmp_path / "o.exr", np.full((8, 8, 3), 2.0), (0, 0), 8)
+    np.testing.assert_array_equal(io.read_exr(path)[0], np.full((8, 8, 3), 2.0, np.float32))
+
+
+def test_a_file_name_that_is_not_utf8_is_read(tmp_path):
+    # b"\xff.exr" is "\udcff.exr" to Python; OpenEXR refused such a str path with a hint
+    # meant for programmers ("pass a filesystem path as str").
+    image = np.arange(8 * 8 * 3, dtype=np.float32).reshape(8, 8, 3)
+    io.write_exr(tmp_path / "a.exr", image)
+    os.rename(tmp_path / "a.exr", os.fsencode(tmp_path) + b"/\xff.exr")
+    np.testing.assert_array_equal(io.read_exr(tmp_path / "\udcff.exr")[0], image)
+    assert io.read_envmap(tmp_path / "\udcff.exr", "sphere").resolution == (8, 8)
 
 
 # ---- arguments ---------------------------------------------------------------------------------

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import warnings
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, BinaryIO, NamedTuple
 
 import numpy as np
 
@@ -19,9 +19,9 @@ from ._common import (
     _as_float_image,
     _as_path,
     _check_choice,
-    _check_readable,
     _check_rotation,
 )
+from ._open import open_regular
 from .layouts import (
     _CROSS_GRID,
     _DEFAULT_LAYOUT,
@@ -52,11 +52,11 @@ from .openexr import (
     _compression,
     _float_dtype,
     _openexr,
+    _read_exr_stream,
     _tile_size,
-    read_exr,
     write_exr,
 )
-from .radiance import _HDR_EXTENSIONS, read_hdr, write_hdr
+from .radiance import _HDR_EXTENSIONS, _read_hdr_stream, write_hdr
 
 
 class EnvmapArrays(NamedTuple):
@@ -80,9 +80,9 @@ class EnvmapArrays(NamedTuple):
 # ---- any image file -------------------------------------------------------------------------
 
 
-def _file_kind(path: Path) -> str:
-    with open(path, "rb") as f:
-        magic = f.read(4)
+def _file_kind(f: BinaryIO, path: Path) -> str:
+    magic = f.read(4)
+    f.seek(0)
     if magic == _EXR_MAGIC:
         return "exr"
     if magic[:2] == b"#?":
@@ -97,13 +97,19 @@ def _file_kind(path: Path) -> str:
 _STRING_ATTRS = ("fresnelfit_layout", "fresnelfit_face", "fresnelfit_half", "fresnelfit_convention")
 
 
-def _read_any(path: Path, channels) -> tuple[np.ndarray, dict, dict]:
-    """``(image, attrs, raw header)``; attrs: fresnelfit/OpenEXR envmap attributes found."""
-    _check_readable(path)
-    kind = _file_kind(path)
+def _read_any(path: Path, channels, open_file=open_regular) -> tuple[np.ndarray, dict, dict]:
+    """``(image, attrs, raw header)``; attrs: fresnelfit/OpenEXR envmap attributes found.  The
+    file is read from the one binary file ``open_file(path)`` gives (and closed)."""
+    with open_file(path) as f:
+        kind = _file_kind(f, path)
+        if kind == "hdr" and channels is not None:
+            raise ValueError(f"{path}: channels=... applies to OpenEXR files only")
+        if kind == "exr":
+            image, header = _read_exr_stream(f, path, channels)
+        else:
+            image, header = _read_hdr_stream(f, path)
     attrs: dict[str, Any] = {}
     if kind == "exr":
-        image, header = read_exr(path, channels=channels)
         exr = _openexr()
         env = header.get("envmap")
         if env is not None:
@@ -121,9 +127,6 @@ def _read_any(path: Path, channels) -> tuple[np.ndarray, dict, dict]:
         if rot is not None:
             attrs["fresnelfit_rotation"] = _file_rotation(path, rot)
         return image, attrs, header
-    if channels is not None:
-        raise ValueError(f"{path}: channels=... applies to OpenEXR files only")
-    image, header = read_hdr(path)
     for key in _STRING_ATTRS:
         if key in header:
             attrs[key] = header[key]
@@ -268,6 +271,12 @@ def read_envmap_arrays(
 
     See :func:`read_envmap` for the arguments; returns :class:`EnvmapArrays`.
     """
+    return _read_arrays(path, layout, nonfinite, channels, convention, open_regular)
+
+
+def _read_arrays(path, layout, nonfinite, channels, convention, open_file) -> EnvmapArrays:
+    """:func:`read_envmap_arrays`, each file read from the one binary file ``open_file(p)``
+    gives for it (:func:`fresnelfit.dataset.read` hands over the files it opened)."""
     path = _as_path(path)
     _check_layout(layout)
     _check_choice(nonfinite, "nonfinite", ("raise", "clean"))
@@ -292,7 +301,7 @@ def read_envmap_arrays(
             )
         layers, rotation = [], None
         for p in files:
-            image, attrs, _ = _read_any(p, channels)
+            image, attrs, _ = _read_any(p, channels, open_file)
             _check_aspect(p, layout, image.shape)
             layers.append(_handle_pixels(p, image, nonfinite))
             if rotation is None:
@@ -306,7 +315,7 @@ def read_envmap_arrays(
         _check_kind_convention(path, LAYOUTS[layout], convention)
         return EnvmapArrays(LAYOUTS[layout], np.stack(layers), rotation, layout)
 
-    image, attrs, _ = _read_any(path, channels)
+    image, attrs, _ = _read_any(path, channels, open_file)
     declared = _declared(attrs)
     if layout is None:
         layout = declared or _layout_from_aspect(path, image.shape)

@@ -4,16 +4,18 @@ the library reads a file."""
 
 from __future__ import annotations
 
+import os
 import struct
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 
 from .._files import atomic_path
 from .._validate import check_memory
-from ._common import _as_float_image, _as_path, _check_readable, _is_int
+from ._common import _as_float_image, _as_path, _is_int
+from ._open import open_regular
 
 # ---- OpenEXR --------------------------------------------------------------------------------
 
@@ -71,81 +73,82 @@ def _read_cstring(f, path: Path, limit: int = 256) -> bytes:
             raise ValueError(f"{path}: not a valid OpenEXR file (attribute name too long)")
 
 
-def _check_exr_structure(path: Path) -> None:
-    """Raise ``ValueError`` if ``path`` is not an OpenEXR file or is cut short.
+def _check_exr_structure(f: BinaryIO, path: Path) -> None:
+    """Raise ``ValueError`` if the open file ``f`` (``path`` names it) is not an OpenEXR file
+    or is cut short.
 
     The OpenEXR library reads a cut file without an error when the missing bytes hold only
     chunks it does not decode (smaller mip levels), or prints a warning and returns no data;
     this check parses the header and the chunk offset table and makes sure the last chunk
     lies within the file.  Multi-part and deep files are left to the library.
     """
-    size = path.stat().st_size
-    with open(path, "rb") as f:
-        if f.read(4) != _EXR_MAGIC:
-            raise ValueError(f"{path}: not an OpenEXR file (wrong magic number)")
-        head = f.read(4)
-        if len(head) < 4:
+    size = f.seek(0, os.SEEK_END)
+    f.seek(0)
+    if f.read(4) != _EXR_MAGIC:
+        raise ValueError(f"{path}: not an OpenEXR file (wrong magic number)")
+    head = f.read(4)
+    if len(head) < 4:
+        raise ValueError(f"{path}: truncated OpenEXR file (the header is cut short)")
+    version = struct.unpack("<i", head)[0]
+    if version & 0x1800:  # multi-part or deep ("non-image") files
+        return
+    tiled_flag = bool(version & 0x200)
+    attrs: dict[str, bytes] = {}
+    while True:
+        name = _read_cstring(f, path)
+        if not name:
+            break
+        _read_cstring(f, path)  # the type name
+        raw = f.read(4)
+        if len(raw) < 4:
             raise ValueError(f"{path}: truncated OpenEXR file (the header is cut short)")
-        version = struct.unpack("<i", head)[0]
-        if version & 0x1800:  # multi-part or deep ("non-image") files
-            return
-        tiled_flag = bool(version & 0x200)
-        attrs: dict[str, bytes] = {}
-        while True:
-            name = _read_cstring(f, path)
-            if not name:
-                break
-            _read_cstring(f, path)  # the type name
-            raw = f.read(4)
-            if len(raw) < 4:
-                raise ValueError(f"{path}: truncated OpenEXR file (the header is cut short)")
-            n = struct.unpack("<i", raw)[0]
-            if n < 0:
-                raise ValueError(f"{path}: not a valid OpenEXR file (negative attribute size)")
-            value = f.read(n) if n <= size - f.tell() else b""
-            if len(value) < n:
-                raise ValueError(f"{path}: truncated OpenEXR file (the header is cut short)")
-            attrs[name.decode("latin-1")] = value
-        table_start = f.tell()
-        count = _exr_chunk_count(attrs, tiled_flag)
-        if count is not None and count < 0:
-            raise ValueError(f"{path}: not a valid OpenEXR file (negative chunk count {count})")
-        if count is not None and 8 * count > size - table_start:  # never allocate the claim
-            raise ValueError(
-                f"{path}: truncated or corrupt OpenEXR file (the header's image needs a chunk "
-                f"offset table of {8 * count} bytes at offset {table_start}; the file has {size} "
-                "bytes)"
-            )
-        _check_exr_memory(path, attrs)
-        if count is None:
-            return
-        table = f.read(8 * count)
-        if len(table) < 8 * count:
-            raise ValueError(
-                f"{path}: truncated OpenEXR file (the chunk offset table needs {8 * count} bytes "
-                f"at offset {table_start}; the file has {size} bytes)"
-            )
-        offsets = np.frombuffer(table, dtype="<u8")
-        bad = (offsets < table_start + 8 * count) | (offsets >= size)
-        if bad.any():
-            k = int(np.argmax(bad))
-            raise ValueError(
-                f"{path}: truncated or incomplete OpenEXR file ({int(bad.sum())} of {count} "
-                f"chunks lie outside the file, the first is chunk {k} at offset {int(offsets[k])}; "
-                f"the file has {size} bytes)"
-            )
-        last = int(offsets.max())
-        f.seek(last)
-        chunk_head = 20 if tiled_flag else 8
-        raw = f.read(chunk_head)
-        if len(raw) < chunk_head:
-            raise ValueError(f"{path}: truncated OpenEXR file (the last chunk is cut short)")
-        data_size = struct.unpack("<i", raw[-4:])[0]
-        if data_size < 0 or last + chunk_head + data_size > size:
-            raise ValueError(
-                f"{path}: truncated OpenEXR file (the last chunk, at offset {last}, needs "
-                f"{chunk_head + data_size} bytes; the file ends after {size - last})"
-            )
+        n = struct.unpack("<i", raw)[0]
+        if n < 0:
+            raise ValueError(f"{path}: not a valid OpenEXR file (negative attribute size)")
+        value = f.read(n) if n <= size - f.tell() else b""
+        if len(value) < n:
+            raise ValueError(f"{path}: truncated OpenEXR file (the header is cut short)")
+        attrs[name.decode("latin-1")] = value
+    table_start = f.tell()
+    count = _exr_chunk_count(attrs, tiled_flag)
+    if count is not None and count < 0:
+        raise ValueError(f"{path}: not a valid OpenEXR file (negative chunk count {count})")
+    if count is not None and 8 * count > size - table_start:  # never allocate the claim
+        raise ValueError(
+            f"{path}: truncated or corrupt OpenEXR file (the header's image needs a chunk "
+            f"offset table of {8 * count} bytes at offset {table_start}; the file has {size} "
+            "bytes)"
+        )
+    _check_exr_memory(path, attrs)
+    if count is None:
+        return
+    table = f.read(8 * count)
+    if len(table) < 8 * count:
+        raise ValueError(
+            f"{path}: truncated OpenEXR file (the chunk offset table needs {8 * count} bytes "
+            f"at offset {table_start}; the file has {size} bytes)"
+        )
+    offsets = np.frombuffer(table, dtype="<u8")
+    bad = (offsets < table_start + 8 * count) | (offsets >= size)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise ValueError(
+            f"{path}: truncated or incomplete OpenEXR file ({int(bad.sum())} of {count} "
+            f"chunks lie outside the file, the first is chunk {k} at offset {int(offsets[k])}; "
+            f"the file has {size} bytes)"
+        )
+    last = int(offsets.max())
+    f.seek(last)
+    chunk_head = 20 if tiled_flag else 8
+    raw = f.read(chunk_head)
+    if len(raw) < chunk_head:
+        raise ValueError(f"{path}: truncated OpenEXR file (the last chunk is cut short)")
+    data_size = struct.unpack("<i", raw[-4:])[0]
+    if data_size < 0 or last + chunk_head + data_size > size:
+        raise ValueError(
+            f"{path}: truncated OpenEXR file (the last chunk, at offset {last}, needs "
+            f"{chunk_head + data_size} bytes; the file ends after {size - last})"
+        )
 
 
 # Bytes per sample of OpenEXR's pixel types (UINT, HALF, FLOAT).
@@ -279,22 +282,53 @@ def read_exr(path, *, channels=None) -> tuple[np.ndarray, dict]:
     by any other channels in alphabetical order.  float16 and float32 (and uint) channels are
     returned as float32 (float16 exactly).  Scanline and tiled files are read; for mip- and
     rip-mapped files, level 0.  The header is OpenEXR's, as the ``OpenEXR`` package gives it.
+    The file is opened once and read only through that descriptor.
 
     Raises ``FileNotFoundError`` for a missing file and ``ValueError`` for a file that is not
-    OpenEXR, is truncated, lacks a requested channel, or whose header claims an image larger
+    OpenEXR, is truncated, lacks a requested channel, whose header claims an image larger
     than the file could hold or than memory can (single-part files; checked before the OpenEXR
-    library allocates it).
+    library allocates it), or whose data window (the pixels stored) is not its display window
+    (the image's frame): such a file is refused, naming both windows, rather than returned at
+    the data window's size or placed into the display window.
     """
     path = _as_path(path)
-    _check_readable(path)
-    _check_exr_structure(path)
+    with open_regular(path) as f:
+        return _read_exr_stream(f, path, channels)
+
+
+def _window(box) -> str:
+    (x0, y0), (x1, y1) = ((int(v) for v in corner) for corner in box)
+    return f"columns {x0} to {x1}, rows {y0} to {y1}"
+
+
+def _windows_differ(path: Path, header: dict) -> str | None:
+    """The refusal of a file whose data window is not its display window, or None."""
+    data, display = header.get("dataWindow"), header.get("displayWindow")
+    if data is None or display is None or _window(data) == _window(display):
+        return None
+    return (
+        f"{path}: the data window ({_window(data)}) is not the display window "
+        f"({_window(display)}); only images whose stored pixels fill the display window "
+        "exactly are read"
+    )
+
+
+def _read_exr_stream(f: BinaryIO, path: Path, channels=None) -> tuple[np.ndarray, dict]:
+    """:func:`read_exr` of the open binary file ``f`` (``path`` names it in messages), read
+    from ``f`` alone."""
+    _check_exr_structure(f, path)
+    f.seek(0)
     exr = _openexr()
     try:
-        with exr.File(str(path), separate_channels=True) as f:
-            header = dict(f.header())
-            arrays = {name: np.array(ch.pixels) for name, ch in f.channels().items()}
+        with exr.File(f, separate_channels=True) as ef:
+            header = dict(ef.header())
+            refusal = _windows_differ(path, header)
+            channels_read = () if refusal else ef.channels().items()
+            arrays = {name: np.array(ch.pixels) for name, ch in channels_read}
     except (RuntimeError, ValueError) as e:
         raise ValueError(f"{path}: OpenEXR could not read the file: {e}") from e
+    if refusal:
+        raise ValueError(refusal)
     if not arrays:
         raise ValueError(f"{path}: the OpenEXR file holds no image channels")
     names = _channel_request(channels, path, list(arrays))

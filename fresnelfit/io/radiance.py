@@ -7,13 +7,14 @@ import math
 import re
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 
 from .._files import atomic_path
 from .._validate import check_finite_array, check_memory
-from ._common import NegativeRadianceWarning, _as_float_image, _as_path, _check_readable
+from ._common import NegativeRadianceWarning, _as_float_image, _as_path
+from ._open import open_regular
 
 # ---- Radiance .hdr (RGBE) -------------------------------------------------------------------
 
@@ -139,10 +140,16 @@ def read_hdr(path) -> tuple[np.ndarray, dict]:
     ``format``, ``exposure``, ``resolution`` and every other ``NAME=value`` line (names
     lower-cased).  A resolution line claiming more pixels than the rest of the file could encode,
     or than memory can hold, is refused (``ValueError`` naming the file) before any allocation.
+    The file is opened once and read only through that descriptor.
     """
     path = _as_path(path)
-    _check_readable(path)
-    buf = path.read_bytes()
+    with open_regular(path) as f:
+        return _read_hdr_stream(f, path)
+
+
+def _read_hdr_stream(f: BinaryIO, path: Path) -> tuple[np.ndarray, dict]:
+    """:func:`read_hdr` of the open binary file ``f`` (``path`` names it in messages)."""
+    buf = f.read()
     if not buf.startswith(b"#?"):
         raise ValueError(f"{path}: not a Radiance HDR file (it does not start with '#?')")
     pos = buf.find(b"\n")
