@@ -43,16 +43,22 @@ def memory_limit() -> int:
 
     The machine's physical memory, or ``FRESNELFIT_MEMORY_LIMIT`` (bytes) when that is set: a
     request estimated above it is refused with :class:`RequestTooLargeError` instead of failing
-    half-way with a ``MemoryError`` or an XLA ``RESOURCE_EXHAUSTED``.
+    half-way with a ``MemoryError`` or an XLA ``RESOURCE_EXHAUSTED``.  A value that is not a
+    finite number of at least 1 byte (``inf``, ``nan``, ``0``, ``-5``) is a ``ValueError``.
     """
+    import math
+
     env = os.environ.get("FRESNELFIT_MEMORY_LIMIT")
     if env:
         try:
-            return int(float(env))
+            value = float(env)
         except ValueError:
+            value = math.nan
+        if not (math.isfinite(value) and value >= 1):  # inf, 1e400, nan, 0, negative
             raise ValueError(
-                f"FRESNELFIT_MEMORY_LIMIT must be a number of bytes; got {env!r}"
-            ) from None
+                f"FRESNELFIT_MEMORY_LIMIT must be a positive number of bytes; got {env!r}"
+            )
+        return int(value)
     try:
         return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
     except (ValueError, OSError, AttributeError):  # not POSIX: no limit we can know

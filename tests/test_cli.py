@@ -314,3 +314,66 @@ def test_the_console_script_leaves_a_late_interrupt_alone(monkeypatch, capsys):
     finally:
         signal.signal(signal.SIGINT, before)
     assert capsys.readouterr().out.strip()  # the version
+
+
+def test_fit_without_a_guess_starts_where_the_help_says(tmp_path, monkeypatch, capsys):
+    """No dataset guess, --free ior,kd: the start is the help's ior 1.5, exponent 30, kd 0.5,
+    ks 1, and what is not free stays there (a Phong lobe of exponent 30, not a mirror); the
+    report and the printout say so.  fit.fit is a stand-in (the start is what is tested)."""
+    from data_synth import datasets
+    from fresnelfit import dataset, fit
+
+    rng = np.random.default_rng(6)
+    env = tmp_path / "env.exr"
+    ffio.write_envmap(env, envmap.LatLong((rng.random((8, 16, 3)) + 0.1).astype(np.float32)))
+    ds = dataset.write(
+        tmp_path / "ds",
+        [rng.random((16, 16, 3)).astype(np.float32)],
+        datasets.orbit_cameras(1),
+        mesh={"generator": "uv_sphere", "args": {"n_lat": 4, "n_lon": 8}},
+        environment=env,
+    )
+    started = []
+
+    def stand_in(images, mesh, cameras, env, material, *, free, **kwargs):
+        started.append((material, free))
+        names = list(free)
+        return fit.FitResult(
+            params={n: 0.5 for n in names},
+            stderr={n: 0.01 for n in names},
+            material=material,
+            labels=names,
+            covariance=np.eye(len(names)),
+            correlation=np.eye(len(names)),
+            residuals=[np.zeros_like(np.asarray(im)) for im in images],
+            loss=0.0,
+            loss_history=[0.0],
+            iterations=1,
+            converged=True,
+            result="a stand-in",
+            wall_time=0.0,
+        )
+
+    monkeypatch.setattr(fit, "fit", stand_in)
+    assert cli.main(["fit", str(ds), "--free", "ior,kd"]) == 0
+    ((material, free),) = started
+    assert free == ("ior", "kd")
+    assert material.exponent is not None and float(material.exponent) == 30.0
+    assert float(material.fresnel.ior) == 1.5 and float(material.kd) == 0.5
+    assert float(material.ks) == 1.0
+    start = json.loads((ds / "fit" / "report.json").read_text())["start"]
+    assert start["exponent"] == 30.0 and start["mirror"] is False
+    assert start["ior"] == 1.5 and start["kd"] == 0.5 and start["ks"] == 1.0
+    assert start["fixed"] == ["exponent", "ks"] and start["from"] == "the defaults"
+    out = capsys.readouterr().out
+    assert (
+        "start (the defaults): ior 1.5, exponent 30, kd 0.5, ks 1; kept fixed: exponent, ks" in out
+    )
+    helptext = subprocess.run(
+        [sys.executable, "-m", "fresnelfit", "fit", "--help"],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=120,
+    ).stdout
+    assert "ior 1.5, exponent 30, kd 0.5, ks 1" in " ".join(helptext.split())

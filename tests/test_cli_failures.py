@@ -4,8 +4,10 @@ before any work, and no file a user would not expect to lose is lost."""
 
 from __future__ import annotations
 
+import io
 import json
 import os
+import re
 import stat
 import subprocess
 import sys
@@ -358,3 +360,124 @@ def test_console_script_prints_no_traceback_and_help_documents_debugging(tmp_pat
         [*run, "convert", "--help"], capture_output=True, text=True, check=True, timeout=120
     ).stdout
     assert "FRESNELFIT_DEBUG=1" in helptext and "--force" in helptext
+
+
+# ---- output folders, a closed standard output, the memory limit --------------------------------
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory, probe) -> Path:
+    """A 1-view 16^2 dataset without a guess (dataset.write: no rendering) under the probe."""
+    from data_synth import datasets
+    from fresnelfit import dataset
+
+    rng = np.random.default_rng(5)
+    return dataset.write(
+        tmp_path_factory.mktemp("ds") / "ds",
+        [rng.random((16, 16, 3)).astype(np.float32)],
+        datasets.orbit_cameras(1),
+        mesh={"generator": "uv_sphere", "args": {"n_lat": 4, "n_lon": 8}},
+        environment=probe,
+    )
+
+
+def _stand_in_fit(images, mesh, cameras, env, material, *, free, **kwargs):
+    """fit.fit's result without fitting: the start, converged (the files are what is tested)."""
+    from fresnelfit import fit
+
+    names = list(free)
+    return fit.FitResult(
+        params={n: 0.5 for n in names},
+        stderr={n: 0.01 for n in names},
+        material=material,
+        labels=names,
+        covariance=np.eye(len(names)),
+        correlation=np.eye(len(names)),
+        residuals=[np.zeros_like(np.asarray(im)) for im in images],
+        loss=0.0,
+        loss_history=[0.0],
+        iterations=1,
+        converged=True,
+        result="a stand-in",
+        wall_time=0.0,
+    )
+
+
+def _no_work(*args, **kwargs):
+    raise AssertionError("the work started before --out was checked")
+
+
+@pytest.mark.parametrize("command", ["fit", "demo", "crosscheck"])
+def test_out_a_dangling_link_is_refused_before_any_work(
+    tiny_dataset, tmp_path, monkeypatch, capsys, command
+):
+    from fresnelfit import fit, study
+
+    monkeypatch.setattr(fit, "fit", _no_work)
+    monkeypatch.setattr(study, "fresnel_accuracy", _no_work)  # the demo's first step
+    link = tmp_path / "dangling"
+    link.symlink_to(tmp_path / "nowhere")
+    argv = [command, *([str(tiny_dataset)] if command == "fit" else []), "--out", str(link)]
+    assert cli.main(argv) == 2
+    line = _error(capsys)
+    want = f"--out {link} is a symbolic link to {tmp_path / 'nowhere'}, which does not exist"
+    assert want in line, line
+    assert _listing(tmp_path) == ["dangling"]
+
+
+class _ClosedPipe:
+    """A standard output whose reader has gone (``| head -c 20``): every write fails."""
+
+    def write(self, text):
+        raise BrokenPipeError(32, "Broken pipe")
+
+    def flush(self):
+        raise BrokenPipeError(32, "Broken pipe")
+
+
+def test_a_closed_standard_output_ends_the_output_quietly(tiny_dataset, tmp_path, monkeypatch):
+    from fresnelfit import fit
+
+    monkeypatch.setattr(fit, "fit", _stand_in_fit)
+    err = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", err)
+    monkeypatch.setattr(sys, "stdout", _ClosedPipe())
+    out = tmp_path / "fit"
+    assert cli.main(["fit", str(tiny_dataset), "--out", str(out)]) == 0, err.getvalue()
+    assert _listing(out) == sorted(
+        ["report.json", "observed_000.png", "fitted_000.png", "residual_000.png"]
+    )
+    plot = tmp_path / "p.png"
+    assert cli.main(["study", "fresnel", "--samples", "101", "--plot", str(plot)]) == 0
+    assert plot.read_bytes()[:4] == b"\x89PNG"
+    assert "error" not in err.getvalue() and "Broken pipe" not in err.getvalue(), err.getvalue()
+
+
+def test_the_console_script_exits_quietly_into_a_closed_pipe(tmp_path):
+    # The table is flushed as the process ends: a pipe whose reader has closed it already.
+    read, write = os.pipe()
+    os.close(read)
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "fresnelfit", "study", "fresnel", "--samples", "101"],
+            stdout=write,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=300,
+            check=False,
+        )
+    finally:
+        os.close(write)
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+
+
+@pytest.mark.parametrize("value", ["inf", "1e400", "-5", "0", "nan", "1G"])
+def test_a_memory_limit_that_is_no_positive_number_is_a_one_line_error(monkeypatch, capsys, value):
+    from fresnelfit import _validate
+
+    monkeypatch.setenv("FRESNELFIT_MEMORY_LIMIT", value)
+    want = f"FRESNELFIT_MEMORY_LIMIT must be a positive number of bytes; got {value!r}"
+    with pytest.raises(ValueError, match=re.escape(want)):
+        _validate.memory_limit()
+    assert cli.main(["study", "fresnel", "--samples", "101"]) == 2
+    assert _error(capsys) == f"fresnelfit: error: {want}"

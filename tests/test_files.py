@@ -1,10 +1,13 @@
 """Atomic file output: nothing half-written, links written through, permissions kept, read-only
-files left alone, and groups of files written all or nothing."""
+files left alone, and groups of files written all or nothing; in shared sticky folders no other
+user's link followed and no other user's file replaced; a held output folder confines writes."""
 
 from __future__ import annotations
 
 import os
+import shutil
 import stat
+from pathlib import Path
 
 import pytest
 
@@ -224,3 +227,143 @@ def test_link_inside_finds_a_link_the_folder_holds_on_the_way(tmp_path):
     assert _files.link_inside(ds / "real" / "fit", ds) is None
     assert _files.link_inside(tmp_path / "mine" / "fit", ds) is None
     assert _files.link_inside(tmp_path / "elsewhere" / "fit", ds) is None
+
+
+# ---- shared folders: another user's link or file in a sticky folder ---------------------------
+
+OTHER, THIRD = 54321, 54322  # user ids of no one on the machine: "another user"
+needs_root = pytest.mark.skipif(
+    not hasattr(os, "geteuid") or os.geteuid() != 0,
+    reason="giving a link or file to another user (chown) needs root",
+)
+
+
+def _sticky(folder, owner=None):
+    folder.mkdir()
+    folder.chmod(0o1777)
+    if owner is not None:
+        os.chown(folder, owner, owner)
+    return folder
+
+
+@needs_root
+def test_another_users_link_in_a_sticky_shared_folder_is_not_followed(tmp_path):
+    shared = _sticky(tmp_path / "shared")
+    victim = tmp_path / "notes.txt"
+    victim.write_text("keep")
+    for name, to in (("a.txt", victim), ("d", tmp_path), ("new.txt", tmp_path / "new.txt")):
+        (shared / name).symlink_to(to)
+        os.lchown(shared / name, OTHER, OTHER)
+    for out in (shared / "a.txt", shared / "d" / "notes.txt", shared / "new.txt"):
+        with pytest.raises(_files.OutputLinkError, match=rf"owned by user id {OTHER} in "):
+            write_text_atomic(out, "clobbered")
+    # The same rule on a link in a link's target: a link of mine to the planted one.
+    (tmp_path / "mine.txt").symlink_to(shared / "a.txt")
+    with pytest.raises(_files.OutputLinkError, match=r"shared/a\.txt is a symbolic link"):
+        write_text_atomic(tmp_path / "mine.txt", "clobbered")
+    assert victim.read_text() == "keep" and not (tmp_path / "new.txt").exists()
+    assert sorted(p.name for p in shared.iterdir()) == ["a.txt", "d", "new.txt"]
+
+
+@needs_root
+def test_another_users_file_in_a_sticky_folder_is_refused_and_no_backup_is_left(tmp_path):
+    folder = _sticky(tmp_path / "shared", owner=OTHER)
+    planted = folder / "report.json"
+    planted.write_text("planted")
+    planted.chmod(0o666)
+    os.chown(planted, THIRD, THIRD)
+    with pytest.raises(PermissionError, match=rf"belongs to user id {THIRD} .* sticky folder"):
+        write_text_atomic(planted, "new")
+    assert _listing(folder) == ["report.json"] and planted.read_text() == "planted"
+    os.chown(planted, OTHER, OTHER)  # the folder's owner's: refused too (the caller is neither)
+    with pytest.raises(PermissionError, match="sticky folder"):
+        write_text_atomic(planted, "new")
+    os.chown(folder, 0, 0)  # the caller's folder: its files may be replaced
+    write_text_atomic(planted, "new")
+    assert planted.read_text() == "new" and _listing(folder) == ["report.json"]
+
+
+@needs_root
+def test_a_commit_makes_no_backup_it_could_not_remove(tmp_path):
+    """As another user (this process's effective user id, for the commit only): renaming over a
+    third user's file in a sticky folder fails, and the commit must not leave behind the
+    hard-link backup of that file, which it could not remove."""
+    import tempfile
+
+    top = Path(tempfile.mkdtemp(prefix="ff-commit-"))  # outside the root-only tmp_path
+    try:
+        top.chmod(0o755)
+        folder = _sticky(top / "shared")
+        target = folder / "report.json"
+        target.write_text("planted")
+        target.chmod(0o666)  # linkable by anyone (fs.protected_hardlinks allows it then)
+        os.chown(target, THIRD, THIRD)
+        tmp = folder / ".tmp.json"
+        os.seteuid(OTHER)
+        try:
+            tmp.write_text("new")
+            with pytest.raises(PermissionError):
+                _files._commit([(tmp, target, target)])
+            tmp.unlink()
+        finally:
+            os.seteuid(0)
+        assert _listing(folder) == ["report.json"]  # no .report.json.PID.0.bak
+        assert target.read_text() == "planted"
+    finally:
+        shutil.rmtree(top)
+
+
+# ---- an output folder held open -----------------------------------------------------------------
+
+
+def _dataset_with_fit(tmp_path):
+    ds, away = tmp_path / "ds", tmp_path / "away"
+    (ds / "fit").mkdir(parents=True)
+    away.mkdir()
+    return ds, away
+
+
+def _swap(ds, away):
+    """What the dataset's owner may do meanwhile: move ``fit`` aside, link ``fit`` elsewhere."""
+    os.rename(ds / "fit", ds / "moved")
+    (ds / "fit").symlink_to(away, target_is_directory=True)
+
+
+def test_a_held_folder_refuses_a_link_planted_on_its_path(tmp_path):
+    ds, away = _dataset_with_fit(tmp_path)
+    with _files.OutputFolder(ds / "fit", no_links_in=ds) as folder:
+        _swap(ds, away)
+        with pytest.raises(_files.OutputOutsideError, match=r"fit is a symbolic link inside .*"):
+            with transaction(within=folder):  # refused when the group starts
+                write_text_atomic(ds / "fit" / "report.json", "x")
+    assert _listing(away) == [] and _listing(ds / "moved") == []
+
+
+def test_a_held_folder_refuses_a_link_planted_while_its_files_are_written(tmp_path):
+    ds, away = _dataset_with_fit(tmp_path)
+    with _files.OutputFolder(ds / "fit", no_links_in=ds) as folder:
+        with pytest.raises(
+            _files.OutputOutsideError, match=r"made after the folder was checked; .* nothing was"
+        ):
+            with transaction(within=folder):
+                write_text_atomic(ds / "fit" / "report.json", "x")
+                _swap(ds, away)  # after the first file, before the renames
+    assert _listing(away) == [] and _listing(ds / "moved") == []  # no file, no temporary
+
+
+@pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="needs /proc/self/fd (Linux)")
+def test_a_held_folder_gets_its_files_even_if_the_path_changes_after_the_last_check(
+    tmp_path, monkeypatch
+):
+    # The checks bypassed, as if the link came between the last check and the renames: the
+    # renames go through the folder's descriptor, never through the new link.
+    ds, away = _dataset_with_fit(tmp_path)
+    with _files.OutputFolder(ds / "fit", no_links_in=ds) as folder:
+        monkeypatch.setattr(_files.OutputFolder, "verify", lambda self, later=False: None)
+        with transaction(within=folder):
+            with atomic_path(ds / "fit" / "report.json") as tmp:
+                tmp.write_text("the report")
+                _swap(ds, away)  # while the file is written
+    assert _listing(away) == []
+    assert _listing(ds / "moved") == ["report.json"]
+    assert (ds / "moved" / "report.json").read_text() == "the report"

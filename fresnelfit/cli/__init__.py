@@ -12,7 +12,9 @@ failure leaves no new file and every existing one as it was.  ``convert`` and ``
 refuse to overwrite their input unless given ``--force``.  Every failure ends in one line
 ``fresnelfit: error: ...`` on standard error and a non-zero exit status (2 for bad input, files
 and requests too large for the machine; 1 for any other failure; 130 when interrupted);
-``--debug`` or ``FRESNELFIT_DEBUG=1`` shows the traceback instead.
+``--debug`` or ``FRESNELFIT_DEBUG=1`` shows the traceback instead.  A standard output closed
+by its reader (``| head``) ends the output quietly (:mod:`~fresnelfit.cli._streams`): the
+command's files are written and its exit status is its own.
 
 This module holds the parser and :func:`main`; each command lives in its own module
 (:mod:`~fresnelfit.cli.convert`, :mod:`~fresnelfit.cli.crosscheck`, :mod:`~fresnelfit.cli.fit`,
@@ -31,6 +33,7 @@ import warnings
 from pathlib import Path
 
 from ._common import _FORMATS, _MADE_DIRS, _remove_made_dirs
+from ._streams import quiet_when_closed
 from .convert import _run_convert
 from .crosscheck import _run_crosscheck
 from .demo import _run_demo
@@ -54,12 +57,16 @@ sets a lower limit); 1 for any other failure; 130 when interrupted.  Errors are 
 
 Output files are written all or nothing: each goes to a temporary name beside its target and
 every one is renamed into place only when all were written, so a failure leaves no new file and
-keeps existing ones unchanged.  Writing to a symbolic link writes its target (the link stays);
-an existing file keeps its permissions; read-only files are not replaced; convert and prefilter
+keeps existing ones unchanged.  Writing to a symbolic link writes its target (the link stays),
+except another user's link in a sticky folder anyone may write to (/tmp: the kernel's
+fs.protected_symlinks rule); another user's file in a sticky folder is not replaced either; an
+existing file keeps its permissions; read-only files are not replaced; convert and prefilter
 refuse to overwrite their input (also through links) unless given --force.  fit never writes
 over a file of its dataset, never through a link that leads out of --out, and never into an
-output folder reached through a link the dataset holds (a dataset from elsewhere cannot make it
-write outside the folder you chose).
+output folder reached through a link the dataset holds, also one made while it fits (the
+folder is made before fitting and written through its open descriptor: a dataset from
+elsewhere cannot make it write outside the folder you chose).  A standard output closed by its
+reader (| head) ends the output quietly.
 """
 
 
@@ -192,8 +199,8 @@ def _build_parser() -> argparse.ArgumentParser:
         help="fit a material (IOR or R0, exponent, albedo) to a dataset's images",
         description="Fit a material to the images of a dataset folder (fresnelfit.dataset: "
         "scene.json, EXR views, the environment map) and write report.json and PNG images of "
-        "the observed, fitted and residual images.  Exit status 1 when the fit does not "
-        "converge.",
+        "the observed, fitted and residual images (report.json's start: where the fit began and "
+        "what it kept fixed).  Exit status 1 when the fit does not converge.",
     )
     fitp.add_argument("dataset", type=Path, help="dataset folder (holding scene.json)")
     fitp.add_argument(
@@ -212,7 +219,8 @@ def _build_parser() -> argparse.ArgumentParser:
         "--guess",
         default=None,
         metavar="NAME=VALUE,...",
-        help="starting values (default: the dataset's guess, else ior 1.5, exponent 30, kd 0.5)",
+        help="starting values (default: the dataset's guess, else ior 1.5, exponent 30, kd 0.5, "
+        "ks 1); what --free does not name stays at its start value",
     )
     fitp.add_argument(
         "--max-steps", type=_resolution, default=100, help="iterations at most (default 100)"
@@ -388,16 +396,21 @@ def _dispatch(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = _build_parser()
-    args = parser.parse_args(argv)
-    if args.version:
-        from .. import __version__
+    with quiet_when_closed():  # `fresnelfit ... | head`: a closed pipe ends the output
+        parser = _build_parser()
+        args = parser.parse_args(argv)
+        if args.version:
+            from .. import __version__
 
-        print(__version__)
-        return 0
-    if args.command is None:
-        parser.print_help()
-        return 2
+            print(__version__)
+            return 0
+        if args.command is None:
+            parser.print_help()
+            return 2
+        return _run(args)
+
+
+def _run(args) -> int:
     debug = args.debug or os.environ.get("FRESNELFIT_DEBUG", "") not in ("", "0")
     hint = "" if debug else " (--debug or FRESNELFIT_DEBUG=1 shows the traceback)"
     _MADE_DIRS.clear()

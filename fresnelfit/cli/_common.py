@@ -5,6 +5,7 @@ again, when still empty, if it fails)."""
 from __future__ import annotations
 
 import contextlib
+import os
 from pathlib import Path
 
 _FORMATS = ("markdown", "csv", "json")
@@ -69,6 +70,33 @@ def _outputs(path: Path, kind: str, layout, channels: int, exposure) -> list[Pat
     if exposure is not None:
         raise ValueError(f"--exposure applies to .png previews only; the output is {path}")
     return _output_paths(path, kind, layout, channels=channels)[1]
+
+
+def _check_out_folder(out: Path, flag: str = "--out") -> None:
+    """Refuse, before any work, an output folder that cannot be made or written: a symbolic link
+    to nothing (itself or a folder on the way: making it would fail after the work), something
+    that is not a folder, or a path through another user's link in a sticky shared folder."""
+    from .._files import check_link_owners
+
+    for p in (out, *out.parents):
+        if p.is_symlink() and not p.exists():
+            what = f"{flag} {out} is" if p == out else f"{flag} {out}: {p} is"
+            raise FileNotFoundError(
+                f"{what} a symbolic link to {os.readlink(p)}, which does not exist: make that "
+                f"folder, or choose another {flag}"
+            )
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"{flag} {out} exists and is not a folder")
+    check_link_owners(out)
+
+
+def _check_outputs(*paths: Path | None) -> None:
+    """Refuse, before any work, an output file that may not be written (resolve_target)."""
+    from .._files import resolve_target
+
+    for path in paths:
+        if path is not None:
+            resolve_target(path)
 
 
 def _guard_inputs(args, outputs: list[Path]) -> list[Path]:

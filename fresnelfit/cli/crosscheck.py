@@ -10,11 +10,13 @@ from pathlib import Path
 def _run_crosscheck(args) -> int:
     from tqdm import tqdm
 
-    from ..gl import crosscheck
+    from ._common import _check_out_folder
 
     out: Path | None = args.out
-    if out is not None and out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"--out {out} exists and is not a folder")
+    if out is not None:
+        _check_out_folder(out)  # before GL is even loaded
+    from ..gl import crosscheck
+
     with tqdm(total=5, desc="fresnelfit crosscheck", unit="group", file=sys.stderr) as bar:
         started = []
 

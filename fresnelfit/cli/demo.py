@@ -11,7 +11,7 @@ import time
 import warnings
 from pathlib import Path
 
-from ._common import _FORMATS, _check_study_memory, _convert_map, _mkdir
+from ._common import _FORMATS, _check_out_folder, _check_study_memory, _convert_map, _mkdir
 
 _SUFFIX = {"markdown": ".md", "csv": ".csv", "json": ".json"}
 
@@ -81,8 +81,7 @@ def _run_demo(args) -> int:
 
     _check_study_memory(args.samples)
     out: Path = args.out
-    if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"--out {out} exists and is not a folder")
+    _check_out_folder(out)
     truth = {"ior": args.ior, "exponent": args.exponent, "kd": args.kd}
     if not 1 < args.ior <= 4:
         raise ValueError(f"--ior must be in (1, 4] (a dielectric coating); got {args.ior}")

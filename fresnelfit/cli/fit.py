@@ -42,9 +42,16 @@ def _parse_guess(text: str | None) -> dict:
     return out
 
 
+# The start without a dataset guess (the --guess help says so): a glossy coating, never a mirror;
+# the parameters not in --free stay at these values.
+DEFAULT_START = {"ior": 1.5, "exponent": 30.0, "kd": 0.5, "ks": 1.0}
+
+
 def _start(ds, model: str, free: tuple[str, ...], overrides: dict):
-    """The initial Material: the dataset's guess (or kd 0.5, ks 1, exponent 30, IOR 1.5), with
-    ``--guess`` overrides, its Fresnel model made ``model``'s; and the fit's free names."""
+    """The initial Material: the dataset's guess (or :data:`DEFAULT_START`), with ``--guess``
+    overrides, its Fresnel model made ``model``'s; and the fit's free names.  What is not free
+    keeps its start value (the default exponent 30 is a Phong lobe: ``exponent=None`` would be
+    a mirror, fresnelfit.fit's meaning of None)."""
     import numpy as np
 
     from .. import shading
@@ -52,8 +59,8 @@ def _start(ds, model: str, free: tuple[str, ...], overrides: dict):
 
     base = ds.guess
     if base is None:
-        exponent = 30.0 if "exponent" in free else None
-        base = shading.Material(0.5, 1.0, exponent, shading.Dielectric(1.5))
+        d = DEFAULT_START
+        base = shading.Material(d["kd"], d["ks"], d["exponent"], shading.Dielectric(d["ior"]))
     f = base.fresnel
     if isinstance(f, shading.Dielectric):
         ior, outside = np.asarray(f.ior), np.asarray(f.ior_outside)
@@ -120,10 +127,29 @@ def _output_files(out: Path, views: int) -> list[Path]:
     return [out / "report.json", *(out / f"{k}_{i:03d}.png" for i in range(views) for k in kinds)]
 
 
+def _start_report(ds, material, free: tuple[str, ...], overrides: dict) -> dict:
+    """Where the fit started and what it kept fixed, for report.json: ``exponent`` null is a
+    mirror (``"mirror": true``)."""
+    source = "the dataset's guess" if ds.guess is not None else "the defaults"
+    start = {
+        "from": source + (f", with --guess {', '.join(overrides)}" if overrides else ""),
+        **{k: _py(v) for k, v in _ior_r0(material).items()},
+        "exponent": None if material.exponent is None else _py(material.exponent),
+        "mirror": material.exponent is None,
+        "kd": _py(material.kd),
+        "ks": _py(material.ks),
+    }
+    names = ("r0" if "r0" in free else "ior", "exponent", "kd", "ks")
+    start["fixed"] = [n for n in names if n not in free]
+    return start
+
+
 def _check_out(out: Path, ds) -> None:
     """Refuse, before fitting, an output folder inside the dataset that is or is reached through
     a symbolic link there (a dataset may ship one), an output that a link leads out of ``out``,
-    and an output that is one of the dataset's files (also through links and hard links)."""
+    and an output that is one of the dataset's files (also through links and hard links), or
+    (resolve_target) one that may not be replaced: a folder, a read-only file, another user's
+    file in a sticky folder, a path through another user's link in a sticky shared folder."""
     from .._files import check_not_inputs, check_within, link_inside, resolve_target
 
     link = link_inside(out, ds.root)
@@ -136,41 +162,23 @@ def _check_out(out: Path, ds) -> None:
     outputs = _output_files(out, len(ds.images))
     check_within(outputs, out)
     check_not_inputs(outputs, ds.files, advice="choose another --out folder")
-    if out.is_dir():  # an output that is a folder or a read-only file: before fitting
+    if out.is_dir():  # an output that may not be replaced: before fitting
         for path in outputs:
             resolve_target(path)
 
 
-def _run_fit(args) -> int:
-    import warnings
-
-    import numpy as np
+def _fit_views(ds, env, material, free, max_steps: int):
     from tqdm import tqdm
 
-    from .. import dataset
     from .. import fit as _fit
-    from .._files import atomic_path, transaction, write_text_atomic
-    from ..io import NegativeRadianceWarning, write_png
-    from ._common import _mkdir
 
-    free = _parse_free(args.free)
-    overrides = _parse_guess(args.guess)
-    out: Path = args.out if args.out is not None else Path(args.dataset) / "fit"
-    if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"--out {out} exists and is not a folder")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", NegativeRadianceWarning)  # probes hold a few
-        ds = dataset.read(args.dataset)
-    _check_out(out, ds)
-    material, free = _start(ds, args.model, free, overrides)
-    env = ds.environment()
     with tqdm(desc="fresnelfit fit", unit="iteration", file=sys.stderr) as bar:
 
         def progress(step: int, loss: float) -> None:
             bar.update()
             bar.set_postfix(loss=f"{loss:.4g}")
 
-        result = _fit.fit(
+        return _fit.fit(
             ds.images,
             ds.mesh,
             ds.cameras,
@@ -180,17 +188,25 @@ def _run_fit(args) -> int:
             shader=ds.shader,
             mask=ds.masks,
             supersample=ds.supersample,
-            max_steps=args.max_steps,
+            max_steps=max_steps,
             progress=progress,
         )
-    truth = (
-        None if ds.truth is None else {**_ior_r0(ds.truth), "kd": ds.truth.kd, "ks": ds.truth.ks}
-    )
-    if truth is not None and ds.truth.exponent is not None:
+
+
+def _truth(ds) -> dict | None:
+    if ds.truth is None:
+        return None
+    truth = {**_ior_r0(ds.truth), "kd": ds.truth.kd, "ks": ds.truth.ks}
+    if ds.truth.exponent is not None:
         truth["exponent"] = ds.truth.exponent
-    fitted = {**_ior_r0(result.material), **result.params}
-    rows = []
-    report_params = {}
+    return truth
+
+
+def _params(result, truth: dict | None) -> dict:
+    """Each fitted parameter's value, standard error, 95% interval (and truth, error)."""
+    import numpy as np
+
+    out = {}
     for name in result.params:
         lo, hi = result.interval(name)
         entry = {
@@ -202,18 +218,24 @@ def _run_fit(args) -> int:
             t = np.asarray(truth[name], np.float64)
             entry["truth"] = _py(t)
             entry["error"] = _py(np.asarray(result.params[name]) - t)
-        report_params[name] = entry
-        rows.append((name, entry))
-    derived = {
-        k: _py(v) for k, v in fitted.items() if k not in result.params and k in ("ior", "r0")
-    }
-    report = {
+        out[name] = entry
+    return out
+
+
+def _report(args, ds, free, start: dict, result, truth: dict | None) -> dict:
+    import numpy as np
+
+    fitted = {**_ior_r0(result.material), **result.params}
+    return {
         "dataset": str(Path(args.dataset).resolve()),
         "model": args.model,
         "shader": ds.shader,
         "free": list(free),
-        "params": report_params,
-        "derived": derived,
+        "start": start,
+        "params": _params(result, truth),
+        "derived": {
+            k: _py(v) for k, v in fitted.items() if k not in result.params and k in ("ior", "r0")
+        },
         "labels": result.labels,
         "correlation": [_py(row) for row in np.atleast_2d(result.correlation)],
         "loss": _py(result.loss),
@@ -228,8 +250,15 @@ def _run_fit(args) -> int:
         "warnings": result.warnings,
         "wall_time_s": result.wall_time,
     }
-    _mkdir(out)  # removed again if writing fails
-    with transaction(protect=ds.files, within=out):  # as _check_out, at each write
+
+
+def _write_outputs(out: Path, folder, ds, result, report: dict) -> None:
+    """report.json and the PNGs, all or nothing, into ``folder`` (``out`` held open since
+    before the fit: a link planted on its way meanwhile is refused, nothing written)."""
+    from .._files import atomic_path, transaction, write_text_atomic
+    from ..io import write_png
+
+    with transaction(protect=ds.files, within=folder):  # as _check_out, at each write
         write_text_atomic(out / "report.json", json.dumps(report, indent=1) + "\n")
         for i, res in enumerate(result.residuals):
             with atomic_path(out / f"residual_{i:03d}.png") as tmp:
@@ -237,28 +266,48 @@ def _run_fit(args) -> int:
             write_png(out / f"observed_{i:03d}.png", ds.images[i])
             write_png(out / f"fitted_{i:03d}.png", ds.images[i] + res)
 
-    def fmt(x):
-        if x is None:
-            return "not identified"
-        a = np.asarray(x, np.float64)
-        one = lambda v, f: "not identified" if v is None else format(v, f)  # noqa: E731
-        if a.ndim == 0:
-            return one(float(a), ".6g")
-        return "(" + ", ".join(one(v, ".4g") for v in x) + ")"
 
+def _fmt(x) -> str:
+    import numpy as np
+
+    if x is None:
+        return "not identified"
+    a = np.asarray(x, np.float64)
+    one = lambda v, f: "not identified" if v is None else format(v, f)  # noqa: E731
+    if a.ndim == 0:
+        return one(float(a), ".6g")
+    return "(" + ", ".join(one(v, ".4g") for v in x) + ")"
+
+
+def _start_line(start: dict) -> str:
+    def value(name):
+        v = start[name]
+        return "none (a mirror)" if v is None else _fmt(v)
+
+    names = ("ior", "exponent", "kd", "ks")
+    fixed = ", ".join(start["fixed"]) or "nothing"
+    return (
+        f"start ({start['from']}): "
+        + ", ".join(f"{n} {value(n)}" for n in names)
+        + f"; kept fixed: {fixed}"
+    )
+
+
+def _print_summary(args, ds, report: dict, result, truth: dict | None) -> None:
     print(f"fit of {len(ds.images)} view(s), {args.model} Fresnel, {ds.shader} shader")
+    print(_start_line(report["start"]))
     print()
     print("| parameter | fitted | stderr | 95% interval | truth |")
     print("|---|---|---|---|---|")
-    for name, e in rows:
+    for name, e in report["params"].items():
         lo, hi = e["interval95"]
         print(
-            f"| {name} | {fmt(e['value'])} | {fmt(e['stderr'])} | [{fmt(lo)}, {fmt(hi)}] | "
-            f"{fmt(e['truth']) if 'truth' in e else '-'} |"
+            f"| {name} | {_fmt(e['value'])} | {_fmt(e['stderr'])} | [{_fmt(lo)}, {_fmt(hi)}] | "
+            f"{_fmt(e['truth']) if 'truth' in e else '-'} |"
         )
-    for name, value in derived.items():
-        t = fmt(truth[name]) if truth is not None and name in truth else "-"
-        print(f"| {name} (derived) | {fmt(value)} | | | {t} |")
+    for name, value in report["derived"].items():
+        t = _fmt(truth[name]) if truth is not None and name in truth else "-"
+        print(f"| {name} (derived) | {_fmt(value)} | | | {t} |")
     print()
     state = "converged" if result.converged else "did NOT converge"
     print(
@@ -272,5 +321,33 @@ def _run_fit(args) -> int:
     )
     for text in result.warnings:
         print(f"warning: {text}")
+
+
+def _run_fit(args) -> int:
+    import warnings
+
+    from .. import dataset
+    from .._files import OutputFolder
+    from ..io import NegativeRadianceWarning
+    from ._common import _check_out_folder, _mkdir
+
+    free = _parse_free(args.free)
+    overrides = _parse_guess(args.guess)
+    out: Path = args.out if args.out is not None else Path(args.dataset) / "fit"
+    _check_out_folder(out)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NegativeRadianceWarning)  # probes hold a few
+        ds = dataset.read(args.dataset)
+    _check_out(out, ds)
+    material, free = _start(ds, args.model, free, overrides)
+    start = _start_report(ds, material, free, overrides)
+    env = ds.environment()
+    _mkdir(out)  # before fitting, held open until written (removed again if anything fails)
+    with OutputFolder(out, no_links_in=ds.root, named=f"the dataset {ds.root}") as folder:
+        result = _fit_views(ds, env, material, free, args.max_steps)
+        truth = _truth(ds)
+        report = _report(args, ds, free, start, result, truth)
+        _write_outputs(out, folder, ds, result, report)
+    _print_summary(args, ds, report, result, truth)
     print(f"report written to {(out / 'report.json').resolve()}")
     return 0 if result.converged else 1

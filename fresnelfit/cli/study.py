@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import sys
 
-from ._common import _check_study_memory
+from ._common import _check_outputs, _check_study_memory
 
 # ---- commands ---------------------------------------------------------------------------------
 
@@ -15,6 +15,7 @@ def _run_study(args) -> int:
     from .._files import transaction, write_text_atomic
 
     _check_study_memory(args.samples)
+    _check_outputs(args.output, args.plot)  # before the study
     if args.study == "fresnel":
         result = study.fresnel_accuracy(
             args.ior,
