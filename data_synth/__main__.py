@@ -4,16 +4,22 @@ a collection of synthetic fitting datasets (:mod:`data_synth.make`), each readab
 
 A bad option, or a folder this run may not continue (other settings than the collection's, an
 ``--n`` below its samples, a damaged manifest, another run writing it), exits with status 2 and
-``data_synth: error: ...``; only ``--n`` may change (grow) when a run resumes."""
+``data_synth: error: ...``; only ``--n`` may change (grow) when a run resumes.  An interrupt
+(Ctrl-C) exits with status 130 and one line; the samples written are kept, and a run with the
+same options resumes."""
 
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import sys
 from pathlib import Path
 
+from fresnelfit import dataset
+
 from . import environments
-from .make import _OBJECTS, _SIZES, MAX_N, MAX_SEED, ArgumentError, make
+from .make import _OBJECTS, _SAMPLE, _SIZES, MAX_N, MAX_SEED, ArgumentError, _is_file, make
 
 
 def main(argv=None) -> int:
@@ -78,9 +84,39 @@ def main(argv=None) -> int:
     except (ValueError, OSError) as err:
         print(f"data_synth: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # make has removed its temporaries
+        print(
+            f"data_synth: interrupted; the {_complete(args.out)} samples written are kept (run "
+            "again to resume)",
+            file=sys.stderr,
+        )
+        return 130
     print(f"data_synth: {args.n} samples in {args.out.resolve()}; manifest {path}")
     return 0
 
 
+def _complete(out: Path) -> int:
+    """How many complete sample folders ``out`` holds."""
+    try:
+        with os.scandir(out) as it:
+            names = [e.name for e in it if _SAMPLE.fullmatch(e.name) and not e.is_symlink()]
+    except OSError:
+        return 0
+    return sum(_is_file(out / name / dataset.SCENE) for name in names)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        code = main()
+    finally:
+        # A Ctrl-C from here on would only break the interpreter's shutdown (JAX's exit
+        # handlers print a traceback for it): what was written is complete.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if code == 130:
+        # Interrupted, perhaps while XLA compiles on its own thread: the interpreter's shutdown
+        # would then crash (SIGSEGV, "pure virtual method called") instead of exiting 130.
+        # Nothing is left to do but leave (make removed its temporaries).
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)

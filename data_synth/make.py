@@ -17,7 +17,7 @@ torus).  Rendered by fresnelfit's JAX rasterizer (exact Phong sums) or by the GL
 (``renderer="gl"``: GL shades the specular term from the prefiltered chain, so the scene says
 ``"specular": "chain"`` and a fit uses the same), with optional Gaussian noise of ``noise``
 times the mean covered pixel value.  Each view gets a mask of the pixels the object covers
-fully.
+fully, and each sample records the settings that drew it in ``data_synth.json``.
 
 Arguments (:class:`ArgumentError`, a ``ValueError`` naming the argument, otherwise): ``n`` an
 integer in [1, 100000] (sample folders have five digits), ``seed`` an integer in
@@ -32,19 +32,23 @@ before it writes a sample (``.data_synth.settings.json`` until the manifest exis
 manifest; a record left by a run that wrote no sample is replaced), and a later run in the
 same folder must use the same seed, renderer, noise, resolution, views, cube, environments and
 objects (in the same order): a run with other
-settings is refused, naming each setting with the collection's value and the one asked for
-(samples left without any record, by a data_synth older than this check, are kept unchecked).
+settings is refused, naming each setting with the collection's value and the one asked for.
 Only ``n`` may change, and only grow (the run then extends the collection); an ``n`` smaller
 than the samples already there is refused (remove the extra ``sample_NNNNN`` folders, or keep
 ``n``).  The manifest's entries must be what the settings draw, so an edited or damaged
 manifest (not JSON, wrong types, other truths) is refused with what is wrong, never rewritten.
+So must every sample kept, with or without a manifest: a sample folder that is a symbolic link
+(or holds one), is not complete, or whose ``scene.json`` (truth, object, views, specular) or
+``data_synth.json`` (samples by a data_synth older than this record have none) differs from
+what this run draws for it is refused, naming it and the fields that differ.
 
 Concurrency and temporaries.  A run holds an exclusive lock (``flock``) on the empty file
 ``.data_synth.lock`` in the folder for as long as it writes, so a second run on the same folder
 is refused at once.  Everything a run writes goes first into its own temporary folder
 ``.data_synth.tmp.*`` and is renamed into place when complete; a run that is killed leaves that
 folder behind, and the next run (holding the lock, so no other run is alive) removes every
-``.data_synth.tmp.*`` folder it finds, and nothing else.
+``.data_synth.tmp.*`` folder it finds, and nothing else.  An interrupted run (Ctrl-C) removes
+its own before the ``KeyboardInterrupt`` leaves :func:`make`; the samples written are kept.
 """
 
 from __future__ import annotations
@@ -56,18 +60,18 @@ import numbers
 import os
 import re
 import shutil
+import signal
+import stat
+import sys
 import tempfile
+import threading
 from pathlib import Path
 
 import jax
-import numpy as np
 
-from fresnelfit import camera, dataset, render, shading
-from fresnelfit import io as fio
-from fresnelfit import mesh as _mesh
+from fresnelfit import dataset
 
-from . import environments
-from ._random import numpy_rng
+from . import datasets, environments
 
 __all__ = ["DISTRIBUTIONS", "MANIFEST", "ArgumentError", "CollectionError", "make"]
 
@@ -75,6 +79,7 @@ MANIFEST = "manifest.json"
 _FORMAT, _VERSION = "fresnelfit-dataset-collection", 1
 _SETTINGS = ".data_synth.settings.json"
 _SETTINGS_FORMAT = "data_synth-make-settings"
+_RECORD, _RECORD_FORMAT = "data_synth.json", "data_synth-sample"  # in each sample folder
 _LOCK = ".data_synth.lock"
 _TMP_PREFIX = ".data_synth.tmp."
 _SAMPLE = re.compile(r"sample_(\d{5,})")
@@ -98,45 +103,7 @@ DISTRIBUTIONS = {
     "camera": "look_at the origin, azimuth uniform(0, 2 pi), elevation uniform(0.1, 0.6) rad, "
     "distance 2.8 (sphere) or 3.2 (torus), 0.75 rad vertical field of view",
 }
-_OBJECTS = {
-    "sphere": ({"generator": "uv_sphere", "args": {"n_lat": 32, "n_lon": 64}}, 2.8),
-    "torus": (
-        {
-            "generator": "torus",
-            "args": {"major": 0.75, "minor": 0.32, "n_major": 64, "n_minor": 32},
-        },
-        3.2,
-    ),
-}
-
-
-def _draw(key, envs, objects, views):
-    rng = numpy_rng(key)
-    env = envs[int(rng.integers(len(envs)))]
-    obj = objects[int(rng.integers(len(objects)))]
-    ior = float(rng.uniform(1.3, 2.5))
-    exponent = float(math.exp(rng.uniform(math.log(10.0), math.log(300.0))))
-    kd = float(rng.uniform(0.1, 0.7))
-    cams = []
-    for _ in range(views):
-        az, el = rng.uniform(0, 2 * math.pi), rng.uniform(0.1, 0.6)
-        r = _OBJECTS[obj][1]
-        eye = r * np.array([math.cos(el) * math.sin(az), math.sin(el), math.cos(el) * math.cos(az)])
-        cams.append(
-            camera.Camera(
-                camera.look_at(eye, (0, 0, 0), (0, 1, 0)), camera.perspective(0.75, 1, 0.1, 10)
-            )
-        )
-    material = shading.Material(kd, 1.0, exponent, shading.Dielectric(ior))
-    return env, obj, material, cams, jax.random.fold_in(key, 1)
-
-
-def _render(renderer, ctx, scene, cam, resolution):
-    if renderer == "gl":
-        from fresnelfit.gl import render as glrender
-
-        return np.asarray(glrender.render(ctx, scene, cam, (resolution, resolution)), np.float32)
-    return np.asarray(render.render(scene, cam, (resolution, resolution)), np.float32)
+_OBJECTS = datasets.COLLECTION_OBJECTS
 
 
 class ArgumentError(ValueError):
@@ -181,12 +148,12 @@ def make(
             "folder, or choose another output folder"
         )
     out.mkdir(parents=True, exist_ok=True)
-    with _locked(out):
-        draws = _check_resume(out, n, settings)
+    with _interrupts(), _locked(out):
+        draws, kept = _check_resume(out, n, settings)
         _remove_stale(out)
         staging = Path(tempfile.mkdtemp(prefix=_TMP_PREFIX, dir=out))
         try:
-            return _run(out, staging, n, settings, draws, progress)
+            return _run(out, staging, n, settings, draws, kept, progress)
         finally:
             shutil.rmtree(staging, ignore_errors=True)
 
@@ -250,10 +217,10 @@ _CHECKS = {
 }
 
 
-def _damaged(path, problem: str) -> CollectionError:
-    return CollectionError(
-        f"{path} is damaged: {problem}; restore it, or choose another output folder"
-    )
+def _damaged(path: Path, problem: str) -> CollectionError:
+    sample = path.parent.name if _SAMPLE.fullmatch(path.parent.name) else None
+    fix = f"restore it, or remove {sample} (a run writes it again)" if sample else "restore it"
+    return CollectionError(f"{path} is damaged: {problem}; {fix}, or choose another output folder")
 
 
 def _wrong(field, expected, got) -> str:
@@ -311,54 +278,88 @@ def _entries(path: Path, manifest: dict) -> list:
     return samples
 
 
+def _is_file(path: Path) -> bool:
+    """Whether ``path`` is a regular file (not through a link)."""
+    try:
+        return stat.S_ISREG(os.lstat(path).st_mode)
+    except OSError:
+        return False
+
+
+def _problem(entry: os.DirEntry) -> str | None:
+    """What keeps the sample folder ``entry`` from being one this run may keep, or None."""
+    if entry.is_symlink():
+        return f"is a symbolic link (to {os.readlink(entry.path)}), not a sample folder"
+    if not entry.is_dir(follow_symlinks=False):
+        return "is not a folder"
+    with os.scandir(entry.path) as it:
+        links = sorted(e.name for e in it if e.is_symlink())
+    if links:
+        return f"holds symbolic links ({', '.join(links)}), not files of its own"
+    if not _is_file(Path(entry.path) / dataset.SCENE):
+        return f"is not a complete sample (it has no {dataset.SCENE})"
+    return None
+
+
 def _on_disk(out: Path) -> list[int]:
-    """The indices of the complete sample folders in ``out``."""
+    """The indices of the sample folders in ``out``; CollectionError for one that is a link (to
+    another collection's sample, say), holds a link, or is not complete."""
     found = []
     with os.scandir(out) as it:
         for entry in it:
             m = _SAMPLE.fullmatch(entry.name)
-            if m and (Path(entry.path) / dataset.SCENE).is_file():
+            if m and (problem := _problem(entry)):
+                raise CollectionError(
+                    f"{entry.path} {problem}: remove it (a run writes the sample again), or "
+                    "choose another output folder"
+                )
+            if m:
                 found.append(int(m[1]))
-    return found
+    return sorted(found)
 
 
-def _check_resume(out: Path, n: int, settings: dict) -> dict:
+def _differences(old: dict, settings: dict, where: str) -> list[str]:
+    return [
+        f"{k} {old[k]!r} ({where}) vs {settings[k]!r} (this run's)"
+        for k in _KEYS
+        if k in old and old[k] != settings[k]
+    ]
+
+
+def _check_resume(out: Path, n: int, settings: dict) -> tuple[dict, set]:
     """Refuse (CollectionError) a run that would not continue the collection in ``out``; returns
-    the draws of the samples its manifest lists, each checked against its entry."""
-    manifest, saved = _load(out / MANIFEST), _load(out / _SETTINGS)
-    if manifest is None and saved is not None and not _on_disk(out):
+    the draws of the samples its manifest lists and of those on disk, each checked against its
+    entry and its folder, and the indices of the sample folders there."""
+    manifest, saved, kept = _load(out / MANIFEST), _load(out / _SETTINGS), _on_disk(out)
+    if manifest is None and saved is not None and not kept:
         # A run recorded its settings but wrote no sample (it failed, or was killed, first):
         # there is nothing to continue, so this run's settings replace its record.
         (out / _SETTINGS).unlink()
         saved = None
-    records = []
+    diffs = []
     if manifest is not None:
-        records.append((MANIFEST, _recorded(out / MANIFEST, manifest, _FORMAT, legacy=True)))
+        old = _recorded(out / MANIFEST, manifest, _FORMAT, legacy=True)
+        diffs += _differences(old, settings, f"the collection's, in {MANIFEST}")
     if saved is not None:
-        records.append(
-            (_SETTINGS, _recorded(out / _SETTINGS, saved, _SETTINGS_FORMAT, legacy=False))
+        old = _recorded(out / _SETTINGS, saved, _SETTINGS_FORMAT, legacy=False)
+        diffs += _differences(old, settings, f"the collection's, in {_SETTINGS}")
+    if diffs:
+        raise CollectionError(
+            f"cannot resume the collection in {out} with other settings: {'; '.join(diffs)}. "
+            "Only n may change on a resume (and only grow); run again with the collection's "
+            "settings, or choose another output folder"
         )
-    for name, old in records:
-        diffs = [
-            f"{k} {old[k]!r} (the collection's, in {name}) vs {settings[k]!r} (this run's)"
-            for k in _KEYS
-            if k in old and old[k] != settings[k]
-        ]
-        if diffs:
-            raise CollectionError(
-                f"cannot resume the collection in {out} with other settings: {'; '.join(diffs)}. "
-                "Only n may change on a resume (and only grow); run again with the collection's "
-                "settings, or choose another output folder"
-            )
     entries = [] if manifest is None else _entries(out / MANIFEST, manifest)
-    have = max([len(entries), *(i + 1 for i in _on_disk(out))])
+    have = max([len(entries), *(i + 1 for i in kept)])
     if n < have:
         raise CollectionError(
             f"n is {n} but the collection in {out} already has {have} samples (up to "
             f"sample_{have - 1:05d}); n may only grow on a resume: ask for n >= {have}, or remove "
             "the sample folders beyond n first, or choose another output folder"
         )
-    return _verify(out / MANIFEST, entries, settings)
+    draws = _verify(out / MANIFEST, entries, settings)
+    _check_samples(out, kept, settings, draws)
+    return draws, set(kept)
 
 
 def _entry(i: int, draw) -> dict:
@@ -374,7 +375,9 @@ def _entry(i: int, draw) -> dict:
 
 def _draw_sample(root, i: int, settings: dict):
     key = jax.random.fold_in(root, i)
-    return _draw(key, settings["environments"], settings["objects"], settings["views"])
+    return datasets.collection_draw(
+        key, settings["environments"], settings["objects"], settings["views"]
+    )
 
 
 def _verify(path: Path, entries: list, settings: dict) -> dict:
@@ -395,6 +398,38 @@ def _verify(path: Path, entries: list, settings: dict) -> dict:
             )
         draws[i] = draw
     return draws
+
+
+def _check_samples(out: Path, kept: list, settings: dict, draws: dict) -> None:
+    """CollectionError unless each sample folder ``kept`` in ``out`` holds what this run draws
+    for it (its scene.json, and its record of settings when it has one); adds their draws to
+    ``draws``."""
+    root = jax.random.PRNGKey(settings["seed"])
+    for i in kept:
+        if i not in draws:
+            draws[i] = _draw_sample(root, i, settings)
+        draw = draws[i]
+        folder = out / f"sample_{i:05d}"
+        diffs = _scene_differences(folder, draw, settings)
+        record = _load(folder / _RECORD)  # None: by a data_synth older than the record
+        if record is not None:
+            old = _recorded(folder / _RECORD, record, _RECORD_FORMAT, legacy=False)
+            diffs += _differences(old, settings, f"the sample's, in {folder.name}/{_RECORD}")
+        if diffs:
+            raise CollectionError(
+                f"cannot resume the collection in {out}: {folder.name} is not the sample these "
+                f"settings draw for it: {'; '.join(diffs)}. It was written with other settings "
+                "or for another collection: run again with the collection's settings, or remove "
+                f"{folder.name} (a run writes it again), or choose another output folder"
+            )
+
+
+def _scene_differences(folder: Path, draw, settings: dict) -> list[str]:
+    """The fields of the scene.json in ``folder`` that differ from what ``draw`` writes."""
+    scene, where = _load(folder / dataset.SCENE), f"{folder.name}/{dataset.SCENE}"
+    mesh, n_views = _OBJECTS[draw[1]][0], len(draw[3])
+    diffs = datasets.collection_differences(scene, mesh, draw[2], n_views, settings["renderer"])
+    return [f"{k} {_short(a)} (in {where}) vs {_short(b)} (this run's draw)" for k, (a, b) in diffs]
 
 
 def _short(x) -> str:
@@ -444,6 +479,44 @@ def _locked(out: Path):
         os.close(fd)  # releases the lock
 
 
+_INTERRUPTED: list = []  # the SIGINTs that _interrupts has seen
+
+
+@contextlib.contextmanager
+def _interrupts():
+    """Ctrl-C in the block raises KeyboardInterrupt as usual and is also noted, so that one that
+    lands in a callback that cannot raise (JAX's gc callback, where Python ignores it and prints
+    an unraisable exception) still stops the run before its next sample (:func:`_write_samples`)
+    and prints nothing.  Only in the main thread, where no other handler is installed."""
+    handling = signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    if not handling or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_interrupt(signum, frame):
+        _INTERRUPTED.append(signum)
+        raise KeyboardInterrupt
+
+    def unraisable(info):
+        if not (_INTERRUPTED and issubclass(info.exc_type, KeyboardInterrupt)):
+            hook(info)
+
+    hook = sys.unraisablehook
+    signal.signal(signal.SIGINT, on_interrupt)
+    sys.unraisablehook = unraisable
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        sys.unraisablehook = hook
+        _INTERRUPTED.clear()
+
+
+def _stop_if_interrupted() -> None:
+    if _INTERRUPTED:  # a Ctrl-C that could not raise where it landed (_interrupts)
+        raise KeyboardInterrupt
+
+
 def _remove_stale(out: Path) -> None:
     """Remove the temporary folders of runs that were killed (only called under the lock, so
     no run that made one is alive); only folders named as this module names them."""
@@ -465,11 +538,11 @@ def _replace_text(staging: Path, target: Path, text: str) -> Path:
 # --- writing --------------------------------------------------------------------------------
 
 
-def _run(out: Path, staging: Path, n: int, settings: dict, draws: dict, progress: bool) -> Path:
+def _run(out: Path, staging: Path, n, settings: dict, draws: dict, kept: set, progress) -> Path:
     if not (out / MANIFEST).exists() and not (out / _SETTINGS).exists():
         record = {"format": _SETTINGS_FORMAT, "version": 1, **settings}
         _replace_text(staging, out / _SETTINGS, json.dumps(record, indent=1) + "\n")
-    entries = _write_samples(out, staging, n, settings, draws, progress)
+    entries = _write_samples(out, staging, n, settings, draws, kept, progress)
     manifest = {
         "format": _FORMAT,
         "version": _VERSION,
@@ -484,76 +557,45 @@ def _run(out: Path, staging: Path, n: int, settings: dict, draws: dict, progress
     return path
 
 
-def _write_samples(out, staging, n, settings, draws, progress) -> list:
+def _write_samples(out, staging, n, settings, draws, kept, progress) -> list:
     from tqdm import tqdm
 
     ctx = None
-    options = {"layout": "cube_strip"}
     if settings["renderer"] == "gl":
         from fresnelfit.gl import create_context
 
         ctx = create_context()
-        options["specular"] = "chain"
     root = jax.random.PRNGKey(settings["seed"])
     entries = []
+    bar = tqdm(range(n), desc="data_synth make", unit="sample", disable=not progress)
     try:
-        for i in tqdm(range(n), desc="data_synth make", unit="sample", disable=not progress):
+        for i in bar:  # (closed on an interrupt too, so that a message starts on its own line)
+            _stop_if_interrupted()
             draw = draws.pop(i) if i in draws else _draw_sample(root, i, settings)
             entries.append(_entry(i, draw))
             folder = out / f"sample_{i:05d}"
-            if (folder / dataset.SCENE).is_file():  # written whole by an earlier run
+            if i in kept:  # written whole by an earlier run, checked by _check_samples
                 continue
             if os.path.lexists(folder):
                 raise CollectionError(
-                    f"{folder} exists but is not a complete sample (it has no {dataset.SCENE}); "
-                    "remove it and run again"
+                    f"{folder} appeared while this run was writing (not made by a data_synth "
+                    "run: this one holds the lock); remove it and run again"
                 )
-            _write_sample(staging / folder.name, draw, ctx, options, settings)
+            _write_sample(staging / folder.name, draw, settings, ctx)
             os.replace(staging / folder.name, folder)
+        _stop_if_interrupted()
     finally:
+        bar.close()
         if ctx is not None:
             ctx.release()
     return entries
 
 
-def _write_sample(folder, draw, ctx, options, settings):
+def _write_sample(folder: Path, draw, settings: dict, ctx) -> None:
     env_name, obj, material, cams, env_key = draw
-    renderer, resolution = settings["renderer"], settings["resolution"]
-    env_map = environments.make(env_name, env_key, "cube", settings["cube"])
-    with tempfile.TemporaryDirectory(dir=folder.parent, prefix=".env.") as tmp:
-        env_file = Path(tmp) / "environment.exr"
-        fio.write_envmap(env_file, env_map, options["layout"])
-        # Render with the map exactly as fresnelfit.dataset.read will rebuild it.
-        env_read = fio.read_envmap(env_file, options["layout"])
-        env = shading.Environment(env_read, **({"specular": "chain"} if renderer == "gl" else {}))
-        mesh_spec = _OBJECTS[obj][0]
-        geometry = getattr(_mesh, mesh_spec["generator"])(**mesh_spec["args"])
-        scene = render.Scene(geometry, shading.Coated(material, env))
-        images, masks = [], []
-        for cam in cams:
-            images.append(_render(renderer, ctx, scene, cam, resolution))
-            s = render.view_samples(geometry, cam, (resolution, resolution), channels=3)
-            masks.append(np.asarray(s.mask))
-        if settings["noise"] > 0:
-            images = _add_noise(images, masks, settings["noise"], env_key, folder.name)
-        dataset.write(
-            folder,
-            images,
-            cams,
-            mesh=mesh_spec,
-            environment=env_file,
-            environment_options=dict(options),
-            truth=material,
-            masks=masks,
-        )
-
-
-def _add_noise(images, masks, noise, env_key, name):
-    """Gaussian noise of ``noise`` times the mean covered pixel value (the mean over the views
-    that cover any pixel of the per-view means)."""
-    covered = [im[m].mean() for im, m in zip(images, masks, strict=True) if m.any()]
-    if not covered:  # no scale for the noise (the resolution's lower bound rules this out)
-        raise ValueError(f"{name}: the object covers no pixel fully; raise the resolution")
-    sigma = noise * float(np.mean(covered))
-    rng = numpy_rng(jax.random.fold_in(env_key, 7))
-    return [im + rng.normal(0, sigma, im.shape).astype(np.float32) for im in images]
+    mesh, args = _OBJECTS[obj][0], {k: settings[k] for k in ("renderer", "resolution", "cube")}
+    datasets.collection_sample(
+        folder, env_name, env_key, mesh, material, cams, noise=settings["noise"], ctx=ctx, **args
+    )
+    record = {"format": _RECORD_FORMAT, "version": 1, **settings}
+    (folder / _RECORD).write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")

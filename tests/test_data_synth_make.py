@@ -4,6 +4,7 @@ and samples that ``fresnelfit fit`` fits back to their truth (with the JAX and t
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import os
@@ -305,3 +306,143 @@ def test_an_output_that_is_a_dangling_link_is_named(tmp_path, capsys):
     assert data_synth_main(["make", "--out", str(out), "--n", "1", *TINY]) == 2
     err = capsys.readouterr().err
     assert "is a symbolic link to" in err and "which does not exist" in err
+
+
+# --- audit 2: kept samples checked against the draw (NS01, NS18), Ctrl-C (NS09) --------------
+
+
+def test_a_resume_without_the_manifest_checks_every_kept_sample(collection, tmp_path, capsys):
+    # NS01: the manifest is deleted (after "restore it"), so only the samples say what was drawn.
+    out = tmp_path / "c"
+    shutil.copytree(collection, out)
+    (out / "manifest.json").unlink()
+    before = _tree(out)
+    argv = ["make", "--out", str(out), "--n", "2", *TINY]
+    capsys.readouterr()
+    # Another seed draws another truth (and object) for sample 0: refused, named, untouched.
+    assert data_synth_main([*argv, "--seed", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "sample_00000 is not the sample these settings draw" in err, err
+    assert "truth.fresnel.ior" in err and "in sample_00000/scene.json" in err, err
+    assert "seed 0 (the sample's, in sample_00000/data_synth.json) vs 1" in err, err
+    assert _tree(out) == before
+    # Another resolution draws the same truth: the sample's record of its settings names it.
+    assert data_synth_main([*argv, "--resolution", "25"]) == 2
+    err = capsys.readouterr().err
+    assert "resolution 24 (the sample's, in sample_00000/data_synth.json) vs 25" in err, err
+    assert "truth." not in err and "mesh" not in err, err
+    assert _tree(out) == before
+    # A sample by a data_synth older than the record: its scene.json alone still refuses.
+    legacy = tmp_path / "legacy"
+    shutil.copytree(out, legacy)
+    (legacy / "sample_00000" / "data_synth.json").unlink()
+    assert data_synth_main([*argv[:2], str(legacy), *argv[3:], "--seed", "1"]) == 2
+    assert "truth.fresnel.ior" in capsys.readouterr().err
+    # A deleted sample is rebuilt byte for byte, and the manifest written again, as before.
+    shutil.rmtree(out / "sample_00000")
+    assert data_synth_main(["make", "--out", str(out), "--n", "1", *TINY]) == 0
+    assert _tree(out) == _tree(collection)
+
+
+def test_a_sample_folder_that_is_a_link_or_holds_one_is_refused(collection, tmp_path, capsys):
+    # NS18: a link to another collection's sample (here: to a copy of the same one, which the
+    # truth check alone would accept) is no sample of this collection.
+    out, elsewhere = tmp_path / "c", tmp_path / "elsewhere"
+    shutil.copytree(collection, out)
+    shutil.copytree(out / "sample_00000", elsewhere)
+    shutil.rmtree(out / "sample_00000")
+    (out / "sample_00000").symlink_to(elsewhere, target_is_directory=True)
+    before = _tree(out)
+    argv = ["make", "--out", str(out), "--n", "2", *TINY]
+    capsys.readouterr()
+    assert data_synth_main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"{out / 'sample_00000'} is a symbolic link (to {elsewhere})" in err, err
+    assert _tree(out) == before and not (out / "sample_00001").exists()
+    # A real folder whose file is a link to another sample's is refused the same way.
+    (out / "sample_00000").unlink()
+    shutil.copytree(elsewhere, out / "sample_00000")
+    (out / "sample_00000" / "view_000.exr").unlink()
+    (out / "sample_00000" / "view_000.exr").symlink_to(elsewhere / "view_000.exr")
+    assert data_synth_main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"{out / 'sample_00000'} holds symbolic links (view_000.exr)" in err, err
+    assert not (out / "sample_00001").exists()
+
+
+@pytest.fixture
+def sigint():
+    """Python's own SIGINT handler for the test: a process started where SIGINT is ignored (a
+    background job) would ignore it, and so would the runs it starts."""
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+
+
+def test_ctrl_c_prints_one_line_exits_130_and_keeps_the_samples(tmp_path, sigint):
+    # NS09: SIGINT once the first sample is written (so after the imports: an interrupt while
+    # `import data_synth` loads JAX is Python's own).
+    out, log = tmp_path / "c", tmp_path / "run.log"
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
+    }
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "data_synth", "make", "--n", "6", *TINY, "--out", str(out)],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=log.open("wb"),
+    )
+    try:
+        deadline = time.monotonic() + 300
+        while not (out / "sample_00000" / "scene.json").is_file():
+            assert proc.poll() is None, f"the run ended first: {log.read_text()}"
+            assert time.monotonic() < deadline, f"no sample in 300 s: {log.read_text()}"
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    text = log.read_text()
+    assert code == 130, text
+    assert "Traceback" not in text and "Exception ignored" not in text, text
+    kept = sorted(p.name for p in out.glob("sample_*"))
+    last = text.replace("\r", "\n").strip().splitlines()[-1]
+    assert last == (
+        f"data_synth: interrupted; the {len(kept)} samples written are kept (run again to resume)"
+    ), text
+    assert 1 <= len(kept) < 6 and not (out / "manifest.json").exists()
+    assert _temporaries(out) == []
+
+
+def test_a_ctrl_c_that_lands_in_a_gc_callback_still_stops_the_run(tmp_path, capsys, sigint):
+    # Python ignores (and prints) a KeyboardInterrupt raised in a gc callback, where JAX keeps
+    # one; the run must stop all the same, before its next sample, and print nothing.
+    out, sent = tmp_path / "c", []
+
+    def interrupt(phase, info):
+        if not sent and (out / "sample_00000" / "scene.json").is_file():
+            sent.append(phase)
+            signal.raise_signal(signal.SIGINT)  # its handler runs here, in the callback
+
+    gc.callbacks.append(interrupt)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            make(
+                out,
+                3,
+                resolution=24,
+                cube=8,
+                objects=("sphere",),
+                environments_=("sky",),
+                progress=False,
+            )
+    finally:
+        gc.callbacks.remove(interrupt)
+    assert sent, "the gc callback never ran after the first sample: nothing tested"
+    assert "Exception ignored" not in capsys.readouterr().err
+    assert not (out / "manifest.json").exists() and _temporaries(out) == []
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
