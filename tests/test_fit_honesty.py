@@ -14,6 +14,7 @@ import math
 
 import jax
 import numpy as np
+import optimistix as optx
 import pytest
 
 from fresnelfit import _validate, camera, envmap, fit, mesh, render, shading
@@ -217,6 +218,12 @@ def test_bad_arguments_get_clear_errors(scene):
         fit.fit(image, sphere, cam, env, GUESS, weights=np.full(RES, "1"))
     with pytest.raises(TypeError, match="huber_delta must be a positive number"):
         fit.fit(image, sphere, cam, env, GUESS, loss="huber", huber_delta="0.1")
+    # The default delta is each entry's own (1% of its mean): none for an all-zero entry.
+    zero = np.zeros_like(image)
+    with pytest.raises(ValueError, match=r"huber_delta: the default .* for observed\[1\]"):
+        fit.fit_batch(np.stack([image, zero]), sphere, cam, env, GUESS, loss="huber")
+    with pytest.raises(ValueError, match="all zero; pass a positive huber_delta"):
+        fit.fit(zero, sphere, cam, env, GUESS, loss="huber")
     d = jax.devices()[0]
     with pytest.raises(ValueError, match=r"devices\[1\] .* is listed twice"):
         fit.fit_batch(image[None], sphere, cam, env, GUESS, devices=[d, d])
@@ -300,3 +307,139 @@ def test_a_sparse_mask_leaves_the_misfit_unknown_not_infinite(scene):
     single = fit.fit(image, sphere, _cam(), env, GUESS, mask=one, max_steps=5)
     assert not any(math.isfinite(v) for v in single.stderr.values())  # NaN, or inf if unknown
     assert any("only 3 residuals for 3 parameters" in w for w in single.warnings)
+
+
+def _with_outliers(image):
+    """``image`` with four covered pixels of the 24^2 view 0.5 too bright (about 1.3 times
+    the mean covered value: specks, a hot pixel)."""
+    out = image.copy()
+    for i, j in ((8, 10), (12, 13), (15, 16), (16, 9)):
+        out[i, j] += 0.5
+    return out
+
+
+def test_a_huber_fit_reaches_the_truth_and_down_weights_outliers(scene):
+    env, sphere, image = scene
+    # Noise-free images: the recovery bounds of tests/test_fit.py.
+    clean = fit.fit(image, sphere, _cam(), env, GUESS, loss="huber")
+    assert clean.converged and clean.iterations > 3 and clean.warnings == []
+    assert abs(clean.params["ior"] - 1.6) < 1e-4 and abs(clean.params["kd"] - 0.35) < 1e-4
+    assert abs(clean.params["exponent"] / 40 - 1) < 1e-3
+    # Four outliers pull L2 0.046 off in IOR and 0.0097 in kd (measured); Huber bounds each
+    # one's pull by the delta (1% of the mean value), measured 2.3e-4 and 5e-5 off: a tenth
+    # of L2's error leaves a margin of 20.
+    bad = _with_outliers(image)
+    l2 = fit.fit(bad, sphere, _cam(), env, GUESS)
+    huber = fit.fit(bad, sphere, _cam(), env, GUESS, loss="huber")
+    assert huber.converged
+    for name, truth in (("ior", 1.6), ("kd", 0.35)):
+        assert abs(huber.params[name] - truth) < 0.1 * abs(l2.params[name] - truth), name
+
+
+def test_fit_batch_under_huber_reports_what_fit_does(scene):
+    env, sphere, image = scene
+    # Two entries of different brightness: each takes its own default delta (1% of its mean).
+    bright = shading.Material(0.7, 1.0, 40.0, shading.Dielectric(1.6))
+    other = np.asarray(
+        render.render(render.Scene(sphere, shading.Coated(bright, env)), _cam(), RES)
+    )
+    entries = np.stack([_with_outliers(image), _with_outliers(other)])
+    kw = dict(free=("ior", "kd"), loss="huber", max_steps=20)
+    batch = fit.fit_batch(entries, sphere, _cam(), env, GUESS, **kw)
+    for i, entry in enumerate(entries):
+        one = fit.fit(entry, sphere, _cam(), env, GUESS, **kw)
+        # The same steps in another order of float32 operations (measured: 1e-6 of the
+        # values, 1e-5 of the misfit); the loss is the Huber loss of each entry's own delta.
+        for name in ("ior", "kd"):
+            assert float(batch.params[name][i]) == pytest.approx(one.params[name], rel=1e-4)
+        assert float(batch.loss[i]) == pytest.approx(one.loss, rel=1e-3)
+        assert float(batch.residual_rms[i]) == pytest.approx(one.residual_rms, rel=1e-3)
+        assert float(batch.misfit[i]) == pytest.approx(one.misfit, rel=1e-3)
+
+
+def test_a_solver_holding_arrays_fits(scene):
+    # GaussNewton's line search holds its learning rate as a JAX array: it is passed to the
+    # compiled steps as an argument (the solver is a pytree), not hashed.
+    env, sphere, image = scene
+    solver = optx.GaussNewton(rtol=1e-5, atol=1e-7)
+    one = fit.fit(image, sphere, _cam(), env, GUESS, solver=solver, max_steps=30)
+    assert one.converged and one.warnings == []
+    assert abs(one.params["ior"] - 1.6) < 1e-4 and abs(one.params["kd"] - 0.35) < 1e-4
+    batch = fit.fit_batch(image[None], sphere, _cam(), env, GUESS, solver=solver, max_steps=30)
+    # (Undamped Gauss-Newton at a noise-free minimum steps about in float32 rounding; its own
+    # test may or may not stop there, so only the values are checked.)
+    assert abs(float(batch.params["ior"][0]) - 1.6) < 1e-4
+    assert abs(float(batch.params["kd"][0]) - 0.35) < 1e-4
+
+
+@pytest.fixture(scope="module")
+def noisy_fit(scene):
+    env, sphere, image = scene
+    noisy = image + np.random.default_rng(5).normal(0, 0.01 * image.mean(), image.shape)
+    noisy = noisy.astype(np.float32)
+    return noisy, fit.fit(noisy, sphere, _cam(), env, GUESS)
+
+
+@pytest.mark.parametrize("unit", [1e20, 1e-20])
+def test_radiance_in_huge_or_tiny_units_fits_as_in_unit_one(scene, noisy_fit, unit):
+    # The residual's scale is computed in float64 (float32 squares overflow at 1e20 and
+    # underflow at 1e-20), the residual divided by it before anything can overflow.
+    env, sphere, _ = scene
+    noisy, base = noisy_fit
+    scaled = shading.Environment(envmap.CubeMap(np.asarray(env.map.faces) * np.float32(unit)))
+    result = fit.fit((noisy * unit).astype(np.float32), sphere, _cam(), scaled, GUESS)
+    assert result.converged and result.iterations > 3
+    assert result.unidentified == [] and result.warnings == base.warnings == []
+    for name, value in base.params.items():
+        # float32 rounding of other numbers along the same path (measured: 1e-5 of the values)
+        assert result.params[name] == pytest.approx(value, rel=1e-4), name
+        # (the standard errors: the same, from a float32 Jacobian rounded along another path)
+        assert result.stderr[name] == pytest.approx(base.stderr[name], rel=1e-2), name
+    assert result.misfit == pytest.approx(base.misfit, rel=1e-3)
+    assert result.residual_rms == pytest.approx(unit * base.residual_rms, rel=1e-3)
+
+
+def test_white_noise_alone_rarely_warns_on_any_view_size():
+    # The right model's residual is the noise (its misfit equals that of the plain noise on
+    # the mask to 0.024, measured): 400 draws of white noise on discs covering as much of 8^2,
+    # 16^2 and 32^2 views as the test sphere does.  The threshold rises on small views: a
+    # fixed 1.2 warned on 20% of 10000 draws on the sphere's 8^2 mask, 1.5 on 3.3%; this one
+    # on 0.11% there, 0.02% at 16^2, none at 32^2; 1% of 400 draws allows for chance.
+    rng = np.random.default_rng(11)
+    for n in (8, 16, 32):
+        yy, xx = np.mgrid[0:n, 0:n] + 0.5 - n / 2
+        disc = np.hypot(yy, xx) < 0.47 * n
+        w = np.broadcast_to(disc.reshape(n, n, 1), (1, n, n, 3))
+        warned = [
+            _stats.goodness(rng.normal(size=w.shape) * w, w, w)["misfit_warning"]
+            for _ in range(400)
+        ]
+        assert np.mean(warned) <= 0.01, (n, np.mean(warned))
+    # A large view keeps the floor: structure of 0.66 noise deviations (misfit 1.2) warns.
+    assert _stats.misfit_threshold(10**6) == _stats.MISFIT_RATIO == 1.2
+
+
+def test_small_model_errors_warn_and_the_right_model_does_not():
+    """The audit's cases on a 32^2 view (uv_sphere(16, 32), the sky, 1% noise of the mean
+    covered value, noise seeds 0 to 3): exact-Fresnel images fitted with Schlick (seed 1 read
+    1.500, just under the old threshold of 1.5) and with the camera 0.04 units off (seed 2:
+    1.249, its lowest), while the right model read 0.985 to 1.05.  Here the threshold is its
+    floor, 1.2: 1818 responses, over which the right model's misfit spreads by 0.038 (at most
+    1.15 in 10000 draws of noise)."""
+    env, sphere = shading.Environment(_sky()), mesh.uv_sphere(16, 32)
+    res = (32, 32)
+    image = np.asarray(render.render(render.Scene(sphere, shading.Coated(TRUTH, env)), _cam(), res))
+    mask = np.asarray(render.view_samples(sphere, _cam(), res, channels=3).mask).reshape(res)
+    sigma = 0.01 * float(image[mask].mean())
+    draws = [
+        (image + np.random.default_rng(seed).normal(0, sigma, image.shape)).astype(np.float32)
+        for seed in range(4)
+    ]
+    schlick = shading.Material(0.3, 1.0, 30.0, shading.Schlick.from_ior(1.4))
+    approx = fit.fit(draws[1], sphere, _cam(), env, schlick, free=("r0", "exponent", "kd"))
+    off = fit.fit(draws[2], sphere, _cam((0.34, 0.5, 2.8)), env, GUESS)
+    for wrong in (approx, off):
+        assert any("does not explain" in w for w in wrong.warnings), wrong.misfit
+    for noisy in draws:
+        right = fit.fit(noisy, sphere, _cam(), env, GUESS)
+        assert right.warnings == [], right.misfit

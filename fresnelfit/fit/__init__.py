@@ -12,7 +12,10 @@ Phong sum is tabulated once at their reflection directions
 (:meth:`~fresnelfit.shading.Environment.with_lookups`, up to :data:`TABLE_BYTES`), so an
 iteration costs one ``exp`` per sample and texel.  The residual is
 ``sqrt(weight) * (image - observed)`` over every pixel, channel and view (pixels outside the
-mask have weight 0), or its Huber version ``sign(r) sqrt(2 huber(r))`` with ``loss="huber"``.
+mask have weight 0), or its Huber version ``sign(r) sqrt(2 huber(r))`` with ``loss="huber"``
+(written as ``r`` itself within ``huber_delta``, so that it is differentiable at 0).  The
+residual is divided by the weighted images' RMS, computed in float64: radiance in units of
+1e-30 to 1e30 converges alike.
 
 **Parameters.**  ``free`` names leaves of the initial ``material``: ``"kd"``, ``"ks"``,
 ``"exponent"`` (the material must be glossy), and those of its Fresnel model: ``"ior"``
@@ -25,8 +28,9 @@ natural units: ``ior = ior_outside + e^u`` (so ``ior > ior_outside``), ``r0``, `
 **Solvers.**  The residual follows optimistix's contract, ``fn(params, args)`` with the data in
 ``args``.  The default is ``optimistix.LevenbergMarquardt``; any optimistix least-squares
 solver (``Dogleg``, ``GaussNewton``, ...) or minimiser (``BFGS``, ...; it minimises half the
-sum of squares) can be passed.  Iterations run one compiled step at a time, so the loss of
-every iteration is kept and ``progress`` can show it.
+sum of squares) can be passed; the arrays it holds (``GaussNewton``'s learning rate) are
+arguments of the compiled steps, its other fields static.  Iterations run one compiled step
+at a time, so the loss of every iteration is kept and ``progress`` can show it.
 
 **Uncertainty, identifiability, goodness of fit** (:mod:`fresnelfit.fit._stats`).  At the
 solution, ``Cov_u = s^2 (J^T J)^{-1}`` (Gauss-Newton; ``J`` the Jacobian in the unconstrained
@@ -35,9 +39,10 @@ derivatives.  ``stderr`` is the square root of its diagonal.  A parameter the im
 constrain (a zero Jacobian column, or a share in a direction they constrain 1e4 times less than
 the best) is listed in ``unidentified``, with an infinite ``stderr``: the fit knows nothing of
 it.  ``misfit`` compares the residual with the images' noise, estimated from the images alone:
-about 1 when the model explains them, much more when it does not; ``warnings`` says so in
-words.  The intervals are first-order: they are right when the noise is Gaussian, the model is
-right and the fit is well determined (tests check their coverage).
+about 1 when the model explains them, more when it does not; a fit warns above 1.2, or above
+what the noise alone reaches on a small view (1.38 at 16^2: measured in ``_stats``), and
+``warnings`` says so in words.  The intervals are first-order: they are right when the noise
+is Gaussian, the model is right and the fit is well determined (tests check their coverage).
 
 **Where it lives.**  ``_problem`` (the data of a fit: the covered samples, the residual, the
 memory estimate, the solver's static parts), ``_params`` (parameters and their bijections, the

@@ -17,8 +17,16 @@ from .._validate import check_memory
 from ..camera import Camera
 from ..mesh import Mesh
 from . import _stats
-from ._params import _check_radiance, _natural
-from ._problem import _fit_bytes, _labels, _prepare, _residual_scale, _split, _terms_fn
+from ._params import _check_radiance, _fit_dtype, _natural, _with
+from ._problem import (
+    _check_delta,
+    _fit_bytes,
+    _labels,
+    _prepare,
+    _residual_scale,
+    _split,
+    _terms_fn,
+)
 
 
 @dataclasses.dataclass
@@ -86,6 +94,12 @@ def fit_batch(
         raise ValueError(f"observed has NaN or Inf values (in batch entries {bad})")
     if not isinstance(camera, Camera):
         raise TypeError(f"camera must be one fresnelfit.camera.Camera; got {type(camera).__name__}")
+    # Each entry's own default Huber delta, as fit takes it from the entry in the fit's
+    # precision (checked before anything is set up).
+    entries = [obs[i].astype(_fit_dtype())[None] for i in range(obs.shape[0])]
+    deltas = None
+    if loss == "huber":
+        deltas = [_check_delta(huber_delta, e, f"observed[{i}]") for i, e in enumerate(entries)]
     spec, problem, u0 = _prepare(
         solver,
         obs[0],
@@ -119,51 +133,58 @@ def fit_batch(
     residual, fn = spec.residual(), spec.objective()
     b = obs.shape[0]
     pad = (-b) % len(devs)
-    batch = np.concatenate([obs, np.repeat(obs[:1], pad, axis=0)]) if pad else obs
+    dtype = problem.observed.dtype
+    scales = [_residual_scale(problem.sqrt_w, e) for e in entries]  # each entry's, as fit's
     mesh_ = jax.sharding.Mesh(np.array(devs), ("batch",))
     sharding = jax.sharding.NamedSharding(mesh_, jax.sharding.PartitionSpec("batch"))
-    batch = jnp.asarray(batch, problem.observed.dtype)[:, None]  # [B, 1, H, W, C]
-    batch = jax.device_put(batch, sharding)
+
+    def batched(values, shape=()):
+        x = np.asarray(values, np.float64).reshape(b, *shape)
+        x = np.concatenate([x, np.repeat(x[:1], pad, axis=0)]) if pad else x
+        return jax.device_put(jnp.asarray(x, dtype), sharding)
+
+    batch = batched(obs, (1, *obs.shape[1:]))  # [B, 1, H, W, C]
+    scale_b = batched(scales)
+    delta_b = scale_b if deltas is None else batched(deltas)  # (unused without Huber)
     terms = _terms_fn(residual, params, material)
 
-    def solve_one(target):
-        scale = _residual_scale(problem.sqrt_w, target)
+    def solve_one(target, scale, delta):
         prob = eqx.tree_at(lambda q: (q.observed, q.scale), problem, (target, scale))
+        if deltas is not None:
+            prob = eqx.tree_at(lambda q: q.huber_delta, prob, delta)
         solve = optx.minimise if isinstance(solver, optx.AbstractMinimiser) else optx.least_squares
         sol = solve(fn, solver, u0, prob, has_aux=True, max_steps=max_steps, throw=False)
         u, steps = sol.value, sol.stats["num_steps"]
         r, jac, d = terms(u, prob)
-        return (
-            _natural(u, params, material),
-            r,
-            jac,
-            d,
-            steps,
-            sol.result == optx.RESULTS.successful,
-            scale,
-        )
+        natural = _natural(u, params, material)
+        fitted = _with(material, params, natural)
+        images = prob.images(spec.shader_cls(fitted, prob.environment))
+        success = sol.result == optx.RESULTS.successful
+        return natural, r, jac, d, steps, success, images
 
-    out = jax.jit(jax.vmap(solve_one))(batch)
-    natural, r, jac, d, steps, success, units = jax.tree_util.tree_map(
+    out = jax.jit(jax.vmap(solve_one))(batch, scale_b, delta_b)
+    natural, r, jac, d, steps, success, images = jax.tree_util.tree_map(
         lambda x: np.asarray(x)[:b], out
     )
+    units = np.asarray(scales, np.float64)
     r = r.astype(np.float64) * units[:, None]  # in the images' units (see _residual_scale)
     jac = jac.astype(np.float64) * units[:, None, None]
     fitted_w = np.asarray(problem.sqrt_w) > 0
     n = int(fitted_w.sum())
     stationary = np.array([_stats.stationary(r[i], jac[i]) for i in range(b)])
     sqrt_w = np.asarray(problem.sqrt_w, np.float64)
-    scales = [float(np.linalg.norm(sqrt_w[0] * obs[i])) for i in range(b)]
-    stats = [_stats.covariance(r[i], jac[i], d[i], n, scales[i]) for i in range(b)]
+    norms = [float(np.linalg.norm(sqrt_w[0] * entries[i][0])) for i in range(b)]
+    stats = [_stats.covariance(r[i], jac[i], d[i], n, norms[i]) for i in range(b)]
     per = [_split(st[2], params, u0) for st in stats]
     stderr = {q.name: np.stack([np.asarray(s[q.name]) for s in per]) for q in params}
-    losses = 0.5 * np.einsum("bi,bi->b", r.astype(np.float64), r.astype(np.float64))
+    losses = 0.5 * np.einsum("bi,bi->b", r, r)
     converged = success | stationary
-    # The residual image of each fit: r is sqrt(w) (image - observed).
+    # The residual image of each fit as fit makes it: the fitted images minus the observed
+    # (not the solver's residual, which Huber transforms and the weights scale).
     quality = []
     for i in range(b):
-        res = np.where(fitted_w, r[i].reshape(sqrt_w.shape) / np.where(fitted_w, sqrt_w, 1), 0)
-        quality.append(_stats.goodness(res, obs[i][None], fitted_w))
+        res = (images[i].astype(np.float64) - entries[i].astype(np.float64)) * fitted_w
+        quality.append(_stats.goodness(res, entries[i], fitted_w))
     return BatchFitResult(
         params={k: np.asarray(v, np.float64) for k, v in natural.items()},
         stderr=stderr,

@@ -248,7 +248,11 @@ def _check_images(observed, cameras, environment, mask, weights):
             raise TypeError(f"weights[{i}] must be numbers (>= 0); got dtype {wt.dtype}")
         if not np.all(np.isfinite(wt)) or np.any(wt < 0):
             raise ValueError(f"weights[{i}] must be finite and >= 0")
-    # The fit's precision: float64 when JAX's 64-bit mode is on (optimistix's damped solves
-    # then make float64 constants, which a float32 fit cannot take), else float32.
-    dtype = np.float64 if jax.config.jax_enable_x64 else np.float32
+    dtype = _fit_dtype()
     return [a.astype(dtype) for a in out], cams, masks, wts
+
+
+def _fit_dtype():
+    """The fit's precision: float64 when JAX's 64-bit mode is on (optimistix's damped solves
+    then make float64 constants, which a float32 fit cannot take), else float32."""
+    return np.float64 if jax.config.jax_enable_x64 else np.float32

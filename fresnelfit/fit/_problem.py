@@ -3,7 +3,6 @@ residual, the memory a fit needs, and the solver's static parts."""
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from typing import Any
 
@@ -92,16 +91,27 @@ SAMPLE_BUCKET = 2048
 TABLE_BYTES = 1 << 30
 
 
+def _huber(r, d):
+    """``sign(r) sqrt(2 huber_d(r))``, written so that it is differentiable everywhere: ``r``
+    itself where ``|r| <= d`` (the square root of ``r^2`` has an infinite derivative at 0,
+    where every masked pixel's residual is), ``sign(r) sqrt(d (2 |r| - d))`` beyond (its
+    argument kept at ``d`` where that branch is not taken, so that its derivative there is
+    finite and ``where`` passes no NaN on).  Continuous with its first derivative at ``d``."""
+    a = jnp.abs(r)
+    inner = a <= d
+    safe = jnp.where(inner, d, a)
+    return jnp.where(inner, r, jnp.sign(r) * jnp.sqrt(d * (2 * safe - d)))
+
+
 def _residual_fn(params: tuple[_Param, ...], shader_cls):
     def residual(u, problem: _Problem):
         material = _with(problem.material, params, _natural(u, params, problem.material))
         images = problem.images(shader_cls(material, problem.environment))
-        r = problem.sqrt_w * (images - problem.observed) / problem.scale
+        # sqrt(w) / scale first: it is about 1 / the images' size, so the product stays in
+        # float32's range whatever the radiance's unit (sqrt(w) * image could overflow).
+        r = (problem.sqrt_w / problem.scale) * (images - problem.observed)
         if problem.huber_delta is not None:
-            d = problem.huber_delta / problem.scale
-            a = jnp.abs(r)
-            huber = jnp.where(a <= d, 0.5 * r * r, d * (a - 0.5 * d))
-            r = jnp.sign(r) * jnp.sqrt(2 * huber)
+            r = _huber(r, problem.huber_delta / problem.scale)
         # The fit's precision (the observed images'): under JAX's 64-bit mode a float32 fit's
         # constants (the mesh's, the map's) would otherwise promote it.
         return r.astype(problem.observed.dtype)
@@ -109,16 +119,43 @@ def _residual_fn(params: tuple[_Param, ...], shader_cls):
     return residual
 
 
-def _residual_scale(sqrt_w, observed) -> jax.Array:
+def _residual_scale(sqrt_w, observed) -> float:
     """The RMS of the weighted observed images over the fitted entries (1 where they are all
-    0).  The residual is divided by it: the default solver's absolute tolerance would
-    otherwise stop at once on images of small values or weights (radiance in units of 1e-6,
-    weights of 1e-12), reporting the start as converged.  The covariance and the misfit do
-    not depend on it; losses are reported in the images' units."""
+    0), computed on the host in float64 after dividing by their largest absolute value, so
+    that no square overflows or underflows (radiance in units of 1e-30 to 1e30 alike).  The
+    residual is divided by it: the default solver's absolute tolerance would otherwise stop
+    at once on images of small values or weights (radiance in units of 1e-6, weights of
+    1e-12), reporting the start as converged.  The covariance and the misfit do not depend
+    on it; losses are reported in the images' units."""
+    sqrt_w = np.asarray(sqrt_w, np.float64)
     fitted = sqrt_w > 0
-    weighted = jnp.where(fitted, sqrt_w * observed, 0)
-    rms = jnp.sqrt(jnp.sum(weighted * weighted) / jnp.maximum(jnp.sum(fitted), 1))
-    return jnp.where(rms > 0, rms, 1.0).astype(observed.dtype)
+    weighted = np.abs(np.where(fitted, sqrt_w * np.asarray(observed, np.float64), 0.0))
+    peak = float(np.max(weighted, initial=0.0))
+    if not (np.isfinite(peak) and peak > 0):
+        return 1.0
+    return peak * float(np.sqrt(np.sum((weighted / peak) ** 2) / max(int(np.sum(fitted)), 1)))
+
+
+def _default_delta(images) -> float:
+    """The default ``huber_delta``: 1% of the mean absolute observed value (float64)."""
+    return 0.01 * float(np.mean(np.abs(np.asarray(images, np.float64))))
+
+
+def _check_delta(huber_delta, images, where: str = "observed") -> float:
+    """``huber_delta`` checked, or the default for ``images`` (refused when it is 0)."""
+    if huber_delta is None:
+        delta = _default_delta(images)
+        if not (np.isfinite(delta) and delta > 0):
+            raise ValueError(
+                f"huber_delta: the default (1% of the mean observed value) is {delta} for "
+                f"{where}, which is all zero; pass a positive huber_delta"
+            )
+        return delta
+    if isinstance(huber_delta, bool) or not isinstance(huber_delta, int | float | np.number):
+        raise TypeError(f"huber_delta must be a positive number or None; got {huber_delta!r}")
+    if not (np.isfinite(huber_delta) and huber_delta > 0):
+        raise ValueError(f"huber_delta must be a positive number; got {huber_delta!r}")
+    return float(huber_delta)
 
 
 def _tabulated(environment, material, normal, view):
@@ -251,14 +288,7 @@ def _prepare(
         sqrt_w.append(np.sqrt(wt))
     delta = None
     if loss == "huber":
-        delta = (
-            0.01 * float(np.mean(np.abs(np.stack(images)))) if huber_delta is None else huber_delta
-        )
-        if isinstance(delta, bool) or not isinstance(delta, int | float | np.number):
-            raise TypeError(f"huber_delta must be a positive number or None; got {delta!r}")
-        if not (np.isfinite(delta) and delta > 0):
-            raise ValueError(f"huber_delta must be a positive number; got {huber_delta!r}")
-        delta = jnp.asarray(delta, dtype)
+        delta = jnp.asarray(_check_delta(huber_delta, np.stack(images)), dtype)
     covered = np.concatenate([np.asarray(s.mask).ravel() for s in samples])
     index = np.flatnonzero(covered)
     if index.size == 0:
@@ -288,7 +318,7 @@ def _prepare(
         environment,
         material,
         delta,
-        _residual_scale(weights, observed),
+        jnp.asarray(_residual_scale(weights, observed), dtype),
         samples[0].supersample,
     )
     spec = _Spec(params, shader_cls, _check_solver(solver))
@@ -312,16 +342,17 @@ def _check_solver(solver):
     return solver
 
 
-@dataclasses.dataclass(frozen=True)
-class _Spec:
+class _Spec(eqx.Module):
     """What a fit's compiled functions depend on besides the data: the free parameters, the
-    shader class and the solver.  Hashable and equal across calls, so ``eqx.filter_jit``
-    (which treats it as static) compiles each structure once per process; picklable (a
-    module-level shader class and solver), so a later process loads what an earlier one
-    compiled (:mod:`fresnelfit._programs`)."""
+    shader class (static: hashable and equal across calls) and the solver, a pytree whose
+    arrays (``optimistix.GaussNewton``'s learning rate, say) are arguments of the compiled
+    functions like the data's and whose other leaves are static.  So ``eqx.filter_jit``
+    compiles each structure once per process, whatever the solver holds; and the static parts
+    pickle (a module-level shader class and solver), so a later process loads what an earlier
+    one compiled (:mod:`fresnelfit._programs`)."""
 
-    params: tuple[_Param, ...]
-    shader_cls: type
+    params: tuple[_Param, ...] = eqx.field(static=True)
+    shader_cls: type = eqx.field(static=True)
     solver: Any
 
     def residual(self):

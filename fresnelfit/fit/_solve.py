@@ -260,7 +260,9 @@ def fit(
     if not converged and _stats.stationary(r, jac):
         converged, message = True, f"stationary ({message}: no accepted step to stop on)"
     fitted_w = np.asarray(problem.sqrt_w) > 0
-    scale = float(np.linalg.norm(problem.sqrt_w * problem.observed))
+    # In float64: a float32 norm overflows at radiance of 1e20 (every column then "unidentified").
+    sqrt_w = np.asarray(problem.sqrt_w, np.float64)
+    scale = float(np.linalg.norm(sqrt_w * np.asarray(problem.observed, np.float64)))
     n_fitted = int(fitted_w.sum())
     cov, corr, sd, unknown = _stats.covariance(r, jac, d, n_fitted, scale)
     stderr = _split(sd, params, u)
@@ -327,9 +329,10 @@ def _warnings(converged: bool, message: str, unidentified, quality: dict, n: int
     elif quality["misfit_warning"]:
         out.append(
             f"the model does not explain the images: the residual RMS "
-            f"{quality['residual_rms']:.3g} is {quality['misfit']:.1f} times the noise in it "
-            f"({quality['noise_rms']:.3g}, estimated from its pixel-to-pixel variation); the "
-            "standard errors understate the error (check the camera, the environment, the "
-            "model; or the noise is not white)"
+            f"{quality['residual_rms']:.3g} is {quality['misfit']:.2f} times the noise in it "
+            f"({quality['noise_rms']:.3g}, estimated from its pixel-to-pixel variation; noise "
+            f"alone stays below {quality['misfit_threshold']:.2f} here); the standard errors "
+            "understate the error (check the camera, the environment, the model; or the noise "
+            "is not white)"
         )
     return out

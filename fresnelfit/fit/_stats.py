@@ -33,10 +33,26 @@ whose 3x3 neighbourhood is fitted too, as ``1.4826 median |response| / 6`` (the 
 that the few sharp errors at a wrong silhouette are not taken for noise).  ``misfit = residual
 RMS / that estimate`` is about 1 when the residual is white noise (the model explains the
 images down to their noise), and larger when the residual holds structure the noise cannot
-make: 1.7 to 2 for Schlick fitted to exact images with 1% noise, 7 to 9 for a camera 0.3 units
-off, far more on noise-free images (``tests/test_fit_honesty.py``).  Above
-:data:`MISFIT_RATIO` a fit warns, unless the residual is below :data:`NEGLIGIBLE` of the images'
-RMS (noise-free images of a model that fits to float32 rounding).  The estimate assumes white
+make: on a 32^2 view with 1% noise (8 noise draws each), 1.37 to 1.58 for Schlick fitted to
+exact-Fresnel images, 1.16 to 1.34 for a camera 0.04 units off; 7 to 9 for one 0.3 units off,
+far more on noise-free images (``tests/test_fit_honesty.py``).
+
+**When a fit warns.**  The right model's misfit is the ratio of two estimates of the same
+noise.  It does not depend on the scene or the noise level, only on how many 3x3 responses
+``m`` the estimate has: its standard deviation is ``1.6 / sqrt(m)`` (:data:`NOISE_SPREAD`;
+measured over 16 noise draws of fits of three scenes (four at 48^2), views 16^2 to 48^2, noise
+0.3%, 1% and 3%, whose misfits equal those of the plain noise on their masks to 0.024, and over
+4000 draws of white noise on each mask, views 8^2 to 64^2; a 32^2 view of a sphere has ``m``
+about 1800, a 16^2 one 360).  A fit warns above :func:`misfit_threshold`: :data:`MISFIT_RATIO`
+(1.2), or :data:`MISFIT_SIGMAS` (4.5) standard deviations above 1 on a view so small that this
+is more (1.24 at 24^2, 1.38 at 16^2, 2.0 at 8^2).  White noise alone then warned in 0.11% of
+10000 draws on an 8^2 view, 0.02% on a 16^2 one and never from 24^2 up (a fixed 1.2 would:
+20% at 8^2, 1.75% at 16^2, 0.03% at 24^2); and never when the residual is below
+:data:`NEGLIGIBLE` of the images' RMS (noise-free images of a model that fits to float32
+rounding).  On 32^2 views the right model reached 1.07 at most in 48 fits (1.15 in 10000
+draws of noise); Schlick warned in 8 of 8 draws, the camera 0.04 off in 7 (its lowest, 1.16,
+is within the noise's reach).  An error the noise hides cannot be told from it by any
+threshold: the same two under 3% noise read 0.95 to 1.13.  The estimate assumes white
 noise: a photograph's demosaiced noise is correlated between neighbours, which lowers the
 estimate and raises the misfit.  A mask too sparse to hold a fitted 3x3 neighbourhood leaves
 the noise, and the misfit, unknown (NaN, and a warning says so).
@@ -50,13 +66,16 @@ import numpy as np
 
 __all__ = [
     "MISFIT_RATIO",
+    "MISFIT_SIGMAS",
     "NEGLIGIBLE",
+    "NOISE_SPREAD",
     "NULL_WEIGHT",
     "RCOND",
     "SENSITIVITY",
     "STATIONARY_COSINE",
     "covariance",
     "goodness",
+    "misfit_threshold",
     "noise_rms",
     "stationary",
 ]
@@ -68,10 +87,21 @@ RCOND = 1e-4
 SENSITIVITY = 1e-4
 #: A parameter takes part in an unidentified direction when its weight in it exceeds this.
 NULL_WEIGHT = 1e-3
-#: The misfit (residual RMS over its white-noise estimate) above which a fit warns: white noise
-#: reads 1 to within about 10% on a 24^2 view's few hundred pixels (the median's sampling error
-#: there is about 5%), so 1.5 is far beyond chance.
-MISFIT_RATIO = 1.5
+#: The misfit (residual RMS over its white-noise estimate) above which a fit warns, at the
+#: least (:func:`misfit_threshold`: more on small views).  Measured (module docstring): the
+#: right model's misfit does not depend on the scene or the noise level (0.3% to 3%); its
+#: largest value in 48 fits per view size was 1.15 at 16^2, 1.11 at 24^2, 1.07 at 32^2 and
+#: 1.04 at 48^2 (1.15 at 32^2 in 10000 draws of white noise), while at 32^2 and 1% noise a
+#: camera 0.04 units off reads 1.16 to 1.34 and Schlick on exact-Fresnel images 1.37 to 1.58
+#: (the old 1.5 missed all of the first and 3 of 8 of the second).
+MISFIT_RATIO = 1.2
+#: The right model's misfit has a standard deviation of ``NOISE_SPREAD / sqrt(m)`` over ``m``
+#: noise responses (the median of ``m`` correlated 3x3 responses; measured 1.58 to 1.63 over
+#: views of 48 to 7866 responses).
+NOISE_SPREAD = 1.6
+#: How many of those standard deviations above 1 a misfit must be to warn on a small view
+#: (white noise exceeded it in 0.11% of 10000 draws at 8^2, 0.02% at 16^2, never from 24^2).
+MISFIT_SIGMAS = 4.5
 #: A residual RMS below this fraction of the images' RMS is negligible (never a misfit).
 NEGLIGIBLE = 1e-4
 #: A stalled solve (no accepted step to stop on, as happens at a float32 minimum) counts as
@@ -128,10 +158,9 @@ def covariance(r, jac, d, n: int, scale: float):
 _MASK = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float64)
 
 
-def noise_rms(images, weights) -> float:
-    """The white-noise estimate of ``images`` ``[V, H, W, C]`` (the residuals) over entries of
-    non-zero ``weights`` (module docstring); NaN when no fitted pixel has a fitted 3x3
-    neighbourhood."""
+def _responses(images, weights) -> np.ndarray:
+    """The 3x3 responses of ``images`` ``[V, H, W, C]`` at the entries of non-zero ``weights``
+    whose 3x3 neighbourhood has non-zero weights too."""
     images = np.asarray(images, np.float64)
     inside = np.asarray(weights) > 0
     responses = []
@@ -146,32 +175,55 @@ def noise_rms(images, weights) -> float:
                 response += _MASK[i, j] * img[i : h - 2 + i, j : wd - 2 + j]
                 ok &= w[i : h - 2 + i, j : wd - 2 + j]
         responses.append(response[ok])
-    values = np.concatenate(responses) if responses else np.zeros(0)
+    return np.concatenate(responses) if responses else np.zeros(0)
+
+
+def _noise_of(values) -> float:
     if values.size == 0:
         return math.nan
     return 1.4826 * float(np.median(np.abs(values))) / 6
 
 
+def noise_rms(images, weights) -> float:
+    """The white-noise estimate of ``images`` ``[V, H, W, C]`` (the residuals) over entries of
+    non-zero ``weights`` (module docstring); NaN when no fitted pixel has a fitted 3x3
+    neighbourhood."""
+    return _noise_of(_responses(images, weights))
+
+
+def misfit_threshold(responses: int) -> float:
+    """The misfit above which a fit whose noise was estimated from ``responses`` 3x3 responses
+    warns: :data:`MISFIT_RATIO`, or :data:`MISFIT_SIGMAS` standard deviations of the right
+    model's misfit above 1 where that is more (small views: 1.38 at 360 responses, a 16^2 view
+    of a sphere; 2.0 at 48, an 8^2 one)."""
+    spread = NOISE_SPREAD / math.sqrt(max(responses, 1))
+    return max(MISFIT_RATIO, 1.0 + MISFIT_SIGMAS * spread)
+
+
 def goodness(residuals, observed, weights) -> dict:
     """``residual_rms`` (unweighted, over the fitted pixels and channels), ``noise_rms``
     (:func:`noise_rms` of the residuals), ``misfit`` (their ratio; NaN when the noise cannot
-    be estimated) and whether it is a misfit (module docstring)."""
+    be estimated), the ``misfit_threshold`` for the number of responses the noise was
+    estimated from, and whether the misfit is above it (module docstring)."""
     res = np.asarray(residuals, np.float64)
     inside = np.asarray(weights) > 0
     fitted = res[inside]
     residual_rms = float(np.sqrt(np.mean(fitted**2))) if fitted.size else math.nan
     scale = float(np.sqrt(np.mean(np.asarray(observed, np.float64)[inside] ** 2)))
-    noise = noise_rms(res, weights)
+    responses = _responses(res, weights)
+    noise = _noise_of(responses)
     if math.isnan(noise):
         misfit = math.nan
     elif noise > 0:
         misfit = residual_rms / noise
     else:
         misfit = math.inf if residual_rms > 0 else 1.0
-    plain = bool(misfit > MISFIT_RATIO and residual_rms > NEGLIGIBLE * scale)
+    threshold = misfit_threshold(responses.size)
+    plain = bool(misfit > threshold and residual_rms > NEGLIGIBLE * scale)
     return {
         "residual_rms": residual_rms,
         "noise_rms": noise,
         "misfit": float(misfit),
+        "misfit_threshold": threshold,
         "misfit_warning": plain,
     }
