@@ -10,9 +10,18 @@ caching them saves); a later process then loads the compiled programs instead of
 them (a warm first call).
 
 * ``FRESNELFIT_CACHE_DIR=/some/folder`` moves the cache; ``FRESNELFIT_CACHE_DIR=off`` (or ``0``,
-  ``none``, an empty string) leaves JAX's configuration untouched and keeps nothing.
+  ``none``, an empty string) leaves JAX's configuration untouched and keeps nothing.  A relative
+  value is taken from the working folder at import, once: a later ``os.chdir`` (into a
+  downloaded dataset, say) does not move ``plans/`` or ``programs/``.
+* A relative ``XDG_CACHE_HOME`` is ignored (as the XDG Base Directory specification says); a
+  home folder (``$HOME``, else the system's record) that is not an absolute path turns the
+  default cache off, with one :class:`CacheWarning`.
 * A cache folder that the user already gave JAX (``jax.config.update("jax_compilation_cache_dir",
-  ...)`` before importing fresnelfit, or ``JAX_COMPILATION_CACHE_DIR``) is kept as it is.
+  ...)`` before importing fresnelfit, or ``JAX_COMPILATION_CACHE_DIR``) is kept as it is (a
+  relative one made absolute) if it passes the checks below, made 0700 when missing and made
+  private as fresnelfit's own.  If not, fresnelfit sets ``jax_compilation_cache_dir`` to
+  ``None`` and nothing else (``plans/`` and ``programs/`` stay in fresnelfit's folder), and a
+  :class:`CacheWarning` says why.  A URL (``gs://...``) is kept unchecked.
 * The plans of the fast Phong prefiltering (``plans/``: NumPy work that a warm first call would
   otherwise repeat) are kept there too, and so are the serialized programs of fresnelfit's own
   compiled functions (``programs/``, :mod:`fresnelfit._programs`), which spare a new process
@@ -27,9 +36,12 @@ so whoever can write the folder can run code as its user.  fresnelfit therefore
   by the user or root and writable by nobody else (or sticky, as ``/tmp``), every symbolic
   link on the way the user's or root's (no one else can point it elsewhere after the check),
   and the cache folder and its ``plans/`` and ``programs/`` owned by the user and writable by
-  nobody else.  JAX and fresnelfit are then handed the resolved path.  An unsafe folder is not
-  used: a :class:`CacheWarning` says so once, naming the folder, what is wrong and what is not
-  used (the whole cache, or only a subfolder), and the process compiles without it;
+  nobody else.  Missing folders are made one at a time, each inside a checked folder and
+  checked in turn (one someone else made first, in a race, is checked like any other; a ``..``
+  in the missing part leads back into checked folders only).  JAX and fresnelfit are then
+  handed the resolved path.  An unsafe folder is not used: a :class:`CacheWarning` says so
+  once, naming the folder, what is wrong and what is not used (the whole cache, or only a
+  subfolder), and the process compiles without it;
 * makes a cache folder that others can enter private (JAX writes its entries with the umask's
   mode, 0666 under ``umask 000``): its group and other bits are cleared and the entries others
   could have written are removed (:func:`_private`); a folder that others can enter and that
@@ -39,7 +51,11 @@ so whoever can write the folder can run code as its user.  fresnelfit therefore
   following a link (:func:`read_file`), and never unpickles anything: plans are ``.npz`` read
   with ``allow_pickle=False`` plus JSON, programs are ``jax.export``'s serialized form plus
   JSON; each file carries its own key and a checksum of its content, checked on reading, so a
-  renamed, swapped or damaged file counts as absent and is made again.
+  renamed, swapped or damaged file counts as absent and is made again;
+* removes, when imported, the JAX entries in its own folder that JAX could not read (cut short
+  or damaged, :func:`_heal`), which JAX would never replace and warn about at every run; one
+  :class:`CacheWarning` names the folder.  Damage the compression does not reveal is left to
+  JAX's own warning.
 
 Deleting the folder is always safe: it holds only compiled programs and plans, made again when
 missing.
@@ -50,11 +66,14 @@ from __future__ import annotations
 import contextlib
 import functools
 import hashlib
+import importlib
 import os
 import re
 import stat
 import tempfile
+import time
 import warnings
+import zlib
 from pathlib import Path
 
 import jax
@@ -84,16 +103,65 @@ MAX_FILE_BYTES = 1 << 31
 
 
 class CacheWarning(UserWarning):
-    """fresnelfit's cache folder is not used: the message names the folder and the reason."""
+    """fresnelfit's cache folder (or one given to JAX) is not used, or held damaged entries
+    that were removed: the message names the folder and the reason."""
+
+
+#: The working folder when fresnelfit was imported: a relative cache folder is taken from it,
+#: so that a later os.chdir cannot move the cache (``None``: the folder had been removed).
+try:
+    _START: str | None = os.getcwd()
+except OSError:
+    _START = None
+
+
+def _home() -> tuple[str | None, str]:
+    """The user's home folder ($HOME, else the system's record), or ``None`` and why not."""
+    home = os.environ.get("HOME")
+    why = f"HOME is {home!r}, not an absolute path"
+    if home is None:  # the password database
+        home, why = os.path.expanduser("~"), "HOME is not set and the system knows no home"
+    return (home, "") if os.path.isabs(home) else (None, why)
+
+
+def _absolute(value: str) -> tuple[Path | None, str]:
+    """A folder's name as given (``FRESNELFIT_CACHE_DIR``, a folder given to JAX) as an absolute
+    path: ``~`` expanded, a relative path taken from the working folder at import; or ``None``
+    and why it cannot be."""
+    if value == "~" or value.startswith("~/"):
+        home, why = _home()
+        if home is None:
+            return None, why
+        value = home + value[1:]
+    elif value.startswith("~"):
+        expanded = os.path.expanduser(value)
+        if expanded == value:
+            return None, f"the user {value[1:].split('/')[0]!r} is unknown"
+        value = expanded
+    if not os.path.isabs(value):
+        if _START is None:
+            return None, "it is relative, and the folder fresnelfit was imported in is gone"
+        value = os.path.join(_START, value)
+    return Path(value), ""
 
 
 def cache_dir() -> Path | None:
-    """The folder fresnelfit uses for JAX's compilation cache, or ``None`` when it is off."""
+    """The folder fresnelfit uses for JAX's compilation cache, as an absolute path, or ``None``
+    when it is off (module docstring; a home folder that cannot be used says so once)."""
     env = os.environ.get("FRESNELFIT_CACHE_DIR")
     if env is not None:
-        return None if env.strip().lower() in DISABLED else Path(env).expanduser()
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "fresnelfit" / "jax"
+        if env.strip().lower() in DISABLED:
+            return None
+        path, why = _absolute(env)
+    else:
+        xdg = os.environ.get("XDG_CACHE_HOME", "")
+        if os.path.isabs(xdg):
+            return Path(xdg, "fresnelfit", "jax")
+        env = "~/.cache/fresnelfit/jax"
+        path, why = _absolute(env)
+    if path is None:
+        _warn_once(env, why, None)
+    return path
 
 
 def plan_dir() -> Path | None:
@@ -142,11 +210,12 @@ def untrusted_reason(path: Path, *, own: bool = True) -> str | None:
     if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
         if not own and st.st_mode & stat.S_ISVTX:
             return None  # sticky, as /tmp: no one else may move our entries
-        who = "its group" if st.st_mode & stat.S_IWGRP else "others"
         where = "" if own else ", a folder on the way to it,"
+        bits = st.st_mode & (stat.S_IWGRP | stat.S_IWOTH)
+        who = {stat.S_IWGRP: "its group", stat.S_IWOTH: "others"}.get(bits, "its group and others")
         return (
-            f"{path}{where} is writable by {who} (mode {_mode(st)}; `chmod go-w {path}` "
-            "makes it private)"
+            f"{path}{where} is writable by {who} (mode {_mode(st)}; `chmod go-w {path}` makes "
+            "it private)"
         )
     return None
 
@@ -155,23 +224,45 @@ def untrusted_reason(path: Path, *, own: bool = True) -> str | None:
 _MAX_LINKS = 40
 
 
-def _resolve(path: Path) -> tuple[Path, str | None]:
+def _make_one(path: Path) -> os.stat_result:
+    """Make the folder ``path`` with mode 0700 (whatever the umask) inside a folder already
+    checked; one that someone else made first (a race) is left as it is, to be checked like
+    any existing folder."""
+    try:
+        os.mkdir(path, 0o700)
+    except FileExistsError:
+        pass
+    else:
+        os.chmod(path, 0o700)  # mkdir's mode is masked by the umask only downwards; be exact
+    return os.lstat(path)
+
+
+def _resolve(path: Path, *, make: bool = False) -> tuple[Path, str | None]:
     """``path`` resolved component by component as the system resolves it, and why it may not
     be trusted (``None`` if it may): every folder a name is looked up in must pass
     :func:`untrusted_reason` (the user's or root's, writable by nobody else unless sticky), and
     every symbolic link on the way must be the user's or root's, so that no one else can change
     where the path leads once it is checked.  A missing tail comes back as it would be made,
-    inside the last folder that exists (checked)."""
+    inside the last folder that exists (checked), its ``..`` taken lexically (one that leaves
+    it goes on through existing folders, checked).  ``make`` makes each missing folder in turn
+    (:func:`_make_one`, its errors raised) and goes on through it as through any other."""
     absolute = Path(path).absolute()
     parts = list(absolute.parts[1:])
     current = Path(absolute.anchor)
+    missing: list[str] = []  # the names below ``current`` that do not exist yet
     links = 0
     while parts:
         part = parts.pop(0)
         if part in ("", "."):
             continue
         if part == "..":
-            current = current.parent
+            if missing:
+                missing.pop()
+            else:
+                current = current.parent
+            continue
+        if missing:
+            missing.append(part)
             continue
         reason = untrusted_reason(current, own=False)
         if reason is not None:
@@ -180,7 +271,10 @@ def _resolve(path: Path) -> tuple[Path, str | None]:
         try:
             st = os.lstat(step)
         except FileNotFoundError:
-            return Path(current, part, *parts), None
+            if not make:
+                missing.append(part)
+                continue
+            st = _make_one(step)
         except OSError as err:
             return step, f"{step} cannot be inspected ({err.strerror})"
         if not stat.S_ISLNK(st.st_mode):
@@ -198,28 +292,11 @@ def _resolve(path: Path) -> tuple[Path, str | None]:
         parts = [*(target.parts[1:] if target.is_absolute() else target.parts), *parts]
         if target.is_absolute():
             current = Path(target.anchor)
-    return current, None
+    return Path(current, *missing), None
 
 
-def _make_private(path: Path) -> None:
-    """Create ``path`` and the folders missing above it, each with mode 0700."""
-    missing = []
-    p = path
-    while not os.path.lexists(p):
-        missing.append(p)
-        if p.parent == p:
-            break
-        p = p.parent
-    for p in reversed(missing):
-        try:
-            os.mkdir(p, 0o700)
-        except FileExistsError:
-            continue  # another process made it: checked below like any existing folder
-        os.chmod(p, 0o700)  # mkdir's mode is masked by the umask only downwards; be exact
-
-
-#: What a cache folder holds: JAX's entries and lock file, fresnelfit's subfolders.
-_CACHE_ENTRY = re.compile(r".+-(cache|atime)|\.lockfile|plans|programs")
+#: What a cache folder holds: JAX's entries and lock file, fresnelfit's subfolders and mark.
+_CACHE_ENTRY = re.compile(r".+-(cache|atime)|\.lockfile|plans|programs|\.fresnelfit-checked")
 
 
 def _private(path: Path, *, sub: bool) -> str | None:
@@ -285,6 +362,36 @@ def _writable(path: Path) -> bool:
 _PRIVATE: set[Path] = set()
 
 
+def _usable(target: Path, *, sub: bool) -> str | None:
+    """Why the existing folder ``target`` (the cache folder, or ``sub``: a subfolder) cannot
+    hold the cache, or ``None`` once it is made private (:func:`_private`)."""
+    reason = untrusted_reason(target)
+    if reason is None and target not in _PRIVATE:
+        reason = _private(target, sub=sub)
+        if reason is None:
+            _PRIVATE.add(target)
+    if reason is None and not _writable(target):
+        reason = "it is read-only (nothing compiled could be kept)"
+    return reason
+
+
+def _root(typed: Path, *, create: bool) -> tuple[Path | None, str | None]:
+    """The cache folder ``typed`` resolved (:func:`_resolve`), made when missing and
+    ``create``, and checked: ``(folder, None)``; ``(None, None)`` when it is missing and not
+    made; ``(None, why)`` when it cannot be used."""
+    root, reason = _resolve(typed)
+    if reason is None and not os.path.lexists(root):
+        if not create:
+            return None, None
+        try:  # resolved and checked again, each missing folder as it is made
+            root, reason = _resolve(root, make=True)
+        except OSError as err:
+            return None, f"it cannot be made ({err.strerror})"
+    if reason is None:
+        reason = _usable(root, sub=False)
+    return (None, reason) if reason is not None else (root, None)
+
+
 def folder(sub: str | None = None, *, create: bool = True) -> Path | None:
     """The cache folder (``sub``: its subfolder ``plans`` or ``programs``) as a resolved path,
     made with mode 0700 when missing and ``create``; ``None`` when the cache is off, the
@@ -293,32 +400,26 @@ def folder(sub: str | None = None, *, create: bool = True) -> Path | None:
     typed = cache_dir()
     if typed is None:
         return None
-    root, reason = _resolve(typed)
+    root, reason = _root(typed, create=create)
     if reason is not None:
         _warn_once(str(typed), reason, None)
-        return None
-    # The cache folder first (nothing is made inside an unsafe one), then the subfolder.
-    steps = [(root, None)] + ([] if sub is None else [(root / sub, sub)])
-    for target, name in steps:
-        if not os.path.lexists(target):
-            if not create:
-                return None
-            try:
-                _make_private(target)
-            except OSError as err:
-                _warn_once(str(target), f"it cannot be made ({err.strerror})", name)
-                return None
-        reason = untrusted_reason(target)
-        if reason is None and target not in _PRIVATE:
-            reason = _private(target, sub=name is not None)
-            if reason is None:
-                _PRIVATE.add(target)
-        if reason is None and not _writable(target):
-            reason = "it is read-only (nothing compiled could be kept)"
-        if reason is not None:
-            _warn_once(str(target), reason, name)
+    if root is None or sub is None:
+        return root
+    # The subfolder of a checked cache folder (nothing is made inside an unsafe one).
+    target = root / sub
+    if not os.path.lexists(target):
+        if not create:
             return None
-    return steps[-1][0]
+        try:
+            _make_one(target)
+        except OSError as err:
+            _warn_once(str(target), f"it cannot be made ({err.strerror})", sub)
+            return None
+    reason = _usable(target, sub=True)
+    if reason is not None:
+        _warn_once(str(target), reason, sub)
+        return None
+    return target
 
 
 def read_file(directory: Path, name: str) -> bytes | None:
@@ -376,16 +477,152 @@ def checksum(*parts: bytes) -> str:
     return h.hexdigest()
 
 
+# ---- damaged JAX entries -------------------------------------------------------------------
+
+#: In fresnelfit's cache folder: its modification time is when JAX's entries were last checked.
+_CHECKED = ".fresnelfit-checked"
+#: Entries changed up to this long before the last check are checked again (file systems'
+#: clocks are coarse, a network file system's may differ from this machine's).
+_CHECK_MARGIN_NS = 10 * 10**9
+_ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
+
+
+def _intact(data: bytes) -> bool | None:
+    """Whether JAX could decompress its cache entry ``data`` (zlib: its stream complete and its
+    checksum right; zstd, which JAX uses when it is installed: as far as its frame is checked),
+    ``None`` for a format this process cannot check."""
+    if data.startswith(_ZSTD_MAGIC):
+        for name in ("compression.zstd", "zstandard"):  # Python 3.14's, or the package
+            with contextlib.suppress(ImportError):
+                try:
+                    importlib.import_module(name).decompress(data)
+                except Exception:  # the module's own error type: damaged
+                    return False
+                return True
+        return None
+    if len(data) < 2 or data[0] & 0x0F != 8 or (data[0] << 8 | data[1]) % 31:
+        return False if not data else None  # an empty entry is cut short; other: not zlib
+    stream = zlib.decompressobj()
+    try:
+        while data and not stream.eof:  # output thrown away a MiB at a time
+            stream.decompress(data, 1 << 20)
+            data = stream.unconsumed_tail
+        stream.flush()
+    except zlib.error:
+        return False
+    return stream.eof
+
+
+def _unreadable(path: str, st: os.stat_result) -> bool:
+    """Whether the JAX entry ``path`` (of status ``st``) is damaged; an entry that changes
+    while it is read (being written by another process) is not judged."""
+    flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
+    try:
+        with open(os.open(path, flags), "rb") as fh:
+            data = fh.read()
+        if _intact(data) is not False:
+            return False
+        now = os.lstat(path)
+    except OSError:
+        return False
+    return now.st_size == st.st_size == len(data) and now.st_mtime_ns == st.st_mtime_ns
+
+
+def _since(path: Path) -> int:
+    """When the entries in ``path`` were last checked (nanoseconds; 0: never)."""
+    try:
+        st = os.lstat(path / _CHECKED)
+    except OSError:
+        return 0
+    return st.st_mtime_ns if stat.S_ISREG(st.st_mode) and st.st_uid == os.geteuid() else 0
+
+
+def _mark(path: Path, when: int) -> None:
+    """Record ``when`` as the time the entries in ``path`` were checked."""
+    with contextlib.suppress(OSError):
+        fd = os.open(path / _CHECKED, os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW, 0o600)
+        with open(fd, "wb"):
+            os.utime(fd, ns=(when, when))
+
+
+def _heal(path: Path) -> int:
+    """Remove the JAX entries in fresnelfit's cache folder ``path`` that JAX could not read
+    (changed or cut short since they were written), so that JAX compiles and writes them
+    again instead of warning about each at every run (JAX never replaces an entry that
+    exists); one :class:`CacheWarning` names the folder.  Only the entries changed since the
+    last check are read.  Returns the number removed."""
+    start = time.time_ns()
+    since = _since(path) - _CHECK_MARGIN_NS
+    removed = 0
+    try:
+        entries = list(os.scandir(path))
+    except OSError:
+        return 0
+    for entry in entries:
+        if not entry.name.endswith("-cache"):
+            continue
+        try:
+            st = entry.stat(follow_symlinks=False)
+        except OSError:
+            continue
+        if st.st_mtime_ns >= since and stat.S_ISREG(st.st_mode) and _unreadable(entry.path, st):
+            with contextlib.suppress(OSError):
+                os.unlink(entry.path)
+                removed += 1
+    _mark(path, start)
+    if removed:
+        warnings.warn(
+            f"fresnelfit's cache folder {path} held {removed} JAX "
+            f"entr{'y' if removed == 1 else 'ies'} that JAX could not read (damaged or cut "
+            "short); they are removed, and compiled and written again when next needed",
+            CacheWarning,
+            stacklevel=3,
+        )
+    return removed
+
+
+# ---- JAX's configuration -------------------------------------------------------------------
+
+
+def _given_to_jax(given: str) -> Path | None:
+    """Check the cache folder the user gave JAX as fresnelfit's own (module docstring): the
+    folder in use, or ``None`` once JAX's persistent cache is off (the folder is unsafe; one
+    :class:`CacheWarning`).  A relative name is made absolute, anything else left as given."""
+    if "://" in given:
+        return Path(given)  # not a local folder (etils' epath): nothing fresnelfit can check
+    path, reason = _absolute(given)
+    root, reason = (None, reason) if path is None else _root(path, create=True)
+    if root is not None:
+        if not os.path.isabs(given):
+            jax.config.update("jax_compilation_cache_dir", str(root))
+        return root
+    jax.config.update("jax_compilation_cache_dir", None)
+    with contextlib.suppress(ImportError, AttributeError):  # a cache JAX already opened
+        from jax.experimental.compilation_cache import compilation_cache
+
+        compilation_cache.reset_cache()
+    warnings.warn(
+        f"fresnelfit turned JAX's persistent compilation cache off: the folder given to JAX "
+        f"(jax_compilation_cache_dir or JAX_COMPILATION_CACHE_DIR), {given}, is not safe: "
+        f"{reason}. Nothing compiled is read from or written to it (give JAX a private "
+        "folder, or unset it to use fresnelfit's own)",
+        CacheWarning,
+        stacklevel=3,
+    )
+    return None
+
+
 def enable() -> Path | None:
     """Point JAX's persistent compilation cache at :func:`cache_dir` (module docstring), unless
-    it is off or unsafe or the user configured a cache folder already; returns the folder in
-    use (or ``None``).  Called once when fresnelfit is imported."""
+    it is off or unsafe, or check the cache folder the user gave JAX already; returns the
+    folder in use (or ``None``).  Called once when fresnelfit is imported."""
     current = jax.config.jax_compilation_cache_dir
     if current:
-        return Path(current)
+        return _given_to_jax(str(current))
     path = folder()
     if path is None:
         return None
+    _heal(path)
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
     return path

@@ -17,6 +17,7 @@ import stat
 import subprocess
 import sys
 import warnings
+import zlib
 
 import jax
 import jax.numpy as jnp
@@ -320,3 +321,102 @@ def test_a_read_only_folder_is_said_once_not_at_every_compilation(tmp_path):
     assert run["jax_cache"] is None and len(run["warnings"]) == 1
     assert "read-only" in run["warnings"][0]
     assert list(folder.iterdir()) == []
+
+
+def test_the_message_says_who_can_write_the_folder(tmp_path):
+    folder = tmp_path / "shared"
+    folder.mkdir()
+    cases = {0o777: "its group and others", 0o772: "its group and others", 0o770: "its group"}
+    for mode, who in {**cases, 0o702: "others"}.items():
+        folder.chmod(mode)
+        for own in (True, False):
+            reason = _cache.untrusted_reason(folder, own=own)
+            assert f"is writable by {who} (mode {oct(mode)};" in reason
+
+
+# Imports fresnelfit, compiles two tiny programs, and reports the JAX cache folder in use and
+# every warning (JAX's own included).
+SMALL = r"""
+import json, warnings
+warnings.simplefilter("always")
+with warnings.catch_warnings(record=True) as caught:
+    import jax, jax.numpy as jnp
+    import fresnelfit
+    x = jnp.arange(3.0)
+    out = [jax.jit(lambda v: v * 2 + 1)(x).tolist(), jax.jit(lambda v: jnp.sin(v))(x).tolist()]
+print(json.dumps({
+    "jax_cache": jax.config.jax_compilation_cache_dir, "out": out,
+    "warnings": [f"{w.category.__name__}: {w.message}" for w in caught],
+}))
+"""
+
+
+def _small(env_changes: dict, cwd=None) -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("JAX_", "FRESNELFIT_CACHE"))}
+    env.update(env_changes)
+    argv = [sys.executable, "-c", SMALL]
+    out = subprocess.run(argv, capture_output=True, text=True, env=env, cwd=cwd, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_a_folder_given_to_jax_is_checked_too(tmp_path):
+    world = tmp_path / "world"
+    world.mkdir()
+    world.chmod(0o777)  # as the audit's C18: another user's folder, open to all
+    run = _small({"JAX_COMPILATION_CACHE_DIR": str(world), "FRESNELFIT_CACHE_DIR": "off"})
+    assert run["jax_cache"] is None  # JAX's persistent cache turned off, not moved
+    assert len(run["warnings"]) == 1, run["warnings"]
+    text = run["warnings"][0]
+    assert text.startswith("CacheWarning: fresnelfit turned JAX's persistent compilation cache off")
+    assert f"{world}, is not safe: {world} is writable by its group and others" in text
+    assert list(world.iterdir()) == []  # nothing compiled was written there
+    # A safe one is kept; missing, it is made private (JAX would make it with the umask's
+    # mode), and a relative name is taken from the working folder at import.
+    run = _small({"JAX_COMPILATION_CACHE_DIR": "mine", "FRESNELFIT_CACHE_DIR": "off"}, tmp_path)
+    assert run["jax_cache"] == str(tmp_path / "mine") and run["warnings"] == []
+    assert stat.S_IMODE((tmp_path / "mine").stat().st_mode) == 0o700
+
+
+def test_jax_entries_it_cannot_read_are_replaced_with_one_warning(tmp_path):
+    folder = tmp_path / "cache"
+    first = _small({"FRESNELFIT_CACHE_DIR": str(folder)})
+    entries = sorted(folder.glob("*-cache"))
+    assert len(entries) >= 2 and first["warnings"] == []
+    for i, entry in enumerate(entries):  # the audit's C08 (a byte changed) and C08b (cut short)
+        data = bytearray(entry.read_bytes())
+        if i % 2:
+            entry.write_bytes(data[: len(data) * 4 // 10])
+        else:
+            data[len(data) // 2] ^= 0x5A
+            entry.write_bytes(data)
+    second = _small({"FRESNELFIT_CACHE_DIR": str(folder)})
+    assert second["out"] == first["out"]
+    assert len(second["warnings"]) == 1, second["warnings"]  # not one from JAX per entry
+    assert second["warnings"][0].startswith(f"CacheWarning: fresnelfit's cache folder {folder}")
+    assert f"held {len(entries)} JAX entries that JAX could not read" in second["warnings"][0]
+    for entry in entries:  # written again, whole
+        assert zlib.decompress(entry.read_bytes())
+    third = _small({"FRESNELFIT_CACHE_DIR": str(folder)})
+    assert third["warnings"] == [] and third["out"] == first["out"]
+
+
+def test_only_entries_jax_could_not_read_are_removed(fresh):
+    fresh.mkdir(mode=0o700)
+    whole = zlib.compress(bytes(range(256)) * 8192)  # 2 MiB out: read in more than one step
+    entries = {
+        "whole": whole,
+        "trailing": whole + b"junk",  # zlib.decompress, as JAX reads, ignores what follows
+        "cut": whole[: len(whole) * 4 // 10],
+        "changed": whole[:100] + bytes([whole[100] ^ 0x5A]) + whole[101:],
+        "empty": b"",
+        "other": b"not a format JAX writes",  # not judged: left to JAX
+    }
+    for name, data in entries.items():
+        (fresh / f"jit_{name}-{'0' * 64}-cache").write_bytes(data)
+    with pytest.warns(_cache.CacheWarning, match=f"{fresh} held 3 JAX entries that JAX could"):
+        assert _cache._heal(fresh) == 3
+    left = sorted(p.name.split("-")[0] for p in fresh.glob("*-cache"))
+    assert left == ["jit_other", "jit_trailing", "jit_whole"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # checked already: nothing to say
+        assert _cache._heal(fresh) == 0
