@@ -18,7 +18,7 @@ import pytest
 from test_cli import _console_script
 
 from fresnelfit import fresnel
-from fresnelfit.gl import crosscheck
+from fresnelfit.gl import _checks, _report, crosscheck
 from fresnelfit.gl.context import gl_info
 
 ROW = re.compile(r"^\| (?P<quantity>[^|]+) \| .* \| (?P<result>pass|FAIL) \|$")
@@ -106,8 +106,8 @@ def test_llvmpipe_tolerances_catch_an_error_five_times_the_measured_one(ctx, mon
     rows = ("Fresnel exact [fragment]", "Fresnel exact [transform_feedback]")
 
     def fresnel_rows(tolerances):
-        col = crosscheck._Collector()
-        crosscheck._check_fresnel(ctx, col, tolerances)
+        col = _checks._Collector()
+        _checks._check_fresnel(ctx, col, tolerances)
         return {c.quantity: c for c in col.checks if c.quantity in rows}
 
     measured = fresnel_rows(crosscheck.TOLERANCES["llvmpipe"])
@@ -157,7 +157,7 @@ def test_tolerance_sets_cover_the_same_checks_and_llvmpipe_is_the_tighter():
 
 
 def test_a_failed_check_writes_its_images_and_arrays(tmp_path):
-    col = crosscheck._Collector()
+    col = _checks._Collector()
     ref = np.linspace(0, 1, 8 * 8 * 3).reshape(8, 8, 3)
     col.add("matching", "p", "j", ref, ref, "max |d|", 0.0)
     col.add("shifted image", "p", "j", ref + 0.5, ref, "max |d|", 1e-3)
@@ -171,7 +171,7 @@ def test_a_failed_check_writes_its_images_and_arrays(tmp_path):
     assert not report.passed and [c.quantity for c in report.failures] == ["shifted image"]
     table = report.to_markdown()
     assert "| shifted image |" in table and "FAIL" in table and "2 of 3 checks passed" in table
-    written = crosscheck._write_failures(col, tmp_path / "out")
+    written = _report.write_failures(col.failed_arrays, tmp_path / "out")
     names = sorted(p.name for p in written)
     assert names == [
         "shifted_image.npz",

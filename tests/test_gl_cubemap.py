@@ -36,7 +36,7 @@ import re
 import numpy as np
 import pytest
 
-from fresnelfit.gl import GLError, gl_info, load_shader_source
+from fresnelfit.gl import GLError, _gl, gl_info, load_shader_source
 from fresnelfit.gl import envmap as glenv
 from fresnelfit.gl import fresnel as glf
 
@@ -296,7 +296,7 @@ def test_seamless_filtering_is_on(ctx):
     """GL_TEXTURE_CUBE_MAP_SEAMLESS is enabled (glIsEnabled) and does what it says."""
     import ctypes
 
-    is_enabled = glenv._gl_function("glIsEnabled", ctypes.c_ubyte, ctypes.c_uint)
+    is_enabled = _gl._gl_function("glIsEnabled", ctypes.c_ubyte, ctypes.c_uint)
     assert is_enabled(0x884F) == 1  # GL_TEXTURE_CUBE_MAP_SEAMLESS
     n = 8
     faces = np.broadcast_to(np.arange(6, dtype=np.float32)[:, None, None, None], (6, n, n, 1))
@@ -509,7 +509,7 @@ def glsl_cube_texcoords(ctx, d: np.ndarray) -> np.ndarray:
         "}\n"
     )
     shader = glf.assemble_shader(body, includes=("cubemap.glsl",))
-    return glf._transform_feedback(ctx, shader, ["x", "y", "z"], d, 4, "cubemap_st")
+    return _gl._transform_feedback(ctx, shader, ["x", "y", "z"], d, 4, "cubemap_st")
 
 
 @pytest.mark.gl
@@ -700,7 +700,7 @@ def test_many_passes(ctx, rng, monkeypatch):
     faces = random_faces(rng, 8)
     d = random_directions(rng, 1000)
     one = glenv.sample_cube(ctx, faces, d)
-    monkeypatch.setattr(glenv, "_MAX_PASS_SIDE", 7)  # 49 directions a pass: 21 passes
+    monkeypatch.setattr(_gl, "_MAX_PASS_SIDE", 7)  # 49 directions a pass: 21 passes
     # llvmpipe rounds the last bit differently at some pixel positions: allow an ulp of 1.
     np.testing.assert_allclose(glenv.sample_cube(ctx, faces, d), one, rtol=0, atol=EPS32)
     np.testing.assert_array_equal(
@@ -782,7 +782,7 @@ def test_gl_state_is_left_as_found(ctx, rng):
         assert ctx.fbo is fbo
         import ctypes
 
-        is_enabled = glenv._gl_function("glIsEnabled", ctypes.c_ubyte, ctypes.c_uint)
+        is_enabled = _gl._gl_function("glIsEnabled", ctypes.c_ubyte, ctypes.c_uint)
         assert is_enabled(0x0BE2) == 1  # GL_BLEND
         assert is_enabled(0x0B44) == 1  # GL_CULL_FACE
     finally:

@@ -35,7 +35,7 @@ import pytest
 
 from fresnelfit import mesh, raster
 from fresnelfit.camera import Camera
-from fresnelfit.gl import GLError
+from fresnelfit.gl import GLError, _gl
 from fresnelfit.gl import raster as glr
 
 SPHERE = mesh.uv_sphere(64, 128)
@@ -453,7 +453,7 @@ def test_incomplete_framebuffer_raises_with_status(ctx, monkeypatch):
 
     import moderngl
 
-    monkeypatch.setattr(glr, "_framebuffer_status", lambda fbo: 0x8CDD)
+    monkeypatch.setattr(glr, "framebuffer_status", lambda fbo: "GL_FRAMEBUFFER_UNSUPPORTED")
     old_mode = ctx.gc_mode
     ctx.gc_mode = "context_gc"
     try:
@@ -481,24 +481,24 @@ def test_gl_state_is_left_as_found(ctx):
     ctx.front_face, ctx.cull_face, ctx.depth_func = "cw", "front", ">"
     ctx.wireframe = True
     ctx.polygon_offset = (1.0, 8.0)
-    glr._set_enabled(glr._GL_DEPTH_CLAMP, True)
-    depth_range = glr._gl("glDepthRange", None, ctypes.c_double, ctypes.c_double)
+    _gl._set_enabled(_gl.GL_DEPTH_CLAMP, True)
+    depth_range = _gl._gl("glDepthRange", None, ctypes.c_double, ctypes.c_double)
     depth_range(0.25, 0.75)
-    before = glr._fixed_state()
+    before = _gl._fixed_state()
     try:
         got = glr.render_mesh(ctx, clip, faces, attrs, (40, 40))
         for a, b in zip(ref, got, strict=True):
             np.testing.assert_array_equal(a, b)
         assert ctx.fbo is fbo
-        assert glr._fixed_state() == before
-        assert glr._is_enabled(0x0BE2) and glr._is_enabled(0x0B44)  # GL_BLEND, GL_CULL_FACE
-        assert not glr._is_enabled(0x0B71)  # GL_DEPTH_TEST, as the caller had it
+        assert _gl._fixed_state() == before
+        assert _gl._is_enabled(0x0BE2) and _gl._is_enabled(0x0B44)  # GL_BLEND, GL_CULL_FACE
+        assert not _gl._is_enabled(0x0B71)  # GL_DEPTH_TEST, as the caller had it
     finally:
         ctx.enable_only(moderngl.NOTHING)
         ctx.front_face, ctx.cull_face, ctx.depth_func = "ccw", "back", "<"
         ctx.wireframe = False
         ctx.polygon_offset = (0.0, 0.0)
-        glr._set_enabled(glr._GL_DEPTH_CLAMP, False)
+        _gl._set_enabled(_gl.GL_DEPTH_CLAMP, False)
         depth_range(0.0, 1.0)
         fbo.release()
     # A released framebuffer left bound breaks nothing; a pending error is reported.

@@ -138,7 +138,7 @@ def test_camera_view_with_supersampling_and_background(ctx):
 def test_gl_state_is_restored(ctx, room):
     import moderngl
 
-    from fresnelfit.gl.raster import _fixed_state, _is_enabled
+    from fresnelfit.gl._gl import _fixed_state, _is_enabled
 
     gl_blend, gl_depth_test, gl_clip_distance0 = 0x0BE2, 0x0B71, 0x3000
 

@@ -31,52 +31,52 @@ texture bindings it found, and :meth:`RenderTarget.release` releases what the ta
 
 from __future__ import annotations
 
-import ctypes
 from collections.abc import Iterable
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .._validate import check_resolution
+from ._gl import (
+    GL_COLOR_ATTACHMENT0,
+    GL_FRAMEBUFFER,
+    GL_TEXTURE0,
+    GL_TEXTURE_2D,
+    GL_TEXTURE_CUBE_MAP,
+    GL_TEXTURE_CUBE_MAP_POSITIVE_X,
+    INT,
+    UINT,
+    Releasable,
+    _check_context,
+    _cube_bindings_kept,
+    _float32_depth,
+    _framebuffer,
+    _gl,
+    _is_live,
+    _unbind_released_framebuffer,
+    framebuffer_status,
+)
 from .context import GLError, check_gl_error
-from .envmap import _unbind_released_framebuffer
-from .fresnel import _check_context, _is_live
-from .raster import _GL_FRAMEBUFFER_STATUS, _gl
 
 if TYPE_CHECKING:
     import moderngl
 
 __all__ = ["RenderTarget", "check_no_feedback", "framebuffer_status"]
 
-_GL_FRAMEBUFFER = 0x8D40
-_GL_COLOR_ATTACHMENT0 = 0x8CE0
-_GL_TEXTURE_2D = 0x0DE1
-_GL_TEXTURE_CUBE_MAP = 0x8513
-_GL_TEXTURE_CUBE_MAP_POSITIVE_X = 0x8515
-_GL_TEXTURE_BINDING_CUBE_MAP = 0x8514
-_GL_ACTIVE_TEXTURE = 0x84E0
-_GL_TEXTURE0 = 0x84C0
-_GL_RENDERBUFFER = 0x8D41
-_GL_DEPTH_COMPONENT32F = 0x8CAC
-_GL_FRAMEBUFFER_COMPLETE = 0x8CD5
 _FACE_NAMES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
 
-_u, _i = ctypes.c_uint, ctypes.c_int
 
-
-def _status_name(status: int) -> str:
-    return _GL_FRAMEBUFFER_STATUS.get(status, f"status 0x{status:04X}")
-
-
-def framebuffer_status(fbo: moderngl.Framebuffer) -> str:
-    """``glCheckFramebufferStatus`` of ``fbo`` as its GL name (``"GL_FRAMEBUFFER_COMPLETE"``,
-    ...); the framebuffer binding is restored."""
+def _attach_colour(fbo: moderngl.Framebuffer, target: int, glo: int, level: int) -> None:
+    """Attach texture ``glo`` (texture target ``target``, mip ``level``) as colour 0 of
+    ``fbo`` (``glFramebufferTexture2D``, with ``fbo`` bound briefly)."""
     ctx = fbo.ctx
     _unbind_released_framebuffer(ctx)
     previous = ctx.fbo
     fbo.use()
     try:
-        return _status_name(int(_gl("glCheckFramebufferStatus", _u, _u)(_GL_FRAMEBUFFER)))
+        _gl("glFramebufferTexture2D", None, UINT, UINT, UINT, UINT, INT)(
+            GL_FRAMEBUFFER, GL_COLOR_ATTACHMENT0, target, glo, level
+        )
     finally:
         previous.use()
 
@@ -94,7 +94,7 @@ def check_no_feedback(target_texture, sampled: Iterable, what: str) -> None:
             )
 
 
-class RenderTarget:
+class RenderTarget(Releasable):
     """A framebuffer: a float32 RGBA colour texture and a float32 depth renderbuffer.
 
     **Arguments:** ``ctx``: a context from :func:`fresnelfit.gl.create_context`; ``size``: ``N``
@@ -127,25 +127,16 @@ class RenderTarget:
             _unbind_released_framebuffer(ctx)
             self.texture = ctx.texture((w, h), 4, dtype="f4")
             self._objects.append(self.texture)
-            self._depth = ctx.depth_renderbuffer((w, h))
+            self._depth = _float32_depth(ctx, (w, h), f"a {dims} render target")
             self._objects.append(self._depth)
-            bind = _gl("glBindRenderbuffer", None, _u, _u)
-            storage = _gl("glRenderbufferStorage", None, _u, _u, _i, _i)
-            bind(_GL_RENDERBUFFER, self._depth.glo)
-            storage(_GL_RENDERBUFFER, _GL_DEPTH_COMPONENT32F, w, h)
-            bind(_GL_RENDERBUFFER, 0)
-            check_gl_error(ctx, f"while allocating a {dims} float32 depth renderbuffer")
-            try:
-                self.fbo = ctx.framebuffer(
-                    color_attachments=[self.texture], depth_attachment=self._depth
-                )
-            except Exception as err:  # moderngl checks glCheckFramebufferStatus too
-                raise GLError(f"a {dims} float32 render target is not usable: {err}") from err
+            self.fbo = _framebuffer(
+                ctx, f"a {dims} float32 render target", [self.texture], self._depth
+            )
             self._objects.append(self.fbo)
             self.fbo.viewport = (0, 0, w, h)
             self.attached = f"its own RGBA32F 2D texture ({dims})"
             self.attached_texture = self.texture
-            self._attachment_args = (self.texture.glo, _GL_TEXTURE_2D, 0)
+            self._attachment_args = (self.texture.glo, GL_TEXTURE_2D, 0)
             self._check_complete()
             check_gl_error(ctx, f"while creating a {dims} render target")
         except BaseException:
@@ -157,18 +148,6 @@ class RenderTarget:
     def _check_live(self) -> None:
         if not _is_live(getattr(self, "fbo", None)):
             raise ValueError("this RenderTarget has been released")
-
-    def _attach(self, target: int, glo: int, level: int) -> None:
-        """Attach ``glo`` (texture target ``target``) as colour 0 with the fbo bound."""
-        _unbind_released_framebuffer(self.ctx)
-        previous = self.ctx.fbo
-        self.fbo.use()
-        try:
-            _gl("glFramebufferTexture2D", None, _u, _u, _u, _u, _i)(
-                _GL_FRAMEBUFFER, _GL_COLOR_ATTACHMENT0, target, glo, level
-            )
-        finally:
-            previous.use()
 
     def _check_complete(self) -> None:
         status = framebuffer_status(self.fbo)
@@ -194,13 +173,7 @@ class RenderTarget:
         try:
             # The scratch colour framebuffer gets the same colour attachment as ours.
             glo, target, level = self._attachment_args
-            _unbind_released_framebuffer(ctx)
-            previous = ctx.fbo
-            colour_only.use()
-            _gl("glFramebufferTexture2D", None, _u, _u, _u, _u, _i)(
-                _GL_FRAMEBUFFER, _GL_COLOR_ATTACHMENT0, target, glo, level
-            )
-            previous.use()
+            _attach_colour(colour_only, target, glo, level)
             bad = [
                 name
                 for name, fbo in (("colour 0", colour_only), ("depth", depth_only))
@@ -240,9 +213,9 @@ class RenderTarget:
         check_gl_error(
             self.ctx, "was pending before attaching a cube face (left by earlier GL work)"
         )
-        target = _GL_TEXTURE_CUBE_MAP_POSITIVE_X + int(face)
+        target = GL_TEXTURE_CUBE_MAP_POSITIVE_X + int(face)
         self._attachment_args = (cube.glo, target, int(level))
-        self._attach(target, cube.glo, int(level))
+        _attach_colour(self.fbo, target, cube.glo, int(level))
         self.attached = (
             f"face {_FACE_NAMES[face]} (level {level}, {side}x{side}) of cube texture {cube.glo}"
         )
@@ -253,8 +226,8 @@ class RenderTarget:
     def attach_own_texture(self) -> None:
         """Make the target's own 2D texture colour attachment 0 again."""
         self._check_live()
-        self._attachment_args = (self.texture.glo, _GL_TEXTURE_2D, 0)
-        self._attach(_GL_TEXTURE_2D, self.texture.glo, 0)
+        self._attachment_args = (self.texture.glo, GL_TEXTURE_2D, 0)
+        _attach_colour(self.fbo, GL_TEXTURE_2D, self.texture.glo, 0)
         self.attached = f"its own RGBA32F 2D texture ({self.height}x{self.width})"
         self.attached_texture = self.texture
         check_gl_error(self.ctx, "while re-attaching a render target's own texture")
@@ -269,22 +242,16 @@ class RenderTarget:
         check_gl_error(ctx, "was pending before copying to a cube face (left by earlier GL work)")
         _unbind_released_framebuffer(ctx)
         previous = ctx.fbo
-        active = (ctypes.c_int * 1)()
-        bound = (ctypes.c_int * 1)()
-        get = _gl("glGetIntegerv", None, _u, ctypes.POINTER(ctypes.c_int))
-        get(_GL_ACTIVE_TEXTURE, active)
         self.fbo.use()  # GL_FRAMEBUFFER: the read framebuffer too
         try:
-            _gl("glActiveTexture", None, _u)(_GL_TEXTURE0)
-            get(_GL_TEXTURE_BINDING_CUBE_MAP, bound)
-            _gl("glBindTexture", None, _u, _u)(_GL_TEXTURE_CUBE_MAP, cube.glo)
-            _gl("glReadBuffer", None, _u)(_GL_COLOR_ATTACHMENT0)
-            _gl("glCopyTexSubImage2D", None, _u, _i, _i, _i, _i, _i, _i, _i)(
-                _GL_TEXTURE_CUBE_MAP_POSITIVE_X + int(face), int(level), 0, 0, 0, 0, side, side
-            )
-            _gl("glBindTexture", None, _u, _u)(_GL_TEXTURE_CUBE_MAP, bound[0])
+            with _cube_bindings_kept((0,)):
+                _gl("glActiveTexture", None, UINT)(GL_TEXTURE0)
+                _gl("glBindTexture", None, UINT, UINT)(GL_TEXTURE_CUBE_MAP, cube.glo)
+                _gl("glReadBuffer", None, UINT)(GL_COLOR_ATTACHMENT0)
+                _gl("glCopyTexSubImage2D", None, UINT, INT, INT, INT, INT, INT, INT, INT)(
+                    GL_TEXTURE_CUBE_MAP_POSITIVE_X + int(face), int(level), 0, 0, 0, 0, side, side
+                )
         finally:
-            _gl("glActiveTexture", None, _u)(active[0])
             previous.use()
         check_gl_error(ctx, f"while copying a {side}x{side} image into cube face {face}")
 
@@ -308,73 +275,3 @@ class RenderTarget:
             obj = self._objects.pop()
             if _is_live(obj):
                 obj.release()
-
-    def __enter__(self) -> RenderTarget:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.release()
-
-
-# --------------------------------------------------------------------------------------------
-# One fragment per element
-
-_FIRST_INPUT_UNIT = 4  # units 0..3 are left to the caller's textures
-
-
-def fragment_pass(ctx: moderngl.Context, fragment_shader: str, inputs, what: str, setup=None):
-    """Run ``fragment_shader`` once per element and read back what it writes.
-
-    **Arguments:** ``fragment_shader``: a complete fragment shader that reads its element's
-    inputs with ``texelFetch(input<j>, ivec2(gl_FragCoord.xy), 0)`` (``uniform sampler2D
-    input0, input1, ...``) and writes ``out vec4``; ``inputs``: float32 ``[n, 4]`` arrays, one
-    texel per element; ``setup(program)``: sets the caller's uniforms and textures (units 0 to
-    3) before the draw.
-
-    **Returns:** float32 ``[n, 4]``.  The elements are laid out in rows of at most 2048 texels
-    (the padding repeats element 0, so it holds valid inputs); one full-screen triangle is
-    drawn into a float32 framebuffer of that size, with every enable flag off, and read back.
-    GL errors raise :class:`GLError` naming ``what``; every object made is released.
-    """
-    import contextlib
-
-    from .envmap import _VERTEX_FULLSCREEN, _build_program, _drawing_into
-    from .shaders import assemble_shader
-
-    n = inputs[0].shape[0]
-    width = max(1, min(n, 2048))
-    height = max(1, -(-n // width))
-    check_gl_error(ctx, f"was pending before {what} (left by earlier GL work)")
-    with contextlib.ExitStack() as stack:
-        program = _build_program(
-            ctx,
-            what,
-            vertex_shader=assemble_shader(_VERTEX_FULLSCREEN),
-            fragment_shader=fragment_shader,
-        )
-        stack.callback(program.release)
-        for j, data in enumerate(inputs):
-            packed = np.empty((height * width, 4), np.float32)
-            packed[:n] = data
-            packed[n:] = data[:1]
-            tex = ctx.texture((width, height), 4, packed.tobytes(), dtype="f4")
-            stack.callback(tex.release)
-            tex.filter = (ctx.NEAREST, ctx.NEAREST)
-            if f"input{j}" in program:
-                program[f"input{j}"].value = _FIRST_INPUT_UNIT + j
-            tex.use(_FIRST_INPUT_UNIT + j)
-        target = ctx.texture((width, height), 4, dtype="f4")
-        stack.callback(target.release)
-        fbo = ctx.framebuffer(color_attachments=[target])
-        stack.callback(fbo.release)
-        vao = ctx.vertex_array(program, [])
-        stack.callback(vao.release)
-        if setup is not None:
-            setup(program)
-        with _drawing_into(ctx, fbo):
-            fbo.viewport = (0, 0, width, height)
-            vao.render(vertices=3)
-            ctx.finish()
-        raw = fbo.read(components=4, dtype="f4")
-        check_gl_error(ctx, f"while {what}")
-    return np.frombuffer(raw, np.float32).reshape(-1, 4)[:n].copy()

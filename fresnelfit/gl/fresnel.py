@@ -27,16 +27,15 @@ feedback fails without one), checks ``ctx.error`` before and after (raising
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import types
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .._validate import check_range
-from .context import GLError, check_gl_error
+from ._gl import _check_context, _transform_feedback, fragment_pass
 from .shaders import assemble_shader, load_shader_source
 
 if TYPE_CHECKING:
@@ -173,94 +172,6 @@ def _broadcast(fn: GLSLFunction, arrays: Sequence[np.ndarray]) -> tuple[int, ...
         raise ValueError(f"the arguments must broadcast together; got shapes {shapes}") from None
 
 
-def _check_context(ctx) -> None:
-    import moderngl
-
-    if not isinstance(ctx, moderngl.Context):
-        raise TypeError(
-            "ctx must be a moderngl.Context (from fresnelfit.gl.create_context()); "
-            f"got {type(ctx).__name__}"
-        )
-    if isinstance(ctx.mglo, moderngl.InvalidObject):
-        raise ValueError("ctx has been released")
-
-
-# --------------------------------------------------------------------------------------------
-# GL work
-
-
-def _is_live(obj) -> bool:
-    import moderngl
-
-    return obj is not None and not isinstance(obj.mglo, moderngl.InvalidObject)
-
-
-@contextlib.contextmanager
-def _bound_framebuffer(ctx: moderngl.Context) -> Iterator[None]:
-    """Bind a fresh 1x1 framebuffer for the duration of the block, then unbind and release it.
-
-    A standalone context has no default framebuffer, and draws (transform feedback included)
-    fail with GL_INVALID_FRAMEBUFFER_OPERATION without one.  On exit the previously bound
-    framebuffer is bound again if it is still alive, framebuffer 0 otherwise, *before* ours is
-    released: moderngl remembers the bound framebuffer and rebinds it after creating another
-    one, so a deleted one left bound makes the next ``ctx.framebuffer()`` raise
-    GL_INVALID_OPERATION (for the same reason a released framebuffer found bound on entry is
-    replaced by framebuffer 0 first).
-    """
-    restore = ctx.fbo
-    if not _is_live(restore):  # none bound yet, or a released one: bind 0 before creating ours
-        restore = ctx.detect_framebuffer(0)
-        restore.use()
-    with contextlib.ExitStack() as stack:
-        rbo = ctx.renderbuffer((1, 1))
-        stack.callback(rbo.release)  # Framebuffer.release does not release its attachments
-        fbo = ctx.framebuffer(color_attachments=[rbo])
-        stack.callback(fbo.release)
-        stack.callback(restore.use)  # runs first
-        fbo.use()
-        yield
-
-
-def _transform_feedback(
-    ctx: moderngl.Context,
-    vertex_shader: str,
-    names: Sequence[str],
-    data: np.ndarray,
-    components: int,
-    what: str,
-) -> np.ndarray:
-    """Run ``vertex_shader`` once per row of ``data`` and capture its ``out_value`` varying.
-
-    **Arguments:** ``data``: float32 of shape ``(n, len(names))``, column ``j`` feeding the
-    attribute ``in_<names[j]>``; ``components``: floats per ``out_value`` (1 to 4).
-
-    **Returns:** float32 of shape ``(n, components)``.
-    """
-    import moderngl
-
-    n = data.shape[0]
-    check_gl_error(ctx, f"was pending before {what} (left by earlier GL work on this context)")
-    with contextlib.ExitStack() as stack:
-        try:
-            program = ctx.program(vertex_shader=vertex_shader, varyings=["out_value"])
-        except Exception as err:  # moderngl.Error carries the compiler log
-            raise GLError(f"cannot build the shader for {what}: {err}") from err
-        stack.callback(program.release)
-        vbo = ctx.buffer(np.ascontiguousarray(data, dtype=np.float32).tobytes())
-        stack.callback(vbo.release)
-        fmt = " ".join(["1f"] * len(names))
-        vao = ctx.vertex_array(program, [(vbo, fmt, *(f"in_{name}" for name in names))])
-        stack.callback(vao.release)
-        out = ctx.buffer(reserve=n * components * 4)
-        stack.callback(out.release)
-        with _bound_framebuffer(ctx):
-            vao.transform(out, mode=moderngl.POINTS, vertices=n)
-            check_gl_error(ctx, f"while {what}")
-        values = np.frombuffer(out.read(), dtype=np.float32).reshape(n, components).copy()
-    check_gl_error(ctx, f"while releasing the GL objects of {what}")
-    return values
-
-
 # --------------------------------------------------------------------------------------------
 # Public API
 
@@ -279,8 +190,6 @@ def _fragment_shader(fn: GLSLFunction) -> str:
 
 def _fragment_evaluation(ctx, fn: GLSLFunction, data: np.ndarray, what: str) -> np.ndarray:
     """Evaluate ``fn`` on the rows of ``data`` (``[n, len(params)]`` float32) per fragment."""
-    from .framebuffer import fragment_pass
-
     packed = np.zeros((data.shape[0], 4), np.float32)
     packed[:, : data.shape[1]] = data
     return fragment_pass(ctx, _fragment_shader(fn), [packed], what)[:, : fn.components]

@@ -56,18 +56,23 @@ made is released (:meth:`GLMeshRenderer.release`).
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
-import functools
-from collections.abc import Iterator
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from .._validate import check_resolution
+from ._gl import (
+    Releasable,
+    _build_program,
+    _check_context,
+    _drawing_into,
+    _float32_depth,
+    _framebuffer,
+    _is_live,
+    _unbind_released_framebuffer,
+    framebuffer_status,
+)
 from .context import GLError, check_gl_error
-from .envmap import _build_program, _gl_function, _unbind_released_framebuffer
-from .fresnel import _check_context, _is_live
 from .shaders import assemble_shader
 
 if TYPE_CHECKING:
@@ -97,37 +102,6 @@ void main() {
     out_triangle = gl_PrimitiveID + 1;  // the index of the triangle in the draw call, + 1
 }
 """
-
-# GL enums (core profile).
-_GL_FRAMEBUFFER = 0x8D40
-_GL_FRAMEBUFFER_COMPLETE = 0x8CD5
-_GL_RENDERBUFFER = 0x8D41
-_GL_DEPTH_COMPONENT32F = 0x8CAC
-_GL_DEPTH_FUNC = 0x0B74
-_GL_LESS = 0x0201
-_GL_CULL_FACE_MODE = 0x0B45
-_GL_BACK = 0x0405
-_GL_FRONT_FACE = 0x0B46
-_GL_CCW = 0x0901
-_GL_POLYGON_MODE = 0x0B40
-_GL_FRONT_AND_BACK = 0x0408
-_GL_FILL = 0x1B02
-_GL_POLYGON_OFFSET_FILL = 0x8037
-_GL_POLYGON_OFFSET_FACTOR = 0x8038
-_GL_POLYGON_OFFSET_UNITS = 0x2A00
-_GL_DEPTH_CLAMP = 0x864F
-_GL_DEPTH_RANGE = 0x0B70
-_GL_FRAMEBUFFER_STATUS = {
-    0x8CD5: "GL_FRAMEBUFFER_COMPLETE",
-    0x8219: "GL_FRAMEBUFFER_UNDEFINED",
-    0x8CD6: "GL_FRAMEBUFFER_INCOMPLETE_ATTACHMENT",
-    0x8CD7: "GL_FRAMEBUFFER_INCOMPLETE_MISSING_ATTACHMENT",
-    0x8CDB: "GL_FRAMEBUFFER_INCOMPLETE_DRAW_BUFFER",
-    0x8CDC: "GL_FRAMEBUFFER_INCOMPLETE_READ_BUFFER",
-    0x8CDD: "GL_FRAMEBUFFER_UNSUPPORTED",
-    0x8D56: "GL_FRAMEBUFFER_INCOMPLETE_MULTISAMPLE",
-    0x8DA8: "GL_FRAMEBUFFER_INCOMPLETE_LAYER_TARGETS",
-}
 
 
 class GLRaster(NamedTuple):
@@ -181,116 +155,10 @@ def _float32_rows(x, name: str, width: int | tuple[int, int]) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------
-# GL helpers
-
-
-@functools.cache
-def _gl(name: str, restype, *argtypes):
-    """A cached GL entry point (looked up once per process through ``eglGetProcAddress``)."""
-    return _gl_function(name, restype, *argtypes)
-
-
-def _get_ints(pname: int, count: int = 1) -> list[int]:
-    out = (ctypes.c_int * 4)()
-    _gl("glGetIntegerv", None, ctypes.c_uint, ctypes.POINTER(ctypes.c_int))(pname, out)
-    return list(out[:count])
-
-
-def _get_floats(pname: int, count: int) -> list[float]:
-    out = (ctypes.c_float * 4)()
-    _gl("glGetFloatv", None, ctypes.c_uint, ctypes.POINTER(ctypes.c_float))(pname, out)
-    return list(out[:count])
-
-
-def _is_enabled(cap: int) -> bool:
-    return bool(_gl("glIsEnabled", ctypes.c_ubyte, ctypes.c_uint)(cap))
-
-
-def _set_enabled(cap: int, on: bool) -> None:
-    _gl("glEnable" if on else "glDisable", None, ctypes.c_uint)(cap)
-
-
-def _fixed_state() -> dict:
-    """The GL settings :func:`_drawing_into` changes, as they are now."""
-    return {
-        "depth_func": _get_ints(_GL_DEPTH_FUNC)[0],
-        "cull_face": _get_ints(_GL_CULL_FACE_MODE)[0],
-        "front_face": _get_ints(_GL_FRONT_FACE)[0],
-        "polygon_mode": _get_ints(_GL_POLYGON_MODE, 2)[0],
-        "polygon_offset_fill": _is_enabled(_GL_POLYGON_OFFSET_FILL),
-        "polygon_offset": _get_floats(_GL_POLYGON_OFFSET_FACTOR, 1)
-        + _get_floats(_GL_POLYGON_OFFSET_UNITS, 1),
-        "depth_clamp": _is_enabled(_GL_DEPTH_CLAMP),
-        "depth_range": _get_floats(_GL_DEPTH_RANGE, 2),
-    }
-
-
-def _apply_state(state: dict) -> None:
-    u = ctypes.c_uint
-    _gl("glDepthFunc", None, u)(state["depth_func"])
-    _gl("glCullFace", None, u)(state["cull_face"])
-    _gl("glFrontFace", None, u)(state["front_face"])
-    _gl("glPolygonMode", None, u, u)(_GL_FRONT_AND_BACK, state["polygon_mode"])
-    _set_enabled(_GL_POLYGON_OFFSET_FILL, state["polygon_offset_fill"])
-    # (llvmpipe applies a non-zero offset even with GL_POLYGON_OFFSET_FILL disabled)
-    _gl("glPolygonOffset", None, ctypes.c_float, ctypes.c_float)(*state["polygon_offset"])
-    _set_enabled(_GL_DEPTH_CLAMP, state["depth_clamp"])
-    _gl("glDepthRange", None, ctypes.c_double, ctypes.c_double)(*state["depth_range"])
-
-
-_DRAW_STATE = {
-    "depth_func": _GL_LESS,
-    "cull_face": _GL_BACK,
-    "front_face": _GL_CCW,
-    "polygon_mode": _GL_FILL,
-    "polygon_offset_fill": False,
-    "polygon_offset": [0.0, 0.0],
-    "depth_clamp": False,
-    "depth_range": [0.0, 1.0],
-}
-
-
-@contextlib.contextmanager
-def _drawing_into(
-    ctx: moderngl.Context, fbo: moderngl.Framebuffer, cull_backfaces: bool
-) -> Iterator[None]:
-    """Bind ``fbo`` with the depth test (and culling) only, GL_LESS, filled polygons, no
-    polygon offset (disabled, and factor and units 0) or depth clamp, depth range (0, 1);
-    restore all of it and the binding."""
-    import moderngl
-
-    _unbind_released_framebuffer(ctx)  # see fresnelfit.gl.envmap._drawing_into
-    flags = moderngl.DEPTH_TEST | (moderngl.CULL_FACE if cull_backfaces else moderngl.NOTHING)
-    scope = ctx.scope(fbo, enable_only=flags)
-    try:
-        with scope:
-            old = _fixed_state()
-            _apply_state(_DRAW_STATE)
-            try:
-                yield
-            finally:
-                _apply_state(old)
-    finally:
-        scope.release()
-
-
-def _framebuffer_status(fbo: moderngl.Framebuffer) -> int:
-    """``glCheckFramebufferStatus`` of ``fbo`` (bound briefly; the binding is restored)."""
-    ctx = fbo.ctx
-    _unbind_released_framebuffer(ctx)
-    previous = ctx.fbo
-    fbo.use()
-    try:
-        return int(_gl("glCheckFramebufferStatus", ctypes.c_uint, ctypes.c_uint)(_GL_FRAMEBUFFER))
-    finally:
-        previous.use()
-
-
-# --------------------------------------------------------------------------------------------
 # The renderer
 
 
-class GLMeshRenderer:
+class GLMeshRenderer(Releasable):
     """A triangle list drawn by GL into a ``(H, W)`` float32 framebuffer, redrawable.
 
     **Arguments:** ``ctx``: a context from :func:`fresnelfit.gl.create_context`; ``faces``:
@@ -356,27 +224,15 @@ class GLMeshRenderer:
         self._objects.append(color)
         ids = ctx.renderbuffer((w, h), 1, dtype="i4")
         self._objects.append(ids)
-        depth = ctx.depth_renderbuffer((w, h))  # GL_DEPTH_COMPONENT24: made float32 below
+        depth = _float32_depth(ctx, (w, h), what)
         self._objects.append(depth)
-        bind = _gl("glBindRenderbuffer", None, ctypes.c_uint, ctypes.c_uint)
-        storage = _gl(
-            "glRenderbufferStorage", None, ctypes.c_uint, ctypes.c_uint, ctypes.c_int, ctypes.c_int
-        )
-        bind(_GL_RENDERBUFFER, depth.glo)
-        storage(_GL_RENDERBUFFER, _GL_DEPTH_COMPONENT32F, w, h)
-        bind(_GL_RENDERBUFFER, 0)
-        check_gl_error(ctx, f"while allocating the float32 depth renderbuffer of {what}")
-        try:
-            fbo = ctx.framebuffer(color_attachments=[color, ids], depth_attachment=depth)
-        except Exception as err:  # moderngl checks glCheckFramebufferStatus too
-            raise GLError(f"the framebuffer for {what} is not usable: {err}") from err
+        fbo = _framebuffer(ctx, what, [color, ids], depth)
         self._objects.append(fbo)
-        status = _framebuffer_status(fbo)
-        if status != _GL_FRAMEBUFFER_COMPLETE:
-            name = _GL_FRAMEBUFFER_STATUS.get(status, f"status 0x{status:04X}")
+        status = framebuffer_status(fbo)
+        if status != "GL_FRAMEBUFFER_COMPLETE":
             raise GLError(
                 f"the framebuffer for {what} (RGBA32F + R32I colour, DEPTH_COMPONENT32F depth) "
-                f"is incomplete: {name}"
+                f"is incomplete: {status}"
             )
         fbo.viewport = (0, 0, w, h)
         return fbo
@@ -437,7 +293,7 @@ class GLMeshRenderer:
         ctx = self.ctx
         what = f"drawing {self.face_count} triangles into {self.resolution[0]}x{self.resolution[1]}"
         check_gl_error(ctx, f"was pending before {what} (left by earlier GL work)")
-        with _drawing_into(ctx, self._fbo, self.cull_backfaces):
+        with _drawing_into(ctx, self._fbo, depth_test=True, cull_backfaces=self.cull_backfaces):
             self._fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
             self._vao.render(moderngl.TRIANGLES, vertices=3 * self.face_count)
             ctx.finish()
@@ -488,12 +344,6 @@ class GLMeshRenderer:
             obj = self._objects.pop()
             if _is_live(obj):
                 obj.release()  # Framebuffer.release does not release its attachments
-
-    def __enter__(self) -> GLMeshRenderer:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.release()
 
 
 # --------------------------------------------------------------------------------------------

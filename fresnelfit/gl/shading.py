@@ -31,10 +31,9 @@ import numpy as np
 
 from .. import envmap as _envmap
 from .. import shading as _shading
-from .envmap import GLCubeMap
-from .framebuffer import fragment_pass
-from .fresnel import _check_context, _is_live
-from .shaders import assemble_shader
+from ._cubemap import GLCubeMap
+from ._gl import Releasable, _check_context, _is_live, fragment_pass
+from .shaders import assemble_shader, load_shader_source
 
 if TYPE_CHECKING:
     import moderngl
@@ -68,7 +67,7 @@ class _Program:
     sh_block: bytes = b""
 
 
-class GLShading:
+class GLShading(Releasable):
     """A :mod:`fresnelfit.shading` shader's GLSL, uniforms and textures on a GL context.
 
     **Arguments:** ``ctx``; ``shader``: a :class:`~fresnelfit.shading.Coated` or
@@ -179,10 +178,12 @@ class GLShading:
         self._owned.append(self._sh_buffer)
         self.textures = (self.texture,)
         # The band factors are the same at every pixel: GLSL integrates them once, here.
+        bands = np.zeros((env.bands + 1, 4), np.float32)
+        bands[:, 0] = np.arange(env.bands + 1)
         factors = fragment_pass(
             ctx,
             self.fragment_shader(_FRAGMENT_FACTORS),
-            [np.zeros((env.bands + 1, 4), np.float32)],
+            [bands],
             "integrating the SH band factors",
             setup=self.apply,
         )
@@ -195,8 +196,6 @@ class GLShading:
 
     def fragment_shader(self, body: str) -> str:
         """A complete fragment shader: the defines, :data:`INCLUDES`, then ``body``."""
-        from .shaders import load_shader_source
-
         libraries = "\n".join(load_shader_source(name) for name in INCLUDES)
         return assemble_shader(self._program.defines + libraries + "\n" + body)
 
@@ -225,17 +224,12 @@ class GLShading:
             obj = self._owned.pop()
             obj.release()
 
-    def __enter__(self) -> GLShading:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.release()
-
 
 _FRAGMENT_FACTORS = """
+uniform sampler2D input0;  // x: the band
 out vec4 out_value;
 void main() {
-    out_value = shading_band_factor(int(gl_FragCoord.x));
+    out_value = shading_band_factor(int(texelFetch(input0, ivec2(gl_FragCoord.xy), 0).x));
 }
 """
 
@@ -268,7 +262,7 @@ def shade(ctx: moderngl.Context, shader, normals, views) -> np.ndarray:
     ``views`` real ``[..., 3]`` (broadcast together; normalized in GLSL).
 
     **Returns:** float32 ``[..., C]``, one fragment per pair
-    (:func:`~fresnelfit.gl.framebuffer.fragment_pass`).
+    (:func:`fresnelfit.gl._gl.fragment_pass`).
     """
     n = _unit_rows(normals, "normals")
     v = _unit_rows(views, "views")
