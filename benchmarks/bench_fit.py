@@ -97,7 +97,7 @@ def run_optimistix(name, solver, problem, runs):
 def run_scipy(problem, runs, target_error):
     """scipy least_squares, 2-point finite differences, on the same jitted residual."""
     env, sphere, cam, image, guess = problem
-    spec, prob, _ = fit._prepare(
+    spec, prob, _ = fit._problem._prepare(
         None,
         image,
         sphere,
