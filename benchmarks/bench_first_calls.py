@@ -41,7 +41,7 @@ import json, statistics, sys, time, warnings
 t0 = time.perf_counter()
 import numpy as np
 from importlib.resources import as_file, files
-from fresnelfit import camera, envmap, fit, mesh, prefilter, render, shading
+from fresnelfit import camera, envmap, fit, fresnel, lighting, mesh, prefilter, render, shading
 from fresnelfit import io as fio
 t_import = time.perf_counter() - t0
 with as_file(files("fresnelfit").joinpath("data/courtyard.exr")) as p:
@@ -58,18 +58,18 @@ if work == "chain":
         return np.asarray(c.maps[-1].levels[0])
 elif work == "render":
     cube = envmap.resample(probe, "cube", 32, supersample=2)
-    env = shading.Environment(cube, specular="chain", chain_levels=5)
-    m = shading.Material(0.35, 1.0, 40.0, shading.Dielectric(1.6))
+    env = lighting.Environment(cube, specular=lighting.ChainPhong(5))
+    m = shading.Material(0.35, 1.0, 40.0, fresnel.Dielectric(1.6))
     scene = render.Scene(mesh.uv_sphere(32, 64), shading.Coated(m, env))
     def call():
         return np.asarray(render.render(scene, cam, (256, 256)))
 else:
-    env = shading.Environment(envmap.resample(probe, "cube", 16, supersample=2))
+    env = lighting.Environment(envmap.resample(probe, "cube", 16, supersample=2))
     sphere = mesh.uv_sphere(32, 64)
-    truth = shading.Material(0.35, 1.0, 40.0, shading.Dielectric(1.6))
+    truth = shading.Material(0.35, 1.0, 40.0, fresnel.Dielectric(1.6))
     scene = render.Scene(sphere, shading.Coated(truth, env))
     image = np.asarray(render.render(scene, cam, (64, 64)))
-    guess = shading.Material(0.45, 1.0, 52.0, shading.Dielectric(2.0))
+    guess = shading.Material(0.45, 1.0, 52.0, fresnel.Dielectric(2.0))
     def call():
         return fit.fit(image, sphere, cam, env, guess).params
 t = time.perf_counter(); call(); first = time.perf_counter() - t
@@ -145,7 +145,7 @@ def main() -> None:
     git = git_info(
         "fresnelfit/_cache.py",
         "fresnelfit/_programs.py",
-        "fresnelfit/prefilter.py",
+        "fresnelfit/prefilter/",
         "fresnelfit/fit/_solve.py",
     )
     text = section(rows, machine_info(), git, date, args.runs, str(c))

@@ -45,7 +45,7 @@ import numpy as np
 import optimistix as optx
 import scipy.optimize
 
-from fresnelfit import camera, envmap, fit, mesh, render, shading
+from fresnelfit import camera, envmap, fit, fresnel, lighting, mesh, render, shading
 from fresnelfit import io as fio
 
 SECTION = "## Fitting (issue 13)"
@@ -58,14 +58,14 @@ def setup(n: int):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", fio.NegativeRadianceWarning)
         probe = fio.read_envmap(PROBE)
-    env = shading.Environment(envmap.resample(probe, "cube", 16, supersample=2))
+    env = lighting.Environment(envmap.resample(probe, "cube", 16, supersample=2))
     sphere = mesh.uv_sphere(32, 64)
     cam = camera.Camera(
         camera.look_at((0.4, 0.6, 2.8), (0, 0, 0), (0, 1, 0)), camera.perspective(0.75, 1, 0.1, 10)
     )
-    truth = shading.Material(TRUTH["kd"], 1.0, TRUTH["exponent"], shading.Dielectric(TRUTH["ior"]))
+    truth = shading.Material(TRUTH["kd"], 1.0, TRUTH["exponent"], fresnel.Dielectric(TRUTH["ior"]))
     image = np.asarray(render.render(render.Scene(sphere, shading.Coated(truth, env)), cam, (n, n)))
-    guess = shading.Material(0.35 * 1.3, 1.0, 40.0 * 1.3, shading.Dielectric(1.6 * 1.3))
+    guess = shading.Material(0.35 * 1.3, 1.0, 40.0 * 1.3, fresnel.Dielectric(1.6 * 1.3))
     return env, sphere, cam, image, guess
 
 
@@ -105,12 +105,11 @@ def run_scipy(problem, runs, target_error):
         env,
         guess,
         ("ior", "exponent", "kd"),
-        "coated",
+        shading.Coated,
         None,
         None,
-        "l2",
+        None,
         1,
-        None,
     )
     params, residual = spec.params, spec.residual()
     names = [p.name for p in params]

@@ -43,7 +43,7 @@ else:  # run as ``python benchmarks/bench_fresnel.py``: benchmarks/ is sys.path[
     from _common import write_section as _write_section
 
 SECTION = "## Fresnel evaluation (issue 2)"
-CODE = "fresnelfit/fresnel.py"  # the code under test, identified in the section
+CODE = "fresnelfit/fresnel/"  # the code under test, identified in the section
 
 IOR = 1.5  # dielectric: light from air (n_i = 1) onto glass (n_t = 1.5)
 COND_ETA, COND_K = 0.2, 3.0  # conductor: roughly silver / gold in the red

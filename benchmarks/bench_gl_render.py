@@ -59,7 +59,7 @@ import numpy as np
 import data_synth
 from fresnelfit import camera as C
 from fresnelfit import envmap as E
-from fresnelfit import gl, mesh, render, shading
+from fresnelfit import fresnel, gl, lighting, mesh, render, shading
 from fresnelfit import io as fio
 from fresnelfit.gl import render as glr
 from fresnelfit.raster.rasterize import _default_capacity
@@ -106,11 +106,11 @@ def part2(ctx, runs: int, n: int) -> dict:
         warnings.simplefilter("ignore", fio.NegativeRadianceWarning)
         probe = fio.read_envmap(PROBE)
     cube = E.resample(probe, "cube", 128)
-    env = shading.Environment(cube, specular="chain")
+    env = lighting.Environment(cube, specular=lighting.ChainPhong())
     capacity = _default_capacity(cam.project(sphere.vertices), sphere.faces, res)
 
     def material(p):
-        return shading.Material(p["kd"], 1.0, p["exponent"], shading.Dielectric(p["ior"]))
+        return shading.Material(p["kd"], 1.0, p["exponent"], fresnel.Dielectric(p["ior"]))
 
     @eqx.filter_jit
     def shaded_of(p, sphere, env):

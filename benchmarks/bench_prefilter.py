@@ -78,7 +78,7 @@ else:  # run as ``python benchmarks/bench_prefilter.py``: benchmarks/ is sys.pat
 
 SECTION = "## Prefiltering (issue 4)"
 OLD_SECTIONS = ("## Prefiltering baseline (issue 4, exact methods)",)  # replaced by SECTION
-CODE = ("fresnelfit/prefilter.py", "fresnelfit/_lobes.py", "fresnelfit/sh.py")
+CODE = ("fresnelfit/prefilter", "fresnelfit/sh.py")
 PROBE = Path(__file__).resolve().parent.parent / "fresnelfit" / "data" / "courtyard.exr"
 
 EXPONENT = 64.0

@@ -2,7 +2,8 @@
 
 Part 1, the cost of shading.  A 256^2 view of a 20k-triangle sphere (``mesh.icosphere(5)``,
 20,480 faces) from (0, 0, 3) under a 6 x 128^2 cube environment (a real probe resampled, its
-``PrefilteredChain`` and SH irradiance precomputed once: ``Environment(map, specular="chain")``),
+``PrefilteredChain`` and SH irradiance precomputed once:
+``Environment(map, specular=ChainPhong())``),
 material ``Coated(Material(0.5, 1.0, 64.0, Dielectric(1.5)))``.  Measured, each a ``jax.jit``
 of the whole call (so the rasterizer's capacities are fixed, as in a fitting loop):
 
@@ -64,8 +65,8 @@ import numpy as np
 
 from fresnelfit import camera as C
 from fresnelfit import envmap as E
+from fresnelfit import fresnel, lighting, mesh, raster, render, shading
 from fresnelfit import io as fio
-from fresnelfit import mesh, raster, render, shading
 from fresnelfit.raster.rasterize import _default_capacity
 
 SECTION = "## Shaded rendering (issue 11)"
@@ -81,7 +82,7 @@ def part1(runs: int) -> dict:
     probe = fio.read_envmap(PROBE)
     cube = E.resample(probe, "cube", 128)
     t0 = time.perf_counter()
-    env = shading.Environment(cube, specular="chain")
+    env = lighting.Environment(cube, specular=lighting.ChainPhong())
     jax.block_until_ready(env)
     precompute = time.perf_counter() - t0
     clip = cam.project(sphere.vertices)
@@ -93,7 +94,7 @@ def part1(runs: int) -> dict:
         return raster.interpolate(verts, frags, faces), raster.interpolate(normals, frags, faces)
 
     def material(p):
-        return shading.Material(p["kd"], 1.0, p["exponent"], shading.Dielectric(p["ior"]))
+        return shading.Material(p["kd"], 1.0, p["exponent"], fresnel.Dielectric(p["ior"]))
 
     # Mesh and environment are arguments (traced), as in a fitting loop: closed over, XLA
     # would constant-fold the rasterizer's setup of the fixed mesh at compile time.
@@ -146,8 +147,8 @@ def part2(runs: int, mitsuba_spp) -> dict:
     refs = _refs()
     meta = json.loads((DATA / "scenes.json").read_text())
     cam, res, sphere, env_map = refs.fresnelfit_view(meta, DATA)
-    env = shading.Environment(env_map)
-    mirror = shading.Material(0.0, 1.0, None, shading.ConstantFresnel(1.0))
+    env = lighting.Environment(env_map)
+    mirror = shading.Material(0.0, 1.0, None, fresnel.ConstantFresnel(1.0))
     scene = render.Scene(sphere, shading.Coated(mirror, env))
     conv = render.render_buffers(scene, cam, res, supersample=32, background=env_map)
     ref = np.asarray(conv.image, np.float64)

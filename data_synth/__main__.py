@@ -16,7 +16,7 @@ import signal
 import sys
 from pathlib import Path
 
-from fresnelfit import dataset
+from fresnelfit.io import dataset
 
 from . import environments
 from .make import _OBJECTS, _SAMPLE, _SIZES, MAX_N, MAX_SEED, ArgumentError, _is_file, make

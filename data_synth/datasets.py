@@ -1,10 +1,10 @@
-"""Synthetic fitting datasets with ground truth (:mod:`fresnelfit.dataset` folders).
+"""Synthetic fitting datasets with ground truth (:mod:`fresnelfit.io.dataset` folders).
 
 :func:`sphere` renders a sphere of a known material under the bundled real HDR probe (the
 Courtyard, resampled to a small cube so that the exact Phong sum stays cheap) from several
 views, optionally adds Gaussian noise, and writes the folder ``fresnelfit fit`` reads, with the
 truth in ``scene.json``.  The images are rendered with the environment exactly as
-:func:`fresnelfit.dataset.read` rebuilds it from the folder, so a noise-free dataset is fitted
+:func:`fresnelfit.io.dataset.read` rebuilds it from the folder, so a noise-free dataset is fitted
 to the truth up to float32 rounding.  :func:`collection_sample` writes one sample of a
 :mod:`data_synth.make` collection the same way (a procedural environment, a sphere or a torus,
 the JAX or the GL renderer).
@@ -21,9 +21,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from fresnelfit import camera, dataset, render, shading
+from fresnelfit import camera, fresnel, lighting, render, shading
 from fresnelfit import io as fio
 from fresnelfit import mesh as _mesh
+from fresnelfit.io import dataset
 
 from . import environments
 from ._random import numpy_rng
@@ -94,8 +95,8 @@ def sphere(
     sph = _mesh.uv_sphere(32, 64)
     cams = orbit_cameras(views)
     with as_file(files("fresnelfit").joinpath(PROBE)) as probe:
-        # The probe as fresnelfit.dataset.read rebuilds it from `options` (read, resample).
-        env = shading.Environment(environments.probe(None, "cube", int(cube)))
+        # The probe as fresnelfit.io.dataset.read rebuilds it from `options` (read, resample).
+        env = lighting.Environment(environments.probe(None, "cube", int(cube)))
         shade = {"coated": shading.Coated, "plastic": shading.Plastic}[shader](truth, env)
         scene = render.Scene(sph, shade)
         images = [
@@ -155,7 +156,7 @@ def collection_draw(key: jax.Array, envs, objects, views: int) -> tuple:
                 camera.look_at(eye, (0, 0, 0), (0, 1, 0)), camera.perspective(0.75, 1, 0.1, 10)
             )
         )
-    material = shading.Material(kd, 1.0, exponent, shading.Dielectric(ior))
+    material = shading.Material(kd, 1.0, exponent, fresnel.Dielectric(ior))
     return env, obj, material, cams, jax.random.fold_in(key, 1)
 
 
@@ -186,15 +187,16 @@ def collection_sample(
     with tempfile.TemporaryDirectory(dir=folder.parent, prefix=".env.") as tmp:
         env_file = Path(tmp) / "environment.exr"
         fio.write_envmap(env_file, env_map, options["layout"])
-        # Render with the map exactly as fresnelfit.dataset.read will rebuild it.
+        # Render with the map exactly as fresnelfit.io.dataset.read will rebuild it.
         env_read = fio.read_envmap(env_file, options["layout"])
-        env = shading.Environment(env_read, **({"specular": "chain"} if renderer == "gl" else {}))
+        specular = lighting.ChainPhong() if renderer == "gl" else lighting.ExactPhong()
+        env = lighting.Environment(env_read, specular=specular)
         geometry = getattr(_mesh, mesh_spec["generator"])(**mesh_spec["args"])
         scene = render.Scene(geometry, shading.Coated(material, env))
         images, masks = [], []
         for cam in cameras:
             images.append(_render(renderer, ctx, scene, cam, resolution))
-            s = render.view_samples(geometry, cam, (resolution, resolution), channels=3)
+            s = render.view_samples(scene, cam, (resolution, resolution))
             masks.append(np.asarray(s.mask))
         if noise > 0:
             images = _add_noise(images, masks, noise, env_key, folder.name)

@@ -11,7 +11,7 @@
 * :func:`probe`: the bundled real probe (Poly Haven's Courtyard, CC0), resampled.
 
 Every function takes a JAX PRNG ``key`` first (where it draws anything), then ``kind`` and
-``resolution`` as :func:`fresnelfit.envmap.from_function` takes them, and returns the map.
+``size`` as :func:`fresnelfit.envmap.from_function` takes them, and returns the map.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ def _plus(base, layers):
     return eqx.tree_at(lambda m: m.levels, base, (new,))
 
 
-def sky(key, kind="cube", resolution=32, *, sun_elevation=None, sun_radiance=2.0e4):
+def sky(key, kind="cube", size=32, *, sun_elevation=None, sun_radiance=2.0e4):
     """A clear sky with a sun: zenith blue to a bright horizon, a grey ground, and a sun disk
     of 0.27 degrees (the real sun's angular radius) at a random azimuth and ``sun_elevation``
     (radians; random in [0.1, 1.2] when None) with radiance ``sun_radiance``."""
@@ -61,17 +61,17 @@ def sky(key, kind="cube", resolution=32, *, sun_elevation=None, sun_radiance=2.0
         ground = jnp.array([0.15, 0.14, 0.12]) * jnp.ones_like(y)
         return jnp.where(y >= 0, sky_col, ground)
 
-    base = envmap.from_function(kind, radiance, resolution, supersample=2)
+    base = envmap.from_function(kind, radiance, size, supersample=2)
     direction = (math.cos(elev) * math.sin(az), math.sin(elev), math.cos(elev) * math.cos(az))
     sun = envmap.DiskLight(direction, math.radians(0.27), (sun_radiance,) * 3)
-    return _plus(base, _lights(kind, resolution, [sun]))
+    return _plus(base, _lights(kind, size, [sun]))
 
 
-def _lights(kind, resolution, lights):
-    return np.asarray(envmap.draw_lights(kind, resolution, lights).levels[0])
+def _lights(kind, size, lights):
+    return np.asarray(envmap.draw_lights(kind, size, lights).levels[0])
 
 
-def studio(key, kind="cube", resolution=32, *, boxes=3, radiance=40.0, ambient=0.02):
+def studio(key, kind="cube", size=32, *, boxes=3, radiance=40.0, ambient=0.02):
     """``boxes`` rectangular softboxes (30 to 60 degrees wide) at random directions above the
     horizon, each of ``radiance`` (white), on a black room lit ``ambient``."""
     rng = numpy_rng(key)
@@ -83,11 +83,11 @@ def studio(key, kind="cube", resolution=32, *, boxes=3, radiance=40.0, ambient=0
         right = (math.cos(az), 0.0, -math.sin(az))
         hw, hh = rng.uniform(0.25, 0.5), rng.uniform(0.15, 0.35)
         lights.append(envmap.RectLight(c, right, hw, hh, (radiance,) * 3))
-    base = envmap.from_function(kind, lambda d: jnp.full((*d.shape[:-1], 3), ambient), resolution)
-    return _plus(base, _lights(kind, resolution, lights))
+    base = envmap.from_function(kind, lambda d: jnp.full((*d.shape[:-1], 3), ambient), size)
+    return _plus(base, _lights(kind, size, lights))
 
 
-def checker_room(key, kind="cube", resolution=32, *, squares=4, bright=1.0, dark=0.1):
+def checker_room(key, kind="cube", size=32, *, squares=4, bright=1.0, dark=0.1):
     """A checkerboard of ``squares`` per wall edge on each face of the cube around the origin,
     its colours ``bright`` and ``dark`` tinted by a random colour."""
     tint = jnp.asarray(0.6 + 0.4 * numpy_rng(key).uniform(size=3), jnp.float32)
@@ -99,42 +99,42 @@ def checker_room(key, kind="cube", resolution=32, *, squares=4, bright=1.0, dark
         parity = jnp.sum(cells, axis=-1, keepdims=True) % 2
         return jnp.where(parity == 0, bright, dark) * tint
 
-    return envmap.from_function(kind, radiance, resolution, supersample=2)
+    return envmap.from_function(kind, radiance, size, supersample=2)
 
 
-def sh_field(key, kind="cube", resolution=32, *, bands=3, mean=1.0, contrast=0.5):
+def sh_field(key, kind="cube", size=32, *, bands=3, mean=1.0, contrast=0.5):
     """A smooth positive field: ``mean`` times ``exp`` of a random combination of the real SH
     basis up to band ``bands`` (``contrast`` the standard deviation of each coefficient)."""
     k = (bands + 1) ** 2
     coeffs = contrast * jax.random.normal(key, (k, 3))
     coeffs = coeffs.at[0].set(0.0)
     return envmap.from_function(
-        kind, lambda d: mean * jnp.exp(sh.evaluate(coeffs, d)), resolution, supersample=2
+        kind, lambda d: mean * jnp.exp(sh.evaluate(coeffs, d)), size, supersample=2
     )
 
 
-def room(key, kind="cube", resolution=32, *, center=(0.5, -0.5, 0.3)):
+def room(key, kind="cube", size=32, *, center=(0.5, -0.5, 0.3)):
     """:func:`data_synth.room` drawn from ``key``, baked into a cube map at ``center`` by the
     JAX rasterizer (render to texture), resampled to ``kind`` unless that is ``"cube"``."""
     from fresnelfit import render
 
     from .scenes import room as _room
 
-    cube = render.render_cube(_room(key).scene, center, int(np.atleast_1d(resolution)[0]))
-    return cube if kind == "cube" else envmap.resample(cube, kind, resolution, supersample=2)
+    cube = render.render_cube(_room(key).scene, center, int(np.atleast_1d(size)[0]))
+    return cube if kind == "cube" else envmap.resample(cube, kind, size, supersample=2)
 
 
-def probe(key, kind="cube", resolution=32):
-    """The bundled Courtyard probe (CC0), resampled to ``kind`` at ``resolution``."""
+def probe(key, kind="cube", size=32):
+    """The bundled Courtyard probe (CC0), resampled to ``kind`` at ``size``."""
     del key  # nothing is drawn
     with as_file(files("fresnelfit").joinpath("data/courtyard.exr")) as path:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", fio.NegativeRadianceWarning)
             m = fio.read_envmap(path)
-    return envmap.resample(m, kind, resolution, supersample=2)
+    return envmap.resample(m, kind, size, supersample=2)
 
 
-def make(name: str, key, kind="cube", resolution=32):
+def make(name: str, key, kind="cube", size=32):
     """The environment ``name`` (one of :data:`KINDS`) drawn from ``key``."""
     fns = {
         "sky": sky,
@@ -146,4 +146,4 @@ def make(name: str, key, kind="cube", resolution=32):
     }
     if name not in fns:
         raise ValueError(f"environment must be one of {KINDS}; got {name!r}")
-    return fns[name](key, kind, resolution)
+    return fns[name](key, kind, size)

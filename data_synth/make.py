@@ -2,7 +2,7 @@
 
 Sample ``i`` is drawn from ``jax.random.fold_in(PRNGKey(seed), i)`` alone, so the same seed
 gives the same dataset byte for byte, and a run that is interrupted (or extended with a larger
-``--n``) resumes where it stopped: each sample is a :mod:`fresnelfit.dataset` folder
+``--n``) resumes where it stopped: each sample is a :mod:`fresnelfit.io.dataset` folder
 ``sample_NNNNN`` written under a temporary name and renamed when complete, and existing samples
 are kept.  ``manifest.json`` (format ``fresnelfit-dataset-collection``, version 1) lists every
 sample with what was drawn for it, the settings (seed, renderer, noise, resolution, views,
@@ -69,7 +69,7 @@ from pathlib import Path
 
 import jax
 
-from fresnelfit import dataset
+from fresnelfit.io import dataset
 
 from . import datasets, environments
 

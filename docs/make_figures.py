@@ -27,8 +27,8 @@ import numpy as np
 
 from fresnelfit import camera as C
 from fresnelfit import envmap as E
+from fresnelfit import fresnel, lighting, mesh, render, shading
 from fresnelfit import io as fio
-from fresnelfit import mesh, render, shading
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "docs" / "images"
@@ -39,7 +39,9 @@ def shading_figure() -> np.ndarray:
     # Lighting from the probe as a 6 x 64^2 cube with its prefiltered chain (exact lobes over
     # every texel of the full probe per sample would take minutes); the background is the probe.
     cube = E.resample(probe, "cube", 64)
-    env = shading.Environment(cube, irradiance="sh", bands=8, specular="chain")
+    env = lighting.Environment(
+        cube, irradiance=lighting.SHIrradiance(8), specular=lighting.ChainPhong()
+    )
     cam = C.Camera.look_at((0.0, 0.3, 3.2), (0, 0, 0), fov_y=math.radians(40), near=0.5, far=20)
     res, k = (160, 160), 4
     sphere = mesh.uv_sphere(48, 96)
@@ -49,10 +51,10 @@ def shading_figure() -> np.ndarray:
         return np.asarray(render.render(scene, cam, res, supersample=k, background=probe))
 
     glossy = dict(kd=[0.55, 0.12, 0.08], ks=1.0, exponent=200.0)
-    exact = draw(sphere, shading.Material(**glossy, fresnel=shading.Dielectric(1.5)))
-    schlick = draw(sphere, shading.Material(**glossy, fresnel=shading.Schlick.from_ior(1.5)))
+    exact = draw(sphere, shading.Material(**glossy, fresnel=fresnel.Dielectric(1.5)))
+    schlick = draw(sphere, shading.Material(**glossy, fresnel=fresnel.Schlick.from_ior(1.5)))
     torus = mesh.torus(0.75, 0.3, 96, 48)
-    gold = shading.Conductor([0.143, 0.374, 1.442], [3.983, 2.385, 1.603])
+    gold = fresnel.Conductor([0.143, 0.374, 1.442], [3.983, 2.385, 1.603])
     mirror = draw(torus, shading.Material(0.0, 1.0, None, gold))
     return np.concatenate([exact, schlick, 10 * np.abs(exact - schlick), mirror], axis=1)
 
@@ -70,11 +72,11 @@ def mitsuba_figure() -> np.ndarray:
     data = ROOT / "tests" / "data" / "mitsuba"
     meta = json.loads((data / "scenes.json").read_text())
     cam, res, sphere, env_map = _refs().fresnelfit_view(meta, data)
-    env = shading.Environment(env_map, irradiance="brute")
+    env = lighting.Environment(env_map, irradiance=lighting.BruteIrradiance())
     ours = []
     for shader, k in (
-        (shading.Coated(shading.Material(0.0, 1.0, None, shading.ConstantFresnel(1.0)), env), 16),
-        (shading.Plastic(shading.Material(0.5, 1.0, None, shading.Dielectric(1.5)), env), 4),
+        (shading.Coated(shading.Material(0.0, 1.0, None, fresnel.ConstantFresnel(1.0)), env), 16),
+        (shading.Plastic(shading.Material(0.5, 1.0, None, fresnel.Dielectric(1.5)), env), 4),
     ):
         scene = render.Scene(sphere, shader)
         ours.append(np.asarray(render.render(scene, cam, res, supersample=k, background=env_map)))

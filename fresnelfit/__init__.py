@@ -1,15 +1,17 @@
 """fresnelfit: differentiable reflection mapping and Fresnel reflectance in JAX.
 
-Modules: :mod:`~fresnelfit.fresnel` (Fresnel reflectance), :mod:`~fresnelfit.envmap` (the five
-environment-map parameterizations), :mod:`~fresnelfit.io` (EXR/HDR/PNG files), :mod:`~fresnelfit.sh`
-(spherical harmonics), :mod:`~fresnelfit.prefilter` (prefiltered and irradiance maps),
-:mod:`~fresnelfit.camera` and :mod:`~fresnelfit.mesh` (OpenGL cameras, triangle meshes),
-:mod:`~fresnelfit.raster` (the differentiable rasterizer), :mod:`~fresnelfit.render` (views and
-reflection maps), :mod:`~fresnelfit.shading` (per-pixel shading), :mod:`~fresnelfit.study`
-(accuracy studies), and, imported on demand, :mod:`~fresnelfit.fit` (fitting materials to
-images), :mod:`~fresnelfit.model_bias` (one Fresnel model fitted to another's images),
-:mod:`~fresnelfit.dataset` (fitting datasets on disk) and :mod:`~fresnelfit.gl` (the OpenGL
-reference).
+Modules: :mod:`~fresnelfit.fresnel` (Fresnel formulas and models), :mod:`~fresnelfit.envmap`
+(the five environment-map parameterizations), :mod:`~fresnelfit.io` (EXR/HDR/PNG files),
+:mod:`~fresnelfit.sh` (spherical harmonics), :mod:`~fresnelfit.prefilter` (prefiltered and
+irradiance maps), :mod:`~fresnelfit.lighting` (an environment and its irradiance and specular
+strategies), :mod:`~fresnelfit.camera` and :mod:`~fresnelfit.mesh` (OpenGL cameras, triangle
+meshes), :mod:`~fresnelfit.raster` (the differentiable rasterizer), :mod:`~fresnelfit.shading`
+(per-pixel shading), :mod:`~fresnelfit.render` (the pipeline's stages: view samples, shade,
+resolve; reflection maps), :mod:`~fresnelfit.scenes` (the demo room),
+:mod:`~fresnelfit.studies` (the accuracy study), and, imported on demand,
+:mod:`~fresnelfit.fit` (fitting materials to images), :mod:`~fresnelfit.studies.bias` (one
+Fresnel model fitted to another's images), :mod:`~fresnelfit.io.dataset` (fitting datasets on
+disk) and :mod:`~fresnelfit.gl` (the OpenGL reference).
 
 Importing fresnelfit turns on JAX's persistent compilation cache in a per-user folder
 (:mod:`fresnelfit._cache`: ``FRESNELFIT_CACHE_DIR`` moves it, ``FRESNELFIT_CACHE_DIR=off``
@@ -23,13 +25,14 @@ from . import camera as camera
 from . import envmap as envmap
 from . import fresnel as fresnel
 from . import io as io
+from . import lighting as lighting
 from . import mesh as mesh
 from . import prefilter as prefilter
 from . import raster as raster
 from . import render as render
 from . import sh as sh
 from . import shading as shading
-from . import study as study
+from . import studies as studies
 from ._validate import RequestTooLargeError as RequestTooLargeError
 
 _cache.enable()  # before anything is compiled (nothing is at import)
@@ -46,11 +49,12 @@ __all__ = [
     "envmap",
     "fresnel",
     "io",
+    "lighting",
     "mesh",
     "prefilter",
     "raster",
     "render",
     "sh",
     "shading",
-    "study",
+    "studies",
 ]

@@ -66,17 +66,16 @@ from __future__ import annotations
 import contextlib
 import functools
 import hashlib
-import importlib
 import os
 import re
 import stat
 import tempfile
-import time
 import warnings
-import zlib
 from pathlib import Path
 
 import jax
+
+from ._cache_entries import remove_unreadable
 
 __all__ = [
     "DISABLED",
@@ -477,110 +476,6 @@ def checksum(*parts: bytes) -> str:
     return h.hexdigest()
 
 
-# ---- damaged JAX entries -------------------------------------------------------------------
-
-#: In fresnelfit's cache folder: its modification time is when JAX's entries were last checked.
-_CHECKED = ".fresnelfit-checked"
-#: Entries changed up to this long before the last check are checked again (file systems'
-#: clocks are coarse, a network file system's may differ from this machine's).
-_CHECK_MARGIN_NS = 10 * 10**9
-_ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
-
-
-def _intact(data: bytes) -> bool | None:
-    """Whether JAX could decompress its cache entry ``data`` (zlib: its stream complete and its
-    checksum right; zstd, which JAX uses when it is installed: as far as its frame is checked),
-    ``None`` for a format this process cannot check."""
-    if data.startswith(_ZSTD_MAGIC):
-        for name in ("compression.zstd", "zstandard"):  # Python 3.14's, or the package
-            with contextlib.suppress(ImportError):
-                try:
-                    importlib.import_module(name).decompress(data)
-                except Exception:  # the module's own error type: damaged
-                    return False
-                return True
-        return None
-    if len(data) < 2 or data[0] & 0x0F != 8 or (data[0] << 8 | data[1]) % 31:
-        return False if not data else None  # an empty entry is cut short; other: not zlib
-    stream = zlib.decompressobj()
-    try:
-        while data and not stream.eof:  # output thrown away a MiB at a time
-            stream.decompress(data, 1 << 20)
-            data = stream.unconsumed_tail
-        stream.flush()
-    except zlib.error:
-        return False
-    return stream.eof
-
-
-def _unreadable(path: str, st: os.stat_result) -> bool:
-    """Whether the JAX entry ``path`` (of status ``st``) is damaged; an entry that changes
-    while it is read (being written by another process) is not judged."""
-    flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
-    try:
-        with open(os.open(path, flags), "rb") as fh:
-            data = fh.read()
-        if _intact(data) is not False:
-            return False
-        now = os.lstat(path)
-    except OSError:
-        return False
-    return now.st_size == st.st_size == len(data) and now.st_mtime_ns == st.st_mtime_ns
-
-
-def _since(path: Path) -> int:
-    """When the entries in ``path`` were last checked (nanoseconds; 0: never)."""
-    try:
-        st = os.lstat(path / _CHECKED)
-    except OSError:
-        return 0
-    return st.st_mtime_ns if stat.S_ISREG(st.st_mode) and st.st_uid == os.geteuid() else 0
-
-
-def _mark(path: Path, when: int) -> None:
-    """Record ``when`` as the time the entries in ``path`` were checked."""
-    with contextlib.suppress(OSError):
-        fd = os.open(path / _CHECKED, os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW, 0o600)
-        with open(fd, "wb"):
-            os.utime(fd, ns=(when, when))
-
-
-def _heal(path: Path) -> int:
-    """Remove the JAX entries in fresnelfit's cache folder ``path`` that JAX could not read
-    (changed or cut short since they were written), so that JAX compiles and writes them
-    again instead of warning about each at every run (JAX never replaces an entry that
-    exists); one :class:`CacheWarning` names the folder.  Only the entries changed since the
-    last check are read.  Returns the number removed."""
-    start = time.time_ns()
-    since = _since(path) - _CHECK_MARGIN_NS
-    removed = 0
-    try:
-        entries = list(os.scandir(path))
-    except OSError:
-        return 0
-    for entry in entries:
-        if not entry.name.endswith("-cache"):
-            continue
-        try:
-            st = entry.stat(follow_symlinks=False)
-        except OSError:
-            continue
-        if st.st_mtime_ns >= since and stat.S_ISREG(st.st_mode) and _unreadable(entry.path, st):
-            with contextlib.suppress(OSError):
-                os.unlink(entry.path)
-                removed += 1
-    _mark(path, start)
-    if removed:
-        warnings.warn(
-            f"fresnelfit's cache folder {path} held {removed} JAX "
-            f"entr{'y' if removed == 1 else 'ies'} that JAX could not read (damaged or cut "
-            "short); they are removed, and compiled and written again when next needed",
-            CacheWarning,
-            stacklevel=3,
-        )
-    return removed
-
-
 # ---- JAX's configuration -------------------------------------------------------------------
 
 
@@ -610,6 +505,22 @@ def _given_to_jax(given: str) -> Path | None:
         stacklevel=3,
     )
     return None
+
+
+def _heal(path: Path) -> int:
+    """Remove the JAX entries in ``path`` JAX could not read
+    (:func:`fresnelfit._cache_entries.remove_unreadable`); one :class:`CacheWarning` names the
+    folder.  Returns the number removed."""
+    removed = remove_unreadable(path)
+    if removed:
+        warnings.warn(
+            f"fresnelfit's cache folder {path} held {removed} JAX "
+            f"entr{'y' if removed == 1 else 'ies'} that JAX could not read (damaged or cut "
+            "short); they are removed, and compiled and written again when next needed",
+            CacheWarning,
+            stacklevel=3,
+        )
+    return removed
 
 
 def enable() -> Path | None:

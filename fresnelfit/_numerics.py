@@ -17,6 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.custom_derivatives import SymbolicZero
 
+from ._validate import check_directions, check_range
+
 __all__ = ["as_float", "elementwise_partials", "float_dtype", "safe_div", "safe_sqrt", "tiny"]
 
 
@@ -111,3 +113,25 @@ def elementwise_partials(impl: Callable) -> Callable:
 
     fn.defjvp(rule, symbolic_zeros=True)
     return jax.jit(fn)
+
+
+def safe_normalize(v: jax.Array, fallback=0.0) -> jax.Array:
+    """``v / |v|`` along the last axis, ``fallback`` where ``|v|^2`` is not above the dtype's
+    smallest normal number (0 vectors), with finite gradients there (double where)."""
+    n2 = jnp.sum(v * v, axis=-1, keepdims=True)
+    ok = n2 > tiny(v.dtype)
+    return jnp.where(ok, v * jax.lax.rsqrt(jnp.where(ok, n2, jnp.ones_like(n2))), fallback)
+
+
+def unit(x, name: str) -> jax.Array:
+    """``x / |x|`` after checking (when concrete) that ``x`` is ``[..., 3]``, finite and
+    non-zero (a ``ValueError`` naming ``name``); 0 for a zero vector under a trace."""
+    check_directions(x, name)
+    return safe_normalize(as_float(x, float_dtype(x)))
+
+
+def leaf(x, name: str, **check) -> jax.Array:
+    """A float parameter, checked by :func:`~fresnelfit._validate.check_range` with ``check``
+    (when concrete), as a JAX array leaf (float32 unless given float64 under x64)."""
+    check_range(x, name, **check)
+    return as_float(x, float_dtype(x))

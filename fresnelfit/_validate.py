@@ -82,8 +82,9 @@ def is_traced(x) -> bool:
     return isinstance(x, jax.core.Tracer)
 
 
-def check_resolution(resolution) -> tuple[int, int]:
-    """An image size ``(height, width)``: two positive integers (not bools), as a tuple."""
+def check_resolution(resolution, name: str = "shape") -> tuple[int, int]:
+    """An image shape ``(height, width)``: two positive integers (not bools), as a tuple
+    (``ValueError`` naming ``name`` otherwise)."""
     ok = (
         isinstance(resolution, tuple | list)
         and len(resolution) == 2
@@ -94,7 +95,7 @@ def check_resolution(resolution) -> tuple[int, int]:
     )
     if not ok:
         raise ValueError(
-            f"resolution must be (height, width), two positive integers; got {resolution!r}"
+            f"{name} must be (height, width), two positive integers; got {resolution!r}"
         )
     return int(resolution[0]), int(resolution[1])
 

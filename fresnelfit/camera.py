@@ -50,11 +50,13 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from . import _programs
-from ._numerics import as_float, float_dtype, tiny
+from ._numerics import as_float, float_dtype, safe_normalize
 from ._validate import check_memory, check_range, check_resolution, is_traced
+from .envmap._sampling import CUBE_MA, CUBE_SC, CUBE_TC
 
 __all__ = [
     "Camera",
+    "cube_face_view",
     "look_at",
     "ndc_to_depth",
     "ndc_to_pixel",
@@ -62,13 +64,6 @@ __all__ = [
     "perspective",
     "pixel_to_ndc",
 ]
-
-
-def _safe_normalize(v: jax.Array) -> jax.Array:
-    """``v / |v|`` along the last axis, 0 where ``v = 0``, with finite gradients (double where)."""
-    n2 = jnp.sum(v * v, axis=-1, keepdims=True)
-    ok = n2 > tiny(v.dtype)
-    return jnp.where(ok, v * jax.lax.rsqrt(jnp.where(ok, n2, jnp.ones_like(n2))), 0)
 
 
 def _shaped(x, name: str, shape: tuple[int, ...], what: str):
@@ -165,8 +160,8 @@ def look_at(
 @_programs.jit
 def _look_at(e: jax.Array, t: jax.Array, up: jax.Array) -> jax.Array:
     # One compiled kernel per dtype (eagerly, op-by-op dispatch costs more than the maths).
-    f = _safe_normalize(t - e)
-    s = _safe_normalize(jnp.cross(f, up))
+    f = safe_normalize(t - e)
+    s = safe_normalize(jnp.cross(f, up))
     u = jnp.cross(s, f)
     rot = jnp.stack([s, u, -f])
     bottom = jnp.zeros((1, 4), e.dtype).at[0, 3].set(1)
@@ -278,29 +273,31 @@ def _xy(x, name: str) -> jax.Array:
 
 
 def ndc_to_pixel(
-    ndc: Float[ArrayLike, "*batch 2"], resolution: tuple[int, int]
+    ndc: Float[ArrayLike, "*batch 2"], shape: tuple[int, int]
 ) -> Float[Array, "*batch 2"]:
-    """NDC ``(x, y)`` -> pixel coordinates ``(x, y)`` (column, row) of an ``(H, W)`` image.
+    """NDC ``(x, y)`` -> pixel coordinates ``(x, y)`` (column, row) of an image of ``shape``
+    ``(H, W)``.
 
     ``x_pixel = (x + 1) W / 2`` and ``y_pixel = (1 - y) H / 2`` (row 0 at the top, NDC y = +1);
     pixel ``(i, j)`` covers ``[j, j + 1) x [i, i + 1)`` and its centre is ``(j + 1/2, i + 1/2)``,
     so ``floor`` gives the column and row a point falls in.  Inverse of :func:`pixel_to_ndc`.
     """
-    h, w = check_resolution(resolution)
+    h, w = check_resolution(shape)
     p = _xy(ndc, "ndc")
     return jnp.stack([(p[..., 0] + 1) * (w / 2), (1 - p[..., 1]) * (h / 2)], axis=-1)
 
 
 def pixel_to_ndc(
-    pixel: Float[ArrayLike, "*batch 2"], resolution: tuple[int, int]
+    pixel: Float[ArrayLike, "*batch 2"], shape: tuple[int, int]
 ) -> Float[Array, "*batch 2"]:
-    """Pixel coordinates ``(x, y)`` (column, row) of an ``(H, W)`` image -> NDC ``(x, y)``.
+    """Pixel coordinates ``(x, y)`` (column, row) of an image of ``shape`` ``(H, W)`` -> NDC
+    ``(x, y)``.
 
     ``x = 2 x_pixel / W - 1`` and ``y = 1 - 2 y_pixel / H``: the centre ``(j + 1/2, i + 1/2)``
     of pixel ``(i, j)`` maps to ``(-1 + (2 j + 1) / W, 1 - (2 i + 1) / H)``.  Inverse of
     :func:`ndc_to_pixel`.
     """
-    h, w = check_resolution(resolution)
+    h, w = check_resolution(shape)
     p = _xy(pixel, "pixel")
     return jnp.stack([p[..., 0] * (2 / w) - 1, 1 - p[..., 1] * (2 / h)], axis=-1)
 
@@ -410,7 +407,7 @@ class Camera(eqx.Module):
             raise ValueError(f"points must have shape [..., 3]; got {list(p.shape)}")
         return _project(self, p)
 
-    def ray_directions(self, resolution: tuple[int, int]) -> Float[Array, "H W 3"]:
+    def ray_directions(self, shape: tuple[int, int]) -> Float[Array, "H W 3"]:
         """Unit world-space directions of the rays through the pixel centres, ``[H, W, 3]``.
 
         Pixel ``(i, j)`` (row 0 at the top) is at NDC ``x = -1 + (2 j + 1) / W``,
@@ -422,12 +419,12 @@ class Camera(eqx.Module):
         The directions are computed in eye space and turned into the world with the view's
         linear part, so they stay accurate however far the camera is from the origin.
         """
-        h, w = check_resolution(resolution)
+        h, w = check_resolution(shape)
         # [H, W, 3] results and a few [H, W, 4] temporaries (unprojections, normalization).
         check_memory(
             64 * jnp.dtype(self.view.dtype).itemsize * h * w,
             f"ray directions for {h} x {w} pixels",
-            hint="lower the resolution",
+            hint="use a smaller shape",
         )
         return _ray_directions(self, h, w)
 
@@ -459,4 +456,19 @@ def _ray_directions(cam: Camera, h: int, w: int) -> jax.Array:
     d_eye = unproject(0.0) - unproject(-1.0)
     # world d = A^-1 d_eye for the view's linear part A: rows of d_eye times A^-T.
     d = d_eye @ jnp.linalg.inv(cam.view[:3, :3]).T
-    return _safe_normalize(d)
+    return safe_normalize(d)
+
+
+def cube_face_view(face: int, center) -> np.ndarray:
+    """The world-to-eye matrix ``[4, 4]`` (float64) of GL cube face ``face`` seen from
+    ``center``: a 90-degree view along the GL table's major axis ``ma`` with image columns
+    along ``sc`` and rows along ``tc`` (row 0 at ``t = 0``; the
+    table of ``fresnelfit.envmap._sampling``), so that texel ``(i, j)`` of a face is
+    the pixel whose ray is that texel's direction.  A mirrored camera (determinant -1), which
+    only flips triangle winding."""
+    sc, tc, ma = (np.asarray(b, np.float64)[face] for b in (CUBE_SC, CUBE_TC, CUBE_MA))
+    rot = np.stack([sc, -tc, -ma])  # eye x = sc, eye y = -tc (row 0 at t = 0), looks along ma
+    view = np.eye(4)
+    view[:3, :3] = rot
+    view[:3, 3] = -rot @ np.asarray(center, np.float64)
+    return view

@@ -10,6 +10,8 @@ import pytest
 
 MODULES = [
     "fresnel",
+    "fresnel.formulas",
+    "fresnel.models",
     "envmap",
     "io",
     "sh",
@@ -19,10 +21,12 @@ MODULES = [
     "mesh",
     "raster",
     "render",
-    "study",
+    "studies",
+    "studies.bias",
+    "lighting",
+    "scenes",
+    "io.dataset",
     "fit",
-    "model_bias",
-    "dataset",
 ]
 
 

@@ -376,9 +376,9 @@ def test_pixel_and_ndc_conversions_are_inverse_and_follow_the_convention():
 @pytest.mark.parametrize("resolution", [(0, 4), (4,), (2.0, 3), "64x64", (True, 2)])
 def test_resolution_must_be_two_positive_integers(resolution):
     c = Camera.look_at((0.0, 0.0, 1.0), (0.0, 0.0, 0.0))
-    with pytest.raises(ValueError, match="resolution must be"):
+    with pytest.raises(ValueError, match="shape must be"):
         c.ray_directions(resolution)
-    with pytest.raises(ValueError, match="resolution must be"):
+    with pytest.raises(ValueError, match="shape must be"):
         camera.ndc_to_pixel([0.0, 0.0], resolution)
 
 
@@ -448,7 +448,7 @@ def test_ray_directions_refuse_images_too_large_for_memory(monkeypatch):
     with pytest.raises(RequestTooLargeError, match=r"ray directions for 1000000 x 1000000"):
         c.ray_directions((10**6, 10**6))
     monkeypatch.setenv("FRESNELFIT_MEMORY_LIMIT", str(2**20))  # 1 MiB
-    with pytest.raises(RequestTooLargeError, match="lower the resolution"):
+    with pytest.raises(RequestTooLargeError, match=r"smaller (image )?shape"):
         c.ray_directions((1000, 1000))
     assert c.ray_directions((8, 8)).shape == (8, 8, 3)  # 16 KiB: fits
 

@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fresnelfit import cli, envmap, study
+from fresnelfit import cli, envmap
 from fresnelfit import io as ffio
+from fresnelfit import studies as study
 
 
 def _console_script(name: str) -> Path:
@@ -143,8 +144,8 @@ def test_conductor_study_csv(capsys):
     )
     rows = list(csv.DictReader(io.StringIO(capsys.readouterr().out)))
     assert [(r["config"], r["model"]) for r in rows] == [
-        ("eta=0.2 k=3", "schlick"),
-        ("eta=0.2 k=3", "f82_tint"),
+        ("n=0.2 k=3", "schlick"),
+        ("n=0.2 k=3", "f82_tint"),
     ]
 
 
@@ -253,7 +254,7 @@ def test_prefilter_exponent_irradiance_and_blinn_phong(small_probe, tmp_path, ca
     irr = tmp_path / "irr.exr"
     argv = ["prefilter", str(small_probe), str(irr), "--irradiance", "--resolution", "8"]
     assert cli.main(argv) == 0
-    want = prefilter.irradiance(src, resolution=8).levels[0]
+    want = prefilter.irradiance(src, size=8).levels[0]
     np.testing.assert_array_equal(ffio.read_envmap(irr).levels[0], want)
     bp = tmp_path / "bp.exr"
     argv = ["prefilter", str(small_probe), str(bp), "--blinn-phong", "30", "--view", "0", "0", "1"]
@@ -275,7 +276,7 @@ def test_prefilter_chain_writes_levels_and_index(small_probe, tmp_path):
     for level, e in enumerate(want):
         m = ffio.read_envmap(tmp_path / f"chain_{level}.exr")
         assert m.resolution == (16 >> level, 16 >> level)
-        expected = prefilter.phong(src, e, resolution=16 >> level).levels[0]
+        expected = prefilter.phong(src, e, size=16 >> level).levels[0]
         np.testing.assert_array_equal(m.levels[0], expected)
         assert index["levels"][level]["files"] == [str(tmp_path / f"chain_{level}.exr")]
 
@@ -321,7 +322,8 @@ def test_fit_without_a_guess_starts_where_the_help_says(tmp_path, monkeypatch, c
     ks 1, and what is not free stays there (a Phong lobe of exponent 30, not a mirror); the
     report and the printout say so.  fit.fit is a stand-in (the start is what is tested)."""
     from data_synth import datasets
-    from fresnelfit import dataset, fit
+    from fresnelfit import fit
+    from fresnelfit.io import dataset
 
     rng = np.random.default_rng(6)
     env = tmp_path / "env.exr"

@@ -117,7 +117,7 @@ def test_multi_file_layouts_failing_on_the_last_file_write_nothing(
 
 
 def test_study_table_and_plot_are_written_together(tmp_path, monkeypatch, capsys):
-    from fresnelfit import study
+    from fresnelfit import studies as study
 
     def failing(result, path):
         raise RuntimeError("plot failed")
@@ -239,7 +239,6 @@ def test_read_only_output_is_not_replaced(probe, tmp_path, capsys):
             "lower --res",
         ),
         (["prefilter", "{in}", "{out}", "--chain", "--resolution", "100000"], "chain of 8 levels"),
-        (["prefilter", "{in}", "{out}", "--irradiance", "--bands", "100000"], "lower --bands"),
         (["prefilter", "{in}", "{out}", "--chain", "--gloss-bias", "1e9"], "must lie in"),
         (["prefilter", "{in}", "{out}", "--chain", "--gloss-scale", "0"], "must be > 0"),
         (["prefilter", "{in}", "{out}", "--chain", "--gloss-bias", "-200"], "must lie in"),
@@ -261,6 +260,21 @@ def test_bad_requests_are_refused_before_any_work(probe, tmp_path, capsys, argv,
     assert cli.main(argv) == 2
     line = _error(capsys)
     assert line.startswith("fresnelfit: error:") and match in line, line
+    assert _listing(tmp_path) == []
+
+
+def test_the_command_line_takes_the_librarys_limits(probe, tmp_path, capsys):
+    """--bands and --exponent are refused where the library would refuse them (its own
+    MAX_BANDS and MAX_EXPONENT), as argument errors, before any work."""
+    for flag, value, want in (
+        ("--bands", "33", "expected an integer from 0 to 32"),
+        ("--exponent", "2e4", "expected an exponent in (0, 10000]"),
+    ):
+        extra = ["--irradiance"] if flag == "--bands" else []
+        with pytest.raises(SystemExit) as exc:
+            cli.main(["prefilter", str(probe), str(tmp_path / "o.exr"), *extra, flag, value])
+        assert exc.value.code == 2
+        assert want in capsys.readouterr().err
     assert _listing(tmp_path) == []
 
 
@@ -369,7 +383,7 @@ def test_console_script_prints_no_traceback_and_help_documents_debugging(tmp_pat
 def tiny_dataset(tmp_path_factory, probe) -> Path:
     """A 1-view 16^2 dataset without a guess (dataset.write: no rendering) under the probe."""
     from data_synth import datasets
-    from fresnelfit import dataset
+    from fresnelfit.io import dataset
 
     rng = np.random.default_rng(5)
     return dataset.write(

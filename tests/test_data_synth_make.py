@@ -22,7 +22,8 @@ import pytest
 from data_synth import environments
 from data_synth.__main__ import main as data_synth_main
 from data_synth.make import make
-from fresnelfit import cli, dataset
+from fresnelfit import cli
+from fresnelfit.io import dataset
 
 SMALL = ["--resolution", "24", "--cube", "8", "--objects", "sphere"]
 

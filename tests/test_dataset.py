@@ -1,4 +1,4 @@
-"""Fitting datasets (fresnelfit.dataset, data_synth.datasets) and ``fresnelfit fit``.
+"""Fitting datasets (fresnelfit.io.dataset, data_synth.datasets) and ``fresnelfit fit``.
 
 A synthetic dataset is written by data_synth, read back and checked field by field; every kind
 of malformed dataset must raise a DatasetError naming the file and the field, before anything
@@ -17,10 +17,11 @@ import pytest
 from test_cli import _console_script
 
 from data_synth import datasets
-from fresnelfit import cli, dataset, shading
+from fresnelfit import cli, fresnel, shading
 from fresnelfit import io as fio
+from fresnelfit.io import dataset
 
-TRUTH = shading.Material(0.35, 1.0, 40.0, shading.Dielectric(1.6))
+TRUTH = shading.Material(0.35, 1.0, 40.0, fresnel.Dielectric(1.6))
 # The bundled probe holds 12 tiny negative texels; reading it says so, which is not under test.
 pytestmark = pytest.mark.filterwarnings("ignore::fresnelfit.io.NegativeRadianceWarning")
 
@@ -54,7 +55,7 @@ def test_written_dataset_reads_back(synthetic):
         np.testing.assert_array_equal(np.asarray(cam.view), np.asarray(ref.view))
         np.testing.assert_array_equal(np.asarray(cam.projection), np.asarray(ref.projection))
     assert float(ds.truth.kd) == pytest.approx(0.35) and float(ds.truth.exponent) == 40.0
-    assert isinstance(ds.truth.fresnel, shading.Dielectric)
+    assert isinstance(ds.truth.fresnel, fresnel.Dielectric)
     assert float(ds.truth.fresnel.ior) == pytest.approx(1.6)
     assert ds.envmap.kind == "cube" and ds.envmap.resolution == (16, 16)
     # The images are the sphere: covered pixels lit, the corners background.

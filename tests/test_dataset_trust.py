@@ -20,11 +20,12 @@ import numpy as np
 import pytest
 
 from data_synth import datasets
-from fresnelfit import cli, dataset, envmap, shading
+from fresnelfit import cli, envmap, fresnel, shading
 from fresnelfit import io as fio
 from fresnelfit import mesh as _mesh
+from fresnelfit.io import dataset
 
-TRUTH = shading.Material(0.35, 1.0, 40.0, shading.Dielectric(1.6))
+TRUTH = shading.Material(0.35, 1.0, 40.0, fresnel.Dielectric(1.6))
 RES = 16  # view side in pixels: the reader checks files and fields, not the pixels
 
 

@@ -454,7 +454,7 @@ def test_rotation_turns_the_field():
             "with_mipmaps",
         ),
         (lambda: E.from_function("octahedral", sh_field, 8), ValueError, "kind must be"),
-        (lambda: E.from_function("cube", sh_field, 0), ValueError, "resolution"),
+        (lambda: E.from_function("cube", sh_field, 0), ValueError, "size"),
         (lambda: E.from_function("cube", sh_field, 8, supersample=0), ValueError, "supersample"),
         (lambda: E.from_function("cube", lambda d: d[..., 0], 8), ValueError, r"\[\.\.\., C\]"),
         (lambda: E.resample(np.zeros(3), "cube", 8), TypeError, "environment map"),

@@ -16,7 +16,7 @@ import jax
 import numpy as np
 import pytest
 
-from fresnelfit import camera, envmap, fit, mesh, render, shading
+from fresnelfit import camera, envmap, fit, fresnel, lighting, mesh, prefilter, render, shading
 from fresnelfit import io as fio
 
 RES = (48, 48)
@@ -33,12 +33,12 @@ def _probe_cube(size=16):
 
 @pytest.fixture(scope="module")
 def setup():
-    env = shading.Environment(_probe_cube())
+    env = lighting.Environment(_probe_cube())
     sphere = mesh.uv_sphere(24, 48)
     cam = camera.Camera(
         camera.look_at((0.4, 0.6, 2.8), (0, 0, 0), (0, 1, 0)), camera.perspective(0.75, 1, 0.1, 10)
     )
-    truth = shading.Material(TRUTH["kd"], 1.0, TRUTH["exponent"], shading.Dielectric(TRUTH["ior"]))
+    truth = shading.Material(TRUTH["kd"], 1.0, TRUTH["exponent"], fresnel.Dielectric(TRUTH["ior"]))
     image = np.asarray(render.render(render.Scene(sphere, shading.Coated(truth, env)), cam, RES))
     return env, sphere, cam, image
 
@@ -48,7 +48,7 @@ def _guess(scale):
         TRUTH["kd"] * scale,
         1.0,
         TRUTH["exponent"] * scale,
-        shading.Dielectric(TRUTH["ior"] * scale),
+        fresnel.Dielectric(TRUTH["ior"] * scale),
     )
 
 
@@ -66,7 +66,7 @@ def test_noise_free_recovery_from_a_guess_30_percent_off(setup):
     assert result.labels == ["ior", "exponent", "kd"]
     assert result.covariance.shape == (3, 3)
     np.testing.assert_allclose(np.diag(result.correlation), 1.0, atol=1e-6)
-    assert isinstance(result.material.fresnel, shading.Dielectric)
+    assert isinstance(result.material.fresnel, fresnel.Dielectric)
 
 
 def test_multistart_reaches_the_truth(setup):
@@ -88,12 +88,12 @@ def test_intervals_are_calibrated_under_noise():
     a 6 x 8^2 cube, to keep the 50 solves cheap): each parameter's 95% interval must contain
     the truth in 90% to 99% of the trials (the issue's band; a correct 95% interval leaves it
     with probability about 6% over 50 trials; measured with this seed: 92%, 92%, 94%)."""
-    env = shading.Environment(_probe_cube(8))
+    env = lighting.Environment(_probe_cube(8))
     sphere = mesh.uv_sphere(16, 32)
     cam = camera.Camera(
         camera.look_at((0.4, 0.6, 2.8), (0, 0, 0), (0, 1, 0)), camera.perspective(0.75, 1, 0.1, 10)
     )
-    truth = shading.Material(TRUTH["kd"], 1.0, TRUTH["exponent"], shading.Dielectric(TRUTH["ior"]))
+    truth = shading.Material(TRUTH["kd"], 1.0, TRUTH["exponent"], fresnel.Dielectric(TRUTH["ior"]))
     image = np.asarray(
         render.render(render.Scene(sphere, shading.Coated(truth, env)), cam, (32, 32))
     )
@@ -129,12 +129,14 @@ def test_bad_input_is_refused_before_solving(setup):
     with pytest.raises(ValueError, match=r"\['r0'\] that the material does not have"):
         fit.fit(image, sphere, cam, env, guess, free=("r0",))
     with pytest.raises(ValueError, match="exponent"):
-        mirror = shading.Material(0.3, 1.0, None, shading.Dielectric(1.5))
+        mirror = shading.Material(0.3, 1.0, None, fresnel.Dielectric(1.5))
         fit.fit(image, sphere, cam, env, mirror, free=("exponent",))
     with pytest.raises(ValueError, match="initial ior"):
-        fit.fit(image, sphere, cam, env, shading.Material(0.3, 1.0, 10.0, shading.Dielectric(0.9)))
-    with pytest.raises(ValueError, match="shader"):
+        fit.fit(image, sphere, cam, env, shading.Material(0.3, 1.0, 10.0, fresnel.Dielectric(0.9)))
+    with pytest.raises(TypeError, match="shader must be a shader class"):
         fit.fit(image, sphere, cam, env, guess, shader="phong")
+    with pytest.raises(TypeError, match=r"shader=shading.Plastic instead of shader='plastic'"):
+        fit.fit(image, sphere, cam, env, guess, shader="plastic")
     with pytest.raises(TypeError, match="solver"):
         fit.fit(image, sphere, cam, env, guess, solver="lm")
 
@@ -142,25 +144,27 @@ def test_bad_input_is_refused_before_solving(setup):
 def test_what_fitting_shades_is_what_render_draws(setup):
     """The view rasterized once (view_samples), then shaded as fitting does it (only the
     covered samples, the exact Phong sum from a PhongTable at their reflection directions),
-    equals render."""
+    equals render: the same stages, composed."""
     env, sphere, cam, image = setup
     guess = _guess(1.3)
     shader = shading.Coated(guess, env)
     k = 2
     want = np.asarray(render.render(render.Scene(sphere, shader), cam, RES, supersample=k))
-    # render.shade_samples (the public rasterize-once path) is the same, at a small size.
-    small = (16, 16)
-    samples = render.view_samples(sphere, cam, small, channels=3)
-    np.testing.assert_allclose(
-        np.asarray(render.shade_samples(samples, shader)),
-        np.asarray(render.render(render.Scene(sphere, shader), cam, small)),
-        rtol=1e-6,  # the same operations on the same samples; other fusions: a few ulps
-        atol=1e-6,
-    )
+    # The stages by hand (the public rasterize-once path), full grid and covered samples only,
+    # are the same, at a small size.
+    small, scene = (16, 16), render.Scene(sphere, shader)
+    samples = render.view_samples(scene, cam, small)
+    for s in (samples, render.covered(samples, bucket=64)):
+        np.testing.assert_allclose(
+            np.asarray(render.resolve(render.shade(s, shader), 0.0)),
+            np.asarray(render.render(scene, cam, small)),
+            rtol=1e-6,  # the same operations on the same samples; other fusions: a few ulps
+            atol=1e-6,
+        )
     _, problem, _ = fit._problem._prepare(
-        None, image, sphere, cam, env, guess, ("ior",), "coated", None, None, "l2", k, None
+        None, image, sphere, cam, env, guess, ("ior",), shading.Coated, None, None, None, k
     )
-    assert problem.environment.table is not None  # the exact sum, tabulated
+    assert isinstance(problem.environment.specular_state, prefilter.PhongTable)  # tabulated
     fitted = np.asarray(problem.images(shading.Coated(guess, problem.environment)))[0]
     # The table sums the same weights in another order (float32: ~1e-6 of the value).
     np.testing.assert_allclose(fitted, want, rtol=2e-5, atol=2e-5)

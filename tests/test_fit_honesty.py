@@ -17,12 +17,12 @@ import numpy as np
 import optimistix as optx
 import pytest
 
-from fresnelfit import _validate, camera, envmap, fit, mesh, render, shading
+from fresnelfit import _validate, camera, envmap, fit, fresnel, lighting, mesh, render, shading
 from fresnelfit.fit import _stats
 
 RES = (24, 24)
-TRUTH = shading.Material(0.35, 1.0, 40.0, shading.Dielectric(1.6))
-GUESS = shading.Material(0.3, 1.0, 30.0, shading.Dielectric(1.4))
+TRUTH = shading.Material(0.35, 1.0, 40.0, fresnel.Dielectric(1.6))
+GUESS = shading.Material(0.3, 1.0, 30.0, fresnel.Dielectric(1.4))
 
 
 def _cam(eye=(0.3, 0.5, 2.8)):
@@ -40,7 +40,7 @@ def _sky():
 
 @pytest.fixture(scope="module")
 def scene():
-    env, sphere = shading.Environment(_sky()), mesh.uv_sphere(16, 32)
+    env, sphere = lighting.Environment(_sky()), mesh.uv_sphere(16, 32)
     image = np.asarray(render.render(render.Scene(sphere, shading.Coated(TRUTH, env)), _cam(), RES))
     return env, sphere, image
 
@@ -57,7 +57,7 @@ def test_a_fit_the_images_determine_names_nothing(scene):
 
 def test_a_black_environment_identifies_nothing(scene):
     _, sphere, image = scene
-    black = shading.Environment(envmap.CubeMap(np.zeros((6, 8, 8, 3), np.float32)))
+    black = lighting.Environment(envmap.CubeMap(np.zeros((6, 8, 8, 3), np.float32)))
     result = fit.fit(image, sphere, _cam(), black, GUESS, free=("ior", "kd"))
     assert result.unidentified == ["ior", "kd"]
     assert result.stderr == {"ior": math.inf, "kd": math.inf}
@@ -79,7 +79,7 @@ def test_an_exponent_that_changes_nothing_is_not_identified(scene):
     _, sphere, _ = scene
     # Under a constant map every normalized lobe integrates to the same value: the images say
     # nothing of the exponent (its Jacobian column is float32 rounding), all of IOR and kd.
-    const = shading.Environment(envmap.CubeMap(np.ones((6, 8, 8, 3), np.float32)))
+    const = lighting.Environment(envmap.CubeMap(np.ones((6, 8, 8, 3), np.float32)))
     scene_ = render.Scene(sphere, shading.Coated(TRUTH, const))
     image = np.asarray(render.render(scene_, _cam(), RES))
     result = fit.fit(image, sphere, _cam(), const, GUESS)
@@ -90,7 +90,7 @@ def test_an_exponent_that_changes_nothing_is_not_identified(scene):
 
 def test_a_start_the_solver_cannot_move_is_not_identified_and_flagged(scene):
     env, sphere, image = scene
-    stuck = shading.Material(0.3, 1.0, 1e-30, shading.Dielectric(1.4))
+    stuck = shading.Material(0.3, 1.0, 1e-30, fresnel.Dielectric(1.4))
     result = fit.fit(image, sphere, _cam(), env, stuck)
     assert "exponent" in result.unidentified and math.isinf(result.stderr["exponent"])
     assert result.misfit > 10 and any("does not explain" in w for w in result.warnings)
@@ -131,14 +131,14 @@ def test_misfit_is_about_one_for_the_right_model_and_large_for_a_wrong_one(scene
     assert right.warnings == []
     # Schlick's curve is not exact Fresnel's: under 1% noise its residual holds structure the
     # noise cannot make (measured 1.7 to 2.0 over three noise draws).
-    schlick = shading.Material(0.3, 1.0, 30.0, shading.Schlick.from_ior(1.4))
+    schlick = shading.Material(0.3, 1.0, 30.0, fresnel.Schlick.from_ior(1.4))
     approx = fit.fit(noisy.astype(np.float32), sphere, _cam(), env, schlick, free=("r0", "kd"))
     assert approx.misfit > 1.5 and any("does not explain" in w for w in approx.warnings)
     # The camera 0.3 units off: a confident-looking fit that the images contradict (7 to 9).
     wrong = fit.fit(noisy.astype(np.float32), sphere, _cam((0.3, 0.5, 3.1)), env, GUESS)
     assert wrong.misfit > 5 and any("does not explain" in w for w in wrong.warnings)
     # The chained specular interpolates the lobe: exact data are not its model either.
-    chain = shading.Environment(env.map, specular="chain")
+    chain = lighting.Environment(env.map, specular=lighting.ChainPhong())
     chained = fit.fit(image, sphere, _cam(), chain, GUESS)
     assert chained.misfit > 3 and any("does not explain" in w for w in chained.warnings)
 
@@ -150,7 +150,7 @@ def test_fit_and_fit_batch_agree(scene, case):
     if case == "zero image":
         image = np.zeros_like(image)
     elif case == "black environment":
-        env = shading.Environment(envmap.CubeMap(np.zeros((6, 8, 8, 3), np.float32)))
+        env = lighting.Environment(envmap.CubeMap(np.zeros((6, 8, 8, 3), np.float32)))
     one = fit.fit(image, sphere, _cam(), env, GUESS, free=free, max_steps=30)
     batch = fit.fit_batch(image[None], sphere, _cam(), env, GUESS, free=free, max_steps=30)
     assert bool(batch.converged[0]) == one.converged
@@ -216,14 +216,16 @@ def test_bad_arguments_get_clear_errors(scene):
         fit.fit(image, sphere, cam, env, GUESS, mask=np.full(RES, "no"))
     with pytest.raises(TypeError, match=r"weights.0. must be numbers"):
         fit.fit(image, sphere, cam, env, GUESS, weights=np.full(RES, "1"))
-    with pytest.raises(TypeError, match="huber_delta must be a positive number"):
-        fit.fit(image, sphere, cam, env, GUESS, loss="huber", huber_delta="0.1")
+    with pytest.raises(TypeError, match="Huber's delta must be a positive number"):
+        fit.Huber("0.1")
+    with pytest.raises(TypeError, match=r"loss=fit.Huber\(\) instead of loss='huber'"):
+        fit.fit(image, sphere, cam, env, GUESS, loss="huber")
     # The default delta is each entry's own (1% of its mean): none for an all-zero entry.
     zero = np.zeros_like(image)
-    with pytest.raises(ValueError, match=r"huber_delta: the default .* for observed\[1\]"):
-        fit.fit_batch(np.stack([image, zero]), sphere, cam, env, GUESS, loss="huber")
-    with pytest.raises(ValueError, match="all zero; pass a positive huber_delta"):
-        fit.fit(zero, sphere, cam, env, GUESS, loss="huber")
+    with pytest.raises(ValueError, match=r"Huber's delta: the default .* for observed\[1\]"):
+        fit.fit_batch(np.stack([image, zero]), sphere, cam, env, GUESS, loss=fit.Huber())
+    with pytest.raises(ValueError, match="all zero; pass a positive delta"):
+        fit.fit(zero, sphere, cam, env, GUESS, loss=fit.Huber())
     d = jax.devices()[0]
     with pytest.raises(ValueError, match=r"devices\[1\] .* is listed twice"):
         fit.fit_batch(image[None], sphere, cam, env, GUESS, devices=[d, d])
@@ -233,8 +235,9 @@ def test_bad_arguments_get_clear_errors(scene):
 
 
 def test_the_cli_prints_what_the_fit_does_not_know(tmp_path, scene, capsys):
-    from fresnelfit import cli, dataset
+    from fresnelfit import cli
     from fresnelfit import io as fio
+    from fresnelfit.io import dataset
 
     _, _, image = scene
     path = tmp_path / "env.exr"
@@ -280,7 +283,7 @@ def test_small_radiance_or_weights_do_not_stop_the_solver_at_its_start(scene):
     # The residual is divided by the images' own scale: an absolute tolerance would otherwise
     # end the first iteration on radiance in units of 1e-6, or weights of 1e-12.
     env, sphere, image = scene
-    tiny = shading.Environment(envmap.CubeMap(np.asarray(env.map.faces) * 1e-6))
+    tiny = lighting.Environment(envmap.CubeMap(np.asarray(env.map.faces) * 1e-6))
     for result in (
         fit.fit(image * 1e-6, sphere, _cam(), tiny, GUESS),
         fit.fit(image, sphere, _cam(), env, GUESS, weights=np.full(RES, 1e-12)),
@@ -321,7 +324,7 @@ def _with_outliers(image):
 def test_a_huber_fit_reaches_the_truth_and_down_weights_outliers(scene):
     env, sphere, image = scene
     # Noise-free images: the recovery bounds of tests/test_fit.py.
-    clean = fit.fit(image, sphere, _cam(), env, GUESS, loss="huber")
+    clean = fit.fit(image, sphere, _cam(), env, GUESS, loss=fit.Huber())
     assert clean.converged and clean.iterations > 3 and clean.warnings == []
     assert abs(clean.params["ior"] - 1.6) < 1e-4 and abs(clean.params["kd"] - 0.35) < 1e-4
     assert abs(clean.params["exponent"] / 40 - 1) < 1e-3
@@ -330,7 +333,7 @@ def test_a_huber_fit_reaches_the_truth_and_down_weights_outliers(scene):
     # of L2's error leaves a margin of 20.
     bad = _with_outliers(image)
     l2 = fit.fit(bad, sphere, _cam(), env, GUESS)
-    huber = fit.fit(bad, sphere, _cam(), env, GUESS, loss="huber")
+    huber = fit.fit(bad, sphere, _cam(), env, GUESS, loss=fit.Huber())
     assert huber.converged
     for name, truth in (("ior", 1.6), ("kd", 0.35)):
         assert abs(huber.params[name] - truth) < 0.1 * abs(l2.params[name] - truth), name
@@ -339,12 +342,12 @@ def test_a_huber_fit_reaches_the_truth_and_down_weights_outliers(scene):
 def test_fit_batch_under_huber_reports_what_fit_does(scene):
     env, sphere, image = scene
     # Two entries of different brightness: each takes its own default delta (1% of its mean).
-    bright = shading.Material(0.7, 1.0, 40.0, shading.Dielectric(1.6))
+    bright = shading.Material(0.7, 1.0, 40.0, fresnel.Dielectric(1.6))
     other = np.asarray(
         render.render(render.Scene(sphere, shading.Coated(bright, env)), _cam(), RES)
     )
     entries = np.stack([_with_outliers(image), _with_outliers(other)])
-    kw = dict(free=("ior", "kd"), loss="huber", max_steps=20)
+    kw = dict(free=("ior", "kd"), loss=fit.Huber(), max_steps=20)
     batch = fit.fit_batch(entries, sphere, _cam(), env, GUESS, **kw)
     for i, entry in enumerate(entries):
         one = fit.fit(entry, sphere, _cam(), env, GUESS, **kw)
@@ -386,7 +389,7 @@ def test_radiance_in_huge_or_tiny_units_fits_as_in_unit_one(scene, noisy_fit, un
     # underflow at 1e-20), the residual divided by it before anything can overflow.
     env, sphere, _ = scene
     noisy, base = noisy_fit
-    scaled = shading.Environment(envmap.CubeMap(np.asarray(env.map.faces) * np.float32(unit)))
+    scaled = lighting.Environment(envmap.CubeMap(np.asarray(env.map.faces) * np.float32(unit)))
     result = fit.fit((noisy * unit).astype(np.float32), sphere, _cam(), scaled, GUESS)
     assert result.converged and result.iterations > 3
     assert result.unidentified == [] and result.warnings == base.warnings == []
@@ -426,16 +429,20 @@ def test_small_model_errors_warn_and_the_right_model_does_not():
     1.249, its lowest), while the right model read 0.985 to 1.05.  Here the threshold is its
     floor, 1.2: 1818 responses, over which the right model's misfit spreads by 0.038 (at most
     1.15 in 10000 draws of noise)."""
-    env, sphere = shading.Environment(_sky()), mesh.uv_sphere(16, 32)
+    env, sphere = lighting.Environment(_sky()), mesh.uv_sphere(16, 32)
     res = (32, 32)
     image = np.asarray(render.render(render.Scene(sphere, shading.Coated(TRUTH, env)), _cam(), res))
-    mask = np.asarray(render.view_samples(sphere, _cam(), res, channels=3).mask).reshape(res)
+    mask = np.asarray(
+        render.view_samples(
+            render.Scene(sphere, attributes=np.ones((sphere.vertices.shape[0], 1))), _cam(), res
+        ).mask
+    ).reshape(res)
     sigma = 0.01 * float(image[mask].mean())
     draws = [
         (image + np.random.default_rng(seed).normal(0, sigma, image.shape)).astype(np.float32)
         for seed in range(4)
     ]
-    schlick = shading.Material(0.3, 1.0, 30.0, shading.Schlick.from_ior(1.4))
+    schlick = shading.Material(0.3, 1.0, 30.0, fresnel.Schlick.from_ior(1.4))
     approx = fit.fit(draws[1], sphere, _cam(), env, schlick, free=("r0", "exponent", "kd"))
     off = fit.fit(draws[2], sphere, _cam((0.34, 0.5, 2.8)), env, GUESS)
     for wrong in (approx, off):

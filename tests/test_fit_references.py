@@ -17,7 +17,7 @@ import pytest
 from reference.make_mitsuba_refs import fresnelfit_view
 from scipy.ndimage import binary_erosion
 
-from fresnelfit import camera, envmap, fit, mesh, render, shading
+from fresnelfit import camera, envmap, fit, fresnel, lighting, mesh, render, shading
 from fresnelfit import io as fio
 
 DATA = Path(__file__).parent / "data" / "mitsuba"
@@ -40,14 +40,29 @@ def test_mitsuba_fresnel_only_sphere_gives_ior_1_5(mitsuba):
     int_ior 1.5 and ext_ior 1): fitting the IOR alone, from a guess of 1.3."""
     meta, (cam, res, sphere, env_map) = mitsuba
     image = _mitsuba_image(meta, "fresnel")
-    env = shading.Environment(env_map)  # kd = 0: the diffuse term (SH) is multiplied by 0
-    guess = shading.Material(0.0, 1.0, None, shading.Dielectric(1.3))
+    env = lighting.Environment(env_map)  # kd = 0: the diffuse term (SH) is multiplied by 0
+    guess = shading.Material(0.0, 1.0, None, fresnel.Dielectric(1.3))
     k = 8
-    covered = np.asarray(render.view_samples(sphere, cam, res, channels=3, supersample=k).mask)
+    covered = np.asarray(
+        render.view_samples(
+            render.Scene(sphere, attributes=np.ones((sphere.vertices.shape[0], 1))),
+            cam,
+            res,
+            supersample=k,
+        ).mask
+    )
     full = covered.reshape(res[0], k, res[1], k).all(axis=(1, 3))
     mask = binary_erosion(full, iterations=1)  # silhouettes depend on the sampling pattern
     result = fit.fit(
-        image, sphere, cam, env, guess, free=("ior",), shader="plastic", mask=mask, supersample=k
+        image,
+        sphere,
+        cam,
+        env,
+        guess,
+        free=("ior",),
+        shader=shading.Plastic,
+        mask=mask,
+        supersample=k,
     )
     assert result.converged, result.result
     # The issue's bound: 1e-3 relative.  What is left is both renderers' anti-aliasing of the
@@ -58,17 +73,24 @@ def test_mitsuba_fresnel_only_sphere_gives_ior_1_5(mitsuba):
 @pytest.mark.slow
 def test_mitsuba_plastic_sphere_fits_with_plastic_and_with_the_coated_model(mitsuba):
     """Mitsuba's plastic (int_ior 1.5, ext_ior 1, kd 0.5, 4096 spp) fitted for IOR and kd
-    from IOR 1.3, kd 0.3: with shader="plastic" (Mitsuba's model) both within the issue's 1%;
+    from IOR 1.3, kd 0.3: with shader=shading.Plastic (Mitsuba's model) both within the issue's 1%;
     with the lecture's coated model, the bias it gets, which must not beat the right model."""
     meta, (cam, res, sphere, env_map) = mitsuba
     image = _mitsuba_image(meta, "plastic")
     # Eight SH bands for the Fresnel-weighted irradiance: the studio's small soft boxes need
     # more than the usual three (tests/test_mitsuba.py: 9.4% RMS with three).
-    env = shading.Environment(env_map, bands=8)
+    env = lighting.Environment(env_map, irradiance=lighting.SHIrradiance(8))
     k = 2  # the mirror part's reflected soft-box edges are anti-aliased by both renderers
-    covered = np.asarray(render.view_samples(sphere, cam, res, channels=3, supersample=k).mask)
+    covered = np.asarray(
+        render.view_samples(
+            render.Scene(sphere, attributes=np.ones((sphere.vertices.shape[0], 1))),
+            cam,
+            res,
+            supersample=k,
+        ).mask
+    )
     mask = binary_erosion(covered.reshape(res[0], k, res[1], k).all(axis=(1, 3)), iterations=1)
-    guess = shading.Material(0.3, 1.0, None, shading.Dielectric(1.3))
+    guess = shading.Material(0.3, 1.0, None, fresnel.Dielectric(1.3))
     results = {
         shader: fit.fit(
             image,
@@ -81,9 +103,9 @@ def test_mitsuba_plastic_sphere_fits_with_plastic_and_with_the_coated_model(mits
             mask=mask,
             supersample=k,
         )
-        for shader in ("plastic", "coated")
+        for shader in (shading.Plastic, shading.Coated)
     }
-    plastic, coated = results["plastic"], results["coated"]
+    plastic, coated = results[shading.Plastic], results[shading.Coated]
     assert plastic.converged and coated.converged
     # Measured: IOR 1.4995 (-0.03%), kd 0.5005 (+0.09%); the issue's bound is 1%.
     assert abs(plastic.params["ior"] / 1.5 - 1) < 1e-2, plastic.params
@@ -105,14 +127,14 @@ def test_gl_rendered_images_fit_to_the_ior(ctx):
     d = d / np.linalg.norm(d, axis=-1, keepdims=True)
     sky = 0.3 + 0.5 * (d[..., 1:2] > 0) + 4 * np.exp(30 * (d @ [0.5, 0.7, 0.5] - 1))[..., None]
     cube = envmap.CubeMap((sky * rng.uniform(0.8, 1.2, (6, 16, 16, 3))).astype(np.float32))
-    env = shading.Environment(cube, specular="chain", chain_levels=4)
-    truth = shading.Material(0.3, 1.0, 30.0, shading.Dielectric(1.7))
+    env = lighting.Environment(cube, specular=lighting.ChainPhong(4))
+    truth = shading.Material(0.3, 1.0, 30.0, fresnel.Dielectric(1.7))
     sphere = mesh.uv_sphere(32, 64)
     cam = camera.Camera(
         camera.look_at((0.3, 0.5, 2.7), (0, 0, 0), (0, 1, 0)), camera.perspective(0.7, 1, 0.1, 10)
     )
     image = glr.render(ctx, render.Scene(sphere, shading.Coated(truth, env)), cam, (64, 64))
-    guess = shading.Material(0.3, 1.0, 30.0, shading.Dielectric(1.3))
+    guess = shading.Material(0.3, 1.0, 30.0, fresnel.Dielectric(1.3))
     result = fit.fit(image, sphere, cam, env, guess, free=("ior",))
     assert result.converged, result.result
     assert abs(result.params["ior"] / 1.7 - 1) < 1e-3, result.params
@@ -122,20 +144,20 @@ SHARDED = textwrap.dedent(
     """
     import json, sys
     import jax, numpy as np
-    from fresnelfit import camera, envmap, fit, mesh, render, shading
+    from fresnelfit import camera, envmap, fit, fresnel, lighting, mesh, render, shading
     assert len(jax.devices()) == 4, jax.devices()
     rng = np.random.default_rng(0)
     cube = envmap.CubeMap(rng.uniform(0.2, 2.0, (6, 8, 8, 3)).astype(np.float32))
-    env = shading.Environment(cube)
+    env = lighting.Environment(cube)
     sphere = mesh.uv_sphere(16, 32)
     cam = camera.Camera(camera.look_at((0, 0.4, 2.8), (0, 0, 0), (0, 1, 0)),
                         camera.perspective(0.7, 1, 0.1, 10))
     images = []
     for ior, kd in ((1.4, 0.2), (1.9, 0.5), (2.4, 0.6)):
-        m = shading.Material(kd, 1.0, 20.0, shading.Dielectric(ior))
+        m = shading.Material(kd, 1.0, 20.0, fresnel.Dielectric(ior))
         img = render.render(render.Scene(sphere, shading.Coated(m, env)), cam, (32, 32))
         images.append(np.asarray(img) + rng.normal(0, 0.01, img.shape))
-    guess = shading.Material(0.35, 1.0, 20.0, shading.Dielectric(1.5))
+    guess = shading.Material(0.35, 1.0, 20.0, fresnel.Dielectric(1.5))
     batch = fit.fit_batch(np.stack(images), sphere, cam, env, guess, free=("ior", "kd"))
     serial = [fit.fit(img, sphere, cam, env, guess, free=("ior", "kd")) for img in images]
     print(json.dumps({

@@ -322,7 +322,7 @@ def test_f82_tint_and_lazanyi():
         (lambda: F.schlick(0.5, -0.01), r"r0"),
         (lambda: F.ior_from_r0(1.0), r"r0 .*must be in \[0, 1\); got 1"),
         (lambda: F.conductor(0.5, 0.2, -1.0), r"k \(extinction coefficient\)"),
-        (lambda: F.conductor(0.5, 0.0, 1.0), r"eta"),
+        (lambda: F.conductor(0.5, 0.0, 1.0), r"ior"),
         (lambda: F.f82_tint(0.5, 0.9, -0.1), r"tint"),
         (lambda: F.lazanyi(0.5, 0.2, 3.0, a=-1.0), r"\ba\b"),
         (lambda: F.r0_from_ior(0.0), r"ior"),
@@ -589,5 +589,5 @@ def test_extreme_iors_and_mismatched_shapes_are_refused():
         F.exact(np.array([0.5, 0.2]), np.array([1.5, 1.3, 1.2]))
     with pytest.raises(ValueError, match=r"cos_theta, r0 must broadcast together"):
         F.schlick(np.array([0.5, 0.2]), np.array([0.1, 0.2, 0.3]))
-    with pytest.raises(ValueError, match=r"cos_theta, eta, k, ior_outside must broadcast"):
+    with pytest.raises(ValueError, match=r"cos_theta, ior, k, ior_outside must broadcast"):
         F.conductor(np.array([0.5, 0.2]), np.array([1.5, 1.3, 1.2]), 3.0)

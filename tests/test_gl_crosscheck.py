@@ -93,7 +93,7 @@ def test_the_renderers_tolerance_set_is_applied_and_named(ctx, crosscheck_run):
         ("torus depth", "depth"),
         ("sphere coverage", "coverage"),
         ("room dual paraboloid back", "room dual paraboloid"),
-        ("Plastic exact mirror: shade(n, v)", "Plastic exact mirror: shade(n, v)"),
+        ("Plastic exact mirror: shade(v, n)", "Plastic exact mirror: shade(v, n)"),
     ):
         assert cells[quantity] == f"{tol[key]:.3g}", (quantity, cells[quantity], tol[key])
 

@@ -419,14 +419,18 @@ def test_bad_arguments_raise(ctx):
     clip = np.float32([[-1, -1, 0, 1], [1, -1, 0, 1], [0, 1, 0, 1]])
     faces, attrs, res = np.array([[0, 1, 2]]), np.ones((3, 2), np.float32), (8, 8)
     cases = [
-        (ValueError, "resolution", {"resolution": (8,)}),
-        (ValueError, "resolution", {"resolution": (0, 8)}),
-        (ValueError, "resolution", {"resolution": (True, 8)}),
+        (ValueError, "shape must be", {"resolution": (8,)}),
+        (ValueError, "shape must be", {"resolution": (0, 8)}),
+        (ValueError, "shape must be", {"resolution": (True, 8)}),
         (ValueError, "at most", {"resolution": (8, 10**6)}),
         (ValueError, r"faces must have shape \[F, 3\]", {"faces": np.array([[0, 1]])}),
         (ValueError, "faces must not be empty", {"faces": np.zeros((0, 3), int)}),
         (TypeError, "faces must hold integers", {"faces": np.array([[0.0, 1.0, 2.0]])}),
-        (ValueError, r"\[0, 2\^31\)", {"faces": np.array([[0, 1, -1]])}),
+        (
+            ValueError,
+            r"faces must index vertices, in \[0, 2147483647\]",
+            {"faces": np.array([[0, 1, -1]])},
+        ),
         (ValueError, "only 3 rows", {"faces": np.array([[0, 1, 3]])}),
         (ValueError, r"clip_positions must have shape \[V, 4\]", {"clip": clip[:, :3]}),
         (ValueError, "finite", {"clip": np.where(clip == 1, np.inf, clip)}),

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import data_synth
-from fresnelfit import camera, envmap, mesh, render, shading
+from fresnelfit import camera, envmap, fresnel, lighting, mesh, render, shading
 from fresnelfit.gl import GLError
 from fresnelfit.gl import framebuffer as glfb
 from fresnelfit.gl import render as glr
@@ -99,8 +99,8 @@ def test_feedback_loop_is_refused_before_drawing(ctx, room):
     try:
         before = glr.read_cube(tex, 3)[0]
         sphere = mesh.uv_sphere(8, 16)
-        env = shading.Environment(envmap.CubeMap(before))
-        mirror = shading.Material(0.0, 1.0, None, shading.Schlick(1.0))
+        env = lighting.Environment(envmap.CubeMap(before))
+        mirror = shading.Material(0.0, 1.0, None, fresnel.Schlick(1.0))
         scene = render.Scene(sphere, shading.Coated(mirror, env))
         with glr.GLRenderer(ctx, scene, environment=tex) as m:
             with pytest.raises(ValueError, match="feedback loop"):
@@ -114,9 +114,9 @@ def test_feedback_loop_is_refused_before_drawing(ctx, room):
 def test_camera_view_with_supersampling_and_background(ctx):
     rng = np.random.default_rng(5)
     cube = envmap.CubeMap(rng.uniform(0.1, 2.0, (6, 16, 16, 3)).astype(np.float32))
-    material = shading.Material(np.array([0.5, 0.3, 0.2]), 1.0, None, shading.Dielectric(1.5))
+    material = shading.Material(np.array([0.5, 0.3, 0.2]), 1.0, None, fresnel.Dielectric(1.5))
     scene = render.Scene(
-        mesh.uv_sphere(24, 48), shading.Coated(material, shading.Environment(cube))
+        mesh.uv_sphere(24, 48), shading.Coated(material, lighting.Environment(cube))
     )
     cam = camera.Camera(
         camera.look_at((0.3, 0.4, 3.0), (0, 0, 0), (0, 1, 0)), camera.perspective(0.8, 1.5, 0.1, 10)
@@ -190,14 +190,16 @@ def test_what_gl_cannot_render_is_refused(ctx, room):
         glr.GLRenderer(ctx, render.Scene(sphere, lambda inputs: inputs.normal))
     with pytest.raises(ValueError, match="CubeMap"):
         glr.GLRenderer(
-            ctx, render.Scene(sphere, shading.Coated(material, shading.Environment(latlong)))
+            ctx, render.Scene(sphere, shading.Coated(material, lighting.Environment(latlong)))
         )
-    with pytest.raises(ValueError, match="irradiance='sh'"):
-        env = shading.Environment(cube, irradiance="brute")
+    with pytest.raises(ValueError, match=r"irradiance=SHIrradiance\(bands\)"):
+        env = lighting.Environment(cube, irradiance=lighting.BruteIrradiance())
         glr.GLRenderer(ctx, render.Scene(sphere, shading.Coated(material, env)))
-    with pytest.raises(ValueError, match="specular='chain'"):
+    with pytest.raises(ValueError, match=r"specular=ChainPhong\(\)"):
         glossy = shading.Material(0.5, 1.0, 16.0)
-        glr.GLRenderer(ctx, render.Scene(sphere, shading.Coated(glossy, shading.Environment(cube))))
+        glr.GLRenderer(
+            ctx, render.Scene(sphere, shading.Coated(glossy, lighting.Environment(cube)))
+        )
     with pytest.raises(ValueError, match="CubeMap"):
         glr.GLRenderer(ctx, room.scene, background=latlong)
     with pytest.raises(ValueError, match="background"):

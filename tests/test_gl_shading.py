@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from scipy import integrate, special
 
-from fresnelfit import envmap, shading
+from fresnelfit import envmap, fresnel, lighting, shading
 from fresnelfit.gl import shading as gls
 
 N_PIXELS = 2000
@@ -45,10 +45,10 @@ def pixels():
 
 
 MODELS = {
-    "dielectric": lambda: shading.Dielectric(jnp.array([1.4, 1.5, 1.6])),
-    "schlick": lambda: shading.Schlick(jnp.array([0.02, 0.04, 0.08])),
-    "conductor": lambda: shading.Conductor(jnp.array([0.2, 0.9, 1.1]), jnp.array([3.9, 2.5, 2.3])),
-    "dielectric from water": lambda: shading.Dielectric(1.0, 1.33),  # total internal reflection
+    "dielectric": lambda: fresnel.Dielectric(jnp.array([1.4, 1.5, 1.6])),
+    "schlick": lambda: fresnel.Schlick(jnp.array([0.02, 0.04, 0.08])),
+    "conductor": lambda: fresnel.Conductor(jnp.array([0.2, 0.9, 1.1]), jnp.array([3.9, 2.5, 2.3])),
+    "dielectric from water": lambda: fresnel.Dielectric(1.0, 1.33),  # total internal reflection
 }
 
 
@@ -64,12 +64,14 @@ CASES = [
 @pytest.mark.parametrize(("kind", "model", "exponent"), CASES)
 def test_glsl_matches_the_jax_shader(ctx, cube, pixels, kind, model, exponent):
     fresnel = MODELS[model]()
-    env = shading.Environment(cube, specular="chain" if exponent else "exact", chain_levels=4)
+    env = lighting.Environment(
+        cube, specular=lighting.ChainPhong(4) if exponent else lighting.ExactPhong()
+    )
     material = shading.Material(jnp.array([0.6, 0.4, 0.2]), 0.9, exponent, fresnel)
     shader = getattr(shading, kind)(material, env)
     n, v = pixels
-    got = gls.shade(ctx, shader, n, v)
-    want = np.asarray(shader(jnp.asarray(n, jnp.float32), jnp.asarray(v, jnp.float32)))
+    got = gls.shade(ctx, shader, v, n)
+    want = np.asarray(shader.radiance(jnp.asarray(v, jnp.float32), jnp.asarray(n, jnp.float32)))
     assert got.shape == (N_PIXELS, 3)
     # The same float32 formulas and the same texture reads: measured within 1e-5 of the
     # largest value (HDR, up to ~30); 1e-4 leaves room for the quadrature's summation order.
@@ -112,18 +114,18 @@ def test_coated_irradiance_is_the_sh_expansion(ctx, cube, pixels):
     """With F = 0 (a relative IOR of exactly 1) Coated is kd E(n) / pi: E from the map's SH
     coefficients and the clamped cosine's Funk-Hecke factors, computed here independently."""
     bands = 4
-    env = shading.Environment(cube, bands=bands)
+    env = lighting.Environment(cube, irradiance=lighting.SHIrradiance(bands))
     kd = np.array([0.6, 0.4, 0.2])
     shader = shading.Coated(
-        shading.Material(jnp.asarray(kd), 1.0, None, shading.Dielectric(1.0)), env
+        shading.Material(jnp.asarray(kd), 1.0, None, fresnel.Dielectric(1.0)), env
     )
     n, v = pixels
-    got = gls.shade(ctx, shader, n, v)
+    got = gls.shade(ctx, shader, v, n)
     factors = _funk_hecke(lambda t: np.full(3, t), bands)  # pi, 2 pi / 3, pi / 4, 0, -pi / 24
     np.testing.assert_allclose(
         factors[:, 0], [math.pi, 2 * math.pi / 3, math.pi / 4, 0, -math.pi / 24], atol=1e-12
     )
-    coeffs = np.asarray(env.coefficients, np.float64)
+    coeffs = np.asarray(env.irradiance_state, np.float64)
     want = kd * _sh_image(coeffs, factors[:, 0], n) / math.pi
     # float32 SH recurrences and sums of 25 terms of a map up to ~30: 1e-5 of the peak.
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-5 * np.abs(want).max())
@@ -134,14 +136,14 @@ def test_plastic_diffuse_term_is_the_fresnel_weighted_expansion(ctx, cube, pixel
     factors integrated here by SciPy from the float64 amplitude Fresnel equations."""
     bands = 2
     ior = 1.5
-    env = shading.Environment(cube, bands=bands)
+    env = lighting.Environment(cube, irradiance=lighting.SHIrradiance(bands))
     kd = np.array([0.6, 0.4, 0.2])
-    material = shading.Material(jnp.asarray(kd), 0.0, None, shading.Dielectric(ior))
+    material = shading.Material(jnp.asarray(kd), 0.0, None, fresnel.Dielectric(ior))
     shader = shading.Plastic(material, env)
     n, v = pixels
-    got = gls.shade(ctx, shader, n, v)
+    got = gls.shade(ctx, shader, v, n)
     factors = _funk_hecke(lambda t: np.full(3, (1 - ref.dielectric(t, ior)) * t), bands)
-    g = _sh_image(np.asarray(env.coefficients, np.float64), factors[:, 0], n)
+    g = _sh_image(np.asarray(env.irradiance_state, np.float64), factors[:, 0], n)
     e = 1 / ior  # Mitsuba's fit of F_dr(e) for e < 1: Egan and Hilgeman's (0.596811 at 1/1.5)
     fdr = -1.4399 * e * e + 0.7099 * e + 0.6681 + 0.0636 / e
     cos = np.clip(np.sum(n * v, -1), 0, 1)
@@ -156,16 +158,23 @@ def test_what_glsl_shading_does_not_support_is_refused(ctx, cube):
     with pytest.raises(TypeError, match="Coated or Plastic"):
         gls.GLShading(ctx, lambda n, v: n)
     with pytest.raises(ValueError, match="CubeMap"):
-        gls.GLShading(ctx, shading.Coated(material, shading.Environment(latlong)))
+        gls.GLShading(ctx, shading.Coated(material, lighting.Environment(latlong)))
     with pytest.raises(ValueError, match="bands <= 8"):
-        gls.GLShading(ctx, shading.Coated(material, shading.Environment(cube, bands=9)))
+        gls.GLShading(
+            ctx,
+            shading.Coated(
+                material, lighting.Environment(cube, irradiance=lighting.SHIrradiance(9))
+            ),
+        )
     with pytest.raises(ValueError, match="Dielectric, Schlick and Conductor"):
-        f82 = shading.Material(0.5, fresnel=shading.F82Tint(0.9, 0.8))
-        gls.GLShading(ctx, shading.Coated(f82, shading.Environment(cube)))
+        f82 = shading.Material(0.5, fresnel=fresnel.F82Tint(0.9, 0.8))
+        gls.GLShading(ctx, shading.Coated(f82, lighting.Environment(cube)))
     with pytest.raises(ValueError, match="must have shape"):
         gls.shade(
-            ctx, shading.Coated(material, shading.Environment(cube)), np.ones((4, 2)), np.ones(3)
+            ctx, shading.Coated(material, lighting.Environment(cube)), np.ones(3), np.ones((4, 2))
         )
     with pytest.raises(ValueError, match="non-zero"):
-        gls.shade(ctx, shading.Coated(material, shading.Environment(cube)), np.zeros(3), np.ones(3))
+        gls.shade(
+            ctx, shading.Coated(material, lighting.Environment(cube)), np.zeros(3), np.ones(3)
+        )
     assert ctx.error == "GL_NO_ERROR"

@@ -226,7 +226,7 @@ def test_conversion_arguments_are_checked(rng):
     assert got.resolution == (4, 4)
     with pytest.raises(TypeError, match="fn must be a function"):
         envmap.from_function("cube", 3.0, 4)
-    with pytest.raises(ValueError, match="resolution for cube must be a positive int N"):
+    with pytest.raises(ValueError, match="size for cube must be a positive int N"):
         envmap.resample(src, "cube", True)
     with pytest.raises(ValueError, match="supersample must be a positive integer"):
         envmap.resample(src, "cube", 4, supersample=2.0)

@@ -26,8 +26,8 @@ import pytest
 from reference.make_mitsuba_refs import fresnelfit_view
 from scipy.ndimage import binary_erosion
 
+from fresnelfit import fresnel, lighting, mesh, render, shading
 from fresnelfit import io as fio
-from fresnelfit import mesh, render, shading
 
 DATA = Path(__file__).parent / "data" / "mitsuba"
 pytestmark = pytest.mark.slow  # 1024^2-sample renders of a 16k-triangle sphere: ~1 minute
@@ -71,7 +71,7 @@ def _errors(image, ref, mask):
 
 def _render(setup, shader_fn, k, irradiance="brute"):
     cam, res, sphere, env_map = setup
-    env = shading.Environment(env_map, irradiance=irradiance)
+    env = lighting.Environment(env_map, irradiance=lighting.IRRADIANCE[irradiance]())
     return render.render_buffers(
         render.Scene(sphere, shader_fn(env)), cam, res, supersample=k, background=env_map
     )
@@ -80,14 +80,14 @@ def _render(setup, shader_fn, k, irradiance="brute"):
 @pytest.fixture(scope="module")
 def specular(setup):
     """Plastic with kd = 0 (Fresnel times the mirror), 16 x 16 samples per pixel."""
-    mat = shading.Material(0.0, 1.0, None, shading.Dielectric(1.5))
+    mat = shading.Material(0.0, 1.0, None, fresnel.Dielectric(1.5))
     # kd = 0: the diffuse term is 0 whatever the irradiance method; SH's costs nothing, where
     # brute force would sum 8192 texels for each of the 4M samples only to multiply by 0.
     return _render(setup, lambda env: shading.Plastic(mat, env), 16, irradiance="sh")
 
 
 def test_mirror_sphere(meta, setup):
-    mirror = shading.Material(0.0, 1.0, None, shading.ConstantFresnel(1.0))
+    mirror = shading.Material(0.0, 1.0, None, fresnel.ConstantFresnel(1.0))
     out = _render(setup, lambda env: shading.Coated(mirror, env), 16, irradiance="sh")  # 1 - F = 0
     mask = _interior(out)
     assert mask.sum() > 5000
@@ -108,7 +108,7 @@ def test_fresnel_only_dielectric(meta, specular):
 
 
 def test_diffuse_sphere(meta, setup):
-    diffuse = shading.Material(0.5, 0.0, None, shading.ConstantFresnel(0.0))
+    diffuse = shading.Material(0.5, 0.0, None, fresnel.ConstantFresnel(0.0))
     ref = _reference(meta, "diffuse")
     # kd E / pi varies slowly: 2 x 2 samples per pixel integrate it to well below the noise.
     out = _render(setup, lambda env: shading.Coated(diffuse, env), 2)
@@ -127,7 +127,7 @@ def test_plastic(meta, setup, specular):
     # Mitsuba's plastic with kd = 0.5.  The shader is a sum of the Fresnel-weighted mirror
     # term and the diffuse term, so it is rendered as that sum: the specular part with 16 x 16
     # samples (the `specular` render), the slowly varying diffuse part (ks = 0) with 2 x 2.
-    diffuse_only = shading.Material(0.5, 0.0, None, shading.Dielectric(1.5))
+    diffuse_only = shading.Material(0.5, 0.0, None, fresnel.Dielectric(1.5))
     diffuse = _render(setup, lambda env: shading.Plastic(diffuse_only, env), 2)
     # (Interior pixels only: there neither render holds background.)
     image = np.asarray(specular.image) + np.asarray(diffuse.image)

@@ -1,4 +1,4 @@
-"""The Fresnel-model bias study (fresnelfit.model_bias): a control pair (render and fit with
+"""The Fresnel-model bias study (fresnelfit.studies.bias): a control pair (render and fit with
 the same model) must recover the truth, and Schlick's approximation fitted to exact-Fresnel
 data must show the bias the published table (``docs/model_bias.md``, made by
 ``docs/make_bias_study.py``; the README quotes some of its rows) reports, in sign and size.
@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from fresnelfit import fresnel
-from fresnelfit.model_bias import model_bias
+from fresnelfit.studies.bias import model_bias
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLE = ROOT / "docs" / "model_bias.md"
@@ -108,11 +108,13 @@ def _table_scene():
 def study():
     environment, kwargs = _table_scene()
     kwargs = {**kwargs, "iors": IORS, "exponents": EXPONENTS}
-    return model_bias(environment, pairs=(("exact", "exact"), ("exact", "schlick")), **kwargs)
+    return model_bias(
+        environment, pairs=(("dielectric", "dielectric"), ("dielectric", "schlick")), **kwargs
+    )
 
 
 def test_the_control_pair_recovers_the_truth(study):
-    control = [r for r in study.rows if r.fit_model == "exact"]
+    control = [r for r in study.rows if r.fit_model == "dielectric"]
     assert len(control) == len(IORS) * len(EXPONENTS) and all(r.converged for r in control)
     for r in control:  # noise-free data of the fitted model
         assert abs(r.bias("ior")) < 1e-4 and abs(r.bias("exponent")) < 1e-3, r
@@ -120,7 +122,7 @@ def test_the_control_pair_recovers_the_truth(study):
 
 
 def test_schlick_shows_the_published_bias_in_sign_and_size(study):
-    published = _published("exact", "schlick")
+    published = _published("dielectric", "schlick")
     rows = [r for r in study.rows if r.fit_model == "schlick"]
     assert len(rows) == len(IORS) * len(EXPONENTS) and all(r.converged for r in rows)
     columns = {
@@ -145,7 +147,10 @@ def test_schlick_shows_the_published_bias_in_sign_and_size(study):
 
 def test_the_table_and_plot_are_written(study, tmp_path):
     table = study.to_markdown()
-    assert table.count("\n") == 2 + len(study.rows) and "| exact | schlick | 2.20 | 128 |" in table
+    assert (
+        table.count("\n") == 2 + len(study.rows)
+        and "| dielectric | schlick | 2.20 | 128 |" in table
+    )
     # The published table is this method's output (same columns).
     assert table.splitlines()[:2] == TABLE.read_text().splitlines()[:2]
     png = study.plot(tmp_path / "bias.png")

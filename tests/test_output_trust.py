@@ -18,8 +18,9 @@ import numpy as np
 import pytest
 
 from data_synth import datasets
-from fresnelfit import cli, dataset, envmap, fit, shading
+from fresnelfit import cli, envmap, fit, fresnel, shading
 from fresnelfit import io as ffio
+from fresnelfit.io import dataset
 
 OTHER, THIRD = 54321, 54322  # user ids of no one on the machine: "another user"
 RES = 16  # view side in pixels: the files are what is tested, not the pixels
@@ -60,7 +61,7 @@ def base(tmp_path_factory, probe) -> Path:
         datasets.orbit_cameras(1),
         mesh={"generator": "uv_sphere", "args": {"n_lat": 4, "n_lon": 8}},
         environment=probe,
-        truth=shading.Material(0.35, 1.0, 40.0, shading.Dielectric(1.6)),
+        truth=shading.Material(0.35, 1.0, 40.0, fresnel.Dielectric(1.6)),
     )
 
 
@@ -172,7 +173,7 @@ def test_a_link_on_the_way_or_dangling_is_refused_the_callers_own_followed(probe
 def test_an_output_folder_through_another_users_link_is_refused_before_any_work(
     root, tmp_path, capsys, monkeypatch, command
 ):
-    from fresnelfit import study
+    from fresnelfit import studies as study
 
     shared = _shared(tmp_path)
     (tmp_path / "proj").mkdir()

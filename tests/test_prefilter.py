@@ -139,17 +139,18 @@ def test_phong_table_is_the_definition_at_every_exponent(kind):
 
 
 def test_environment_with_lookups_keeps_its_directions():
-    from fresnelfit import shading
+    from fresnelfit import lighting
 
     m = E.from_function("cube", lambda v: jnp.stack([1 + 0.5 * v[..., 0]] * 3, -1), 8)
-    env = shading.Environment(m)
+    env = lighting.Environment(m)
     d = unit(6, 1)
     tab = env.with_lookups(d)
     np.testing.assert_allclose(tab.specular(d, 12.0), env.specular(d, 12.0), rtol=5e-6)
     with pytest.raises(ValueError, match=r"the \[6\] directions this environment was tabulated"):
         tab.specular(d[:4], 12.0)
-    with pytest.raises(ValueError, match="cheap already"):
-        shading.Environment(m, specular="chain").with_lookups(d)
+    # a chain is cheap to look up already: its strategy tabulates nothing
+    chain = lighting.Environment(m, specular=lighting.ChainPhong(4))
+    assert chain.with_lookups(d) is chain
 
 
 @pytest.mark.parametrize("kind", ["latlong", "cube", "dual_paraboloid", "sphere"])

@@ -26,9 +26,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fresnelfit import _lobes
 from fresnelfit import envmap as E
 from fresnelfit import prefilter as P
+from fresnelfit.prefilter import _lobes
 
 GUARANTEE = 0.5e-5
 #: The issue's list: integers over the whole range, 645 and 761 (where the old code held) and

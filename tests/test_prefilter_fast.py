@@ -15,10 +15,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fresnelfit import _lobes
 from fresnelfit import envmap as E
 from fresnelfit import prefilter as P
 from fresnelfit.envmap.convert import _build
+from fresnelfit.prefilter import _lobes
 
 KINDS = ["latlong", "cube", "dual_paraboloid", "sphere", "hemisphere"]
 EXPONENTS = [1.0, 1.5, 7.3, 64.0, 63.5, 760.2, 2048.0, 1e4]
@@ -92,7 +92,7 @@ def test_fast_phong_at_lower_target_resolution(hdr):
     # Chain levels: targets on a coarser grid than the sources (no texel coincides).
     res = (4, 8) if hdr.kind == "latlong" else 4
     for s in (5.3, 104.0, 1e4):
-        got = P.phong(hdr, s, resolution=res, method="fast")
+        got = P.phong(hdr, s, size=res, method="fast")
         want = reference(hdr, got.texel_directions(), s).reshape(got.levels[0].shape)
         assert_meets_bound(got.levels[0], want, mean_abs(hdr), f"{hdr.kind} s={s}")
 
@@ -181,9 +181,9 @@ def test_blinn_phong_peaks_at_the_half_vector():
     view = np.array([0.0, 0.0, 1.0])
     lights = [E.DiskLight(light, np.radians(2.0), (1.0,))]
     m = E.draw_lights("cube", 32, lights)
-    b = P.blinn_phong(m, 400.0, view, resolution=32)
+    b = P.blinn_phong(m, 400.0, view, size=32)
     # Rotated copies of the view give different maps: the view dependence made concrete.
-    other = P.blinn_phong(m, 400.0, np.array([0.0, 1.0, 0.0]), resolution=32)
+    other = P.blinn_phong(m, 400.0, np.array([0.0, 1.0, 0.0]), size=32)
     assert not np.allclose(b.levels[0], other.levels[0], atol=1e-3)
     h = (light + view) / np.linalg.norm(light + view)
     dirs = np.asarray(b.texel_directions()).reshape(-1, 3)

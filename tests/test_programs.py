@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fresnelfit import _programs, camera, mesh, render, shading
+from fresnelfit import _programs, camera, fresnel, lighting, mesh, render, shading
 
 # A 24^2 render of a coated sphere under a constant cube map: the rasterizer's programs,
 # the camera's and the shader's, all through fresnelfit._programs.  The child counts the
@@ -26,7 +26,7 @@ from fresnelfit import _programs, camera, mesh, render, shading
 CHILD = r"""
 import json, sys
 import numpy as np
-from fresnelfit import _programs, camera, envmap, mesh, render, shading
+from fresnelfit import _programs, camera, envmap, fresnel, lighting, mesh, render, shading
 compiled = []
 original = _programs.Program._compile
 def counting(self, folder, key, *args):
@@ -34,8 +34,8 @@ def counting(self, folder, key, *args):
     return original(self, folder, key, *args)
 _programs.Program._compile = counting
 cube = envmap.CubeMap(np.full((6, 4, 4, 3), 0.5, np.float32) * np.arange(1, 4))
-env = shading.Environment(cube)
-m = shading.Material(0.3, 1.0, 20.0, shading.Dielectric(1.5))
+env = lighting.Environment(cube)
+m = shading.Material(0.3, 1.0, 20.0, fresnel.Dielectric(1.5))
 scene = render.Scene(mesh.uv_sphere(8, 16), shading.Coated(m, env))
 cam = camera.Camera.look_at((0.3, 0.4, 2.5), (0, 0, 0), (0, 1, 0), 0.8, 1.0, 0.1, 10.0)
 image = np.asarray(render.render(scene, cam, (24, 24)))
@@ -57,7 +57,7 @@ def _child(folder) -> dict:
 def test_a_later_process_loads_the_programs_and_gets_the_same_image(tmp_path):
     first = _child(tmp_path)
     names = {k.partition("-")[0] for k in first["compiled"]}
-    assert {"_project", "_rasterize", "_fragments", "_ray_directions", "_shade"} <= names
+    assert {"_project", "_rasterize", "_fragments", "_ray_directions", "image_program"} <= names
     saved = {p.stem for p in (tmp_path / "programs").glob("*.jaxprog")}
     assert set(first["compiled"]) <= saved  # every program compiled here was saved
     second = _child(tmp_path)
@@ -111,13 +111,13 @@ def _user_shader(inputs):  # a function of this test module: its code is not in 
 def test_static_arguments_from_other_modules_are_not_kept(folder):
     scene = render.Scene(mesh.uv_sphere(6, 12), _user_shader)
     image = render.render(scene, _cam(), (16, 16))
-    assert not list(folder.glob("_shade-*"))  # the shader is user code: filter_jit
+    assert not list(folder.glob("image_program-*"))  # the shader is user code: filter_jit
     assert list(folder.glob("_rasterize-*"))  # the rest is the package's
     assert float(jnp.max(image)) == pytest.approx(0.25)
     # A lambda (no name to hash it by) is not kept either, and still renders.
     scene = render.Scene(mesh.uv_sphere(6, 12), lambda i: jnp.ones_like(i.position))
     assert float(jnp.max(render.render(scene, _cam(), (16, 16)))) == 1.0
-    assert not list(folder.glob("_shade-*"))
+    assert not list(folder.glob("image_program-*"))
 
 
 def test_only_package_functions_can_be_programs():
@@ -220,11 +220,11 @@ def test_fit_steps_are_kept(folder):
     from fresnelfit import envmap, fit
 
     cube = envmap.CubeMap(np.full((6, 4, 4, 3), 0.5, np.float32))
-    env = shading.Environment(cube)
+    env = lighting.Environment(cube)
     sphere = mesh.uv_sphere(8, 16)
-    truth = shading.Material(0.35, 1.0, 30.0, shading.Dielectric(1.6))
+    truth = shading.Material(0.35, 1.0, 30.0, fresnel.Dielectric(1.6))
     image = render.render(render.Scene(sphere, shading.Coated(truth, env)), _cam(), (16, 16))
-    guess = shading.Material(0.45, 1.0, 30.0, shading.Dielectric(1.6))
+    guess = shading.Material(0.45, 1.0, 30.0, fresnel.Dielectric(1.6))
     fit.fit(image, sphere, _cam(), env, guess, free=("kd",), max_steps=3)
     names = {p.name.partition("-")[0] for p in folder.glob("*.jaxprog")}
     assert {"_init", "_step", "_loss", "_terms", "_images"} <= names

@@ -353,7 +353,7 @@ def test_jit_and_vmap_over_cameras():
         ((np.zeros((3, 4)), [[0, 1, 2, 0]], (8, 8)), {}, ValueError, r"\[F, 3\]"),
         ((np.zeros((3, 4)), [[0.0, 1, 2]], (8, 8)), {}, TypeError, r"integers"),
         ((np.full((3, 4), np.nan), [[0, 1, 2]], (8, 8)), {}, ValueError, r"finite"),
-        ((np.zeros((3, 4)), [[0, 1, 2]], (8, 0)), {}, ValueError, r"resolution"),
+        ((np.zeros((3, 4)), [[0, 1, 2]], (8, 0)), {}, ValueError, r"shape"),
         ((np.zeros((3, 4)), [[0, 1, 2]], (8, 8)), {"max_tile_pairs": 0}, ValueError, "positive"),
     ],
 )  # (more cases: tests/test_raster_inputs.py)

@@ -132,7 +132,7 @@ def test_huge_requests_are_refused_before_allocating(monkeypatch):
         raster.rasterize(V, F, RES, max_tile_pairs=10**10)
     monkeypatch.setenv("FRESNELFIT_MEMORY_LIMIT", str(2**20))  # 1 MiB
     assert np.asarray(raster.rasterize(V, F, RES).mask).any()  # a few KiB: fits
-    with pytest.raises(RequestTooLargeError, match="lower the resolution"):
+    with pytest.raises(RequestTooLargeError, match=r"smaller (image )?shape"):
         raster.rasterize(V, F, (1024, 1024))
     fr = raster.rasterize(V, F, RES)
     with pytest.raises(RequestTooLargeError, match="interpolating 100000 attributes"):

@@ -198,7 +198,7 @@ def test_render_checks_camera_background_and_resolution(small_scene):
         render.render(scene, cam8, (8, 8), background=np.nan)
     with pytest.raises(TypeError, match="background must be real numbers"):
         render.render(scene, cam8, (8, 8), background="black")
-    with pytest.raises(ValueError, match="resolution must be"):
+    with pytest.raises(ValueError, match="shape must be"):
         render.render(scene, cam8, (8, 0))
     with pytest.raises(TypeError, match="unexpected keyword argument 'cull'"):
         render.render(scene, cam8, (8, 8), cull=True)
@@ -225,7 +225,7 @@ def test_scene_attributes_must_be_finite_real_numbers(small_scene):
 def test_reflection_map_arguments(small_scene):
     scene = render.Scene(small_scene[0], attributes=small_scene[1])
     for bad in (True, 0, 4.0, "8"):
-        with pytest.raises(ValueError, match="resolution must be a positive int"):
+        with pytest.raises(ValueError, match="size must be a positive int"):
             render.render_cube(scene, (0.0, 0.0, 0.0), bad)
     with pytest.raises(TypeError, match="near must be a real number"):
         render.render_cube(scene, (0.0, 0.0, 0.0), 4, near="a")
@@ -250,7 +250,7 @@ def test_huge_images_are_refused_before_allocating(small_scene, monkeypatch):
         render.render_cube(scene, (0.0, 0.0, 0.0), 10**6)
     monkeypatch.setenv("FRESNELFIT_MEMORY_LIMIT", str(2**20))  # 1 MiB: 8 x 8 still fits
     assert render.render(scene, cam8, (8, 8)).shape == (8, 8, 3)
-    with pytest.raises(RequestTooLargeError, match="lower the resolution"):
+    with pytest.raises(RequestTooLargeError, match=r"smaller (image )?shape"):
         render.render(scene, cam8, (512, 512))
 
 
@@ -269,7 +269,7 @@ def test_the_views_of_a_cube_share_one_compiled_rasterizer(room_scene):
     proj = camera.perspective(np.pi / 2, 1.0, 0.01, 100.0)
     faces = room_scene.mesh.faces
     clips = [
-        camera.Camera(render._cube_face_view(k, np.asarray(CENTER)), proj).project(
+        camera.Camera(camera.cube_face_view(k, np.asarray(CENTER)), proj).project(
             room_scene.mesh.vertices
         )
         for k in range(6)

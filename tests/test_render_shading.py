@@ -18,8 +18,8 @@ import pytest
 
 from fresnelfit import camera as C
 from fresnelfit import envmap as E
+from fresnelfit import fresnel, lighting, mesh, render, shading
 from fresnelfit import io as fio
-from fresnelfit import mesh, render, shading
 
 RES = (32, 32)
 EYE = np.array([0.0, 0.0, 3.0])
@@ -51,7 +51,7 @@ def smooth_cube(n=8, seed=0):
 
 @pytest.fixture(scope="module")
 def env():
-    return shading.Environment(smooth_cube())
+    return lighting.Environment(smooth_cube())
 
 
 def _scene(sphere, env, **material):
@@ -75,7 +75,7 @@ def _ray_sphere(cam, res):
 
 
 def test_mirror_sphere_reflects_along_the_analytic_direction(sphere, cam, env):
-    scene = _scene(sphere, env, kd=0.0, fresnel=shading.ConstantFresnel(1.0))
+    scene = _scene(sphere, env, kd=0.0, fresnel=fresnel.ConstantFresnel(1.0))
     out = render.render_buffers(scene, cam, RES)
     hit, p, n, v = _ray_sphere(cam, RES)
     r = 2 * np.sum(n * v, -1, keepdims=True) * n - v
@@ -103,17 +103,17 @@ def test_mirror_sphere_reflects_along_the_analytic_direction(sphere, cam, env):
 # ---- the white furnace and the Fresnel term --------------------------------------------------
 
 FRESNELS = {
-    "dielectric": lambda: shading.Dielectric(1.5),
-    "schlick": lambda: shading.Schlick(0.04),
-    "conductor": lambda: shading.Conductor([0.2, 0.9, 1.1], [3.9, 2.4, 2.2]),
-    "f82": lambda: shading.F82Tint([0.9, 0.7, 0.5], [0.8, 0.9, 1.0]),
-    "schlick_transmitted": lambda: shading.SchlickTransmitted(1.0, 1.5),  # leaving glass
+    "dielectric": lambda: fresnel.Dielectric(1.5),
+    "schlick": lambda: fresnel.Schlick(0.04),
+    "conductor": lambda: fresnel.Conductor([0.2, 0.9, 1.1], [3.9, 2.4, 2.2]),
+    "f82": lambda: fresnel.F82Tint([0.9, 0.7, 0.5], [0.8, 0.9, 1.0]),
+    "schlick_transmitted": lambda: fresnel.SchlickTransmitted(1.0, 1.5),  # leaving glass
 }
 
 
 @pytest.fixture(scope="module")
 def furnace():
-    return shading.Environment(E.CubeMap(np.ones((6, 8, 8, 3), np.float32)))
+    return lighting.Environment(E.CubeMap(np.ones((6, 8, 8, 3), np.float32)))
 
 
 @pytest.mark.parametrize("name", sorted(FRESNELS))
@@ -179,7 +179,7 @@ def test_fresnel_switch_identity(sphere, cam, env):
     kd, ks, s = 0.6, 0.8, 40.0
     exact = render.render_buffers(_scene(sphere, env, kd=kd, ks=ks, exponent=s), cam, RES)
     schlick = render.render_buffers(
-        _scene(sphere, env, kd=kd, ks=ks, exponent=s, fresnel=shading.Schlick.from_ior(1.5)),
+        _scene(sphere, env, kd=kd, ks=ks, exponent=s, fresnel=fresnel.Schlick.from_ior(1.5)),
         cam,
         RES,
     )
@@ -279,15 +279,15 @@ def _loss_fn(sphere, cam, env, target, fresnel_of, res=(16, 16)):
 def test_gradients_match_float64_finite_differences(sphere, cam, model):
     # Shading in float64 (x64: the material leaves are float64, the rasterized geometry
     # float32), so that central differences with h = 1e-5 are accurate to ~1e-9.
-    env = shading.Environment(smooth_cube(), specular="exact")
+    env = lighting.Environment(smooth_cube(), specular=lighting.ExactPhong())
     target = 0.8 * jnp.ones((16, 16, 3))
     p0 = {"kd": 0.4, "ks": 0.9, "exponent": 30.0}
     if model == "exact":
         p0["ior"] = 1.6
-        fresnel_of = lambda p: shading.Dielectric(p["ior"])  # noqa: E731
+        fresnel_of = lambda p: fresnel.Dielectric(p["ior"])  # noqa: E731
     else:
         p0["r0"] = 0.05
-        fresnel_of = lambda p: shading.Schlick(p["r0"])  # noqa: E731
+        fresnel_of = lambda p: fresnel.Schlick(p["r0"])  # noqa: E731
     p0 = {k: jnp.float64(v) for k, v in p0.items()}
     loss = _loss_fn(sphere, cam, env, target, fresnel_of)
     g = jax.grad(loss)(p0)
@@ -316,8 +316,10 @@ def test_gradient_wrt_environment_texels(sphere, cam):
 
     def loss(block):
         faces = base.at[4, 2:4, 2:4, :].add(block)
-        env = shading.Environment(E.CubeMap(faces), irradiance="brute", specular="exact")
-        mat = shading.Material(0.5, 1.0, 20.0, shading.Dielectric(1.5))
+        env = lighting.Environment(
+            E.CubeMap(faces), irradiance=lighting.BruteIrradiance(), specular=lighting.ExactPhong()
+        )
+        mat = shading.Material(0.5, 1.0, 20.0, fresnel.Dielectric(1.5))
         img = render.render(render.Scene(sphere, shading.Coated(mat, env)), cam, (16, 16))
         return jnp.sum(img * weights)
 
@@ -344,7 +346,7 @@ def test_changing_a_material_does_not_recompile(sphere, cam, env):
     try:
         images = []
         for kd, ior in [(0.7, 1.33), (0.1, 2.2)]:
-            mat = shading.Material(kd, 1.0, None, shading.Dielectric(ior))
+            mat = shading.Material(kd, 1.0, None, fresnel.Dielectric(ior))
             images.append(render.render(render.Scene(sphere, shading.Coated(mat, env)), cam, RES))
     finally:
         jax.monitoring.unregister_event_duration_listener(listener)
@@ -357,7 +359,7 @@ def test_vmap_over_materials_equals_one_by_one(sphere, cam, env):
     iors = jnp.array([1.3, 1.5, 2.0])
 
     def one(kd, ior):
-        mat = shading.Material(kd, 1.0, None, shading.Dielectric(ior))
+        mat = shading.Material(kd, 1.0, None, fresnel.Dielectric(ior))
         return render.render(render.Scene(sphere, shading.Coated(mat, env)), cam, (16, 16))
 
     batch = eqx.filter_vmap(one)(kds, iors)
@@ -378,10 +380,10 @@ def test_baked_cube_through_exr_is_the_same_environment(tmp_path, sphere, env):
     back = fio.read_envmap(path)
     np.testing.assert_array_equal(np.asarray(back.levels[0]), np.asarray(baked.levels[0]))
     cam = C.Camera.look_at((0.0, 0.0, -3.0), (0, 0, 0), fov_y=FOV)
-    mirror = shading.Material(0.0, 1.0, None, shading.ConstantFresnel(1.0))
+    mirror = shading.Material(0.0, 1.0, None, fresnel.ConstantFresnel(1.0))
     imgs = [
         render.render(
-            render.Scene(sphere, shading.Coated(mirror, shading.Environment(m))), cam, RES
+            render.Scene(sphere, shading.Coated(mirror, lighting.Environment(m))), cam, RES
         )
         for m in (baked, back)
     ]

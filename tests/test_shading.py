@@ -19,7 +19,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from fresnelfit import fresnel, sh, shading
+from fresnelfit import fresnel, lighting, sh, shading
 from fresnelfit.envmap import CubeMap
 
 N = 16  # cube face size
@@ -47,7 +47,9 @@ def _uniform_env(**kw):
     """A uniform environment of radiance 1 (cached: building a chain takes seconds)."""
     key = tuple(sorted(kw.items()))
     if key not in _UNIFORM:
-        _UNIFORM[key] = shading.Environment(CubeMap(np.ones((6, N, N, 3), np.float32)), **kw)
+        strategies = {"irradiance": lighting.IRRADIANCE, "specular": lighting.SPECULAR}
+        kw = {k: strategies[k][name]() for k, name in kw.items()}  # by the registry's names
+        _UNIFORM[key] = lighting.Environment(CubeMap(np.ones((6, N, N, 3), np.float32)), **kw)
     return _UNIFORM[key]
 
 
@@ -68,17 +70,17 @@ def _random_map(rng, channels=3):
 
 
 FRESNEL_MODELS = {
-    "dielectric": lambda: shading.Dielectric(1.5),
-    "dielectric_rgb": lambda: shading.Dielectric([1.4, 1.5, 1.7]),
-    "schlick": lambda: shading.Schlick(0.04),
-    "schlick_from_ior": lambda: shading.Schlick.from_ior(1.33),
-    "schlick_transmitted": lambda: shading.SchlickTransmitted(1.5),
-    "schlick_transmitted_inside": lambda: shading.SchlickTransmitted(1.0, 1.5),
-    "conductor": lambda: shading.Conductor([0.2, 0.9, 1.1], [3.9, 2.4, 2.2]),
-    "f82": lambda: shading.F82Tint([0.9, 0.7, 0.5], [0.8, 0.9, 1.0]),
-    "f82_from_conductor": lambda: shading.F82Tint.from_conductor([0.2, 0.9, 1.1], [3.9, 2.4, 2.2]),
-    "constant": lambda: shading.ConstantFresnel(0.3),
-    "mirror": lambda: shading.ConstantFresnel(1.0),
+    "dielectric": lambda: fresnel.Dielectric(1.5),
+    "dielectric_rgb": lambda: fresnel.Dielectric([1.4, 1.5, 1.7]),
+    "schlick": lambda: fresnel.Schlick(0.04),
+    "schlick_from_ior": lambda: fresnel.Schlick.from_ior(1.33),
+    "schlick_transmitted": lambda: fresnel.SchlickTransmitted(1.5),
+    "schlick_transmitted_inside": lambda: fresnel.SchlickTransmitted(1.0, 1.5),
+    "conductor": lambda: fresnel.Conductor([0.2, 0.9, 1.1], [3.9, 2.4, 2.2]),
+    "f82": lambda: fresnel.F82Tint([0.9, 0.7, 0.5], [0.8, 0.9, 1.0]),
+    "f82_from_conductor": lambda: fresnel.F82Tint.from_conductor([0.2, 0.9, 1.1], [3.9, 2.4, 2.2]),
+    "constant": lambda: fresnel.ConstantFresnel(0.3),
+    "mirror": lambda: fresnel.ConstantFresnel(1.0),
 }
 
 
@@ -180,19 +182,19 @@ COS = np.linspace(0.0, 1.0, 33, dtype=np.float32)
 @pytest.mark.parametrize(
     "model, fn",
     [
-        (shading.Dielectric(1.5, 1.2), lambda c: fresnel.exact(c, 1.5, 1.2)),
-        (shading.Schlick(0.04), lambda c: fresnel.schlick(c, 0.04)),
-        (shading.SchlickTransmitted(1.0, 1.5), lambda c: fresnel.schlick_ior(c, 1.0, 1.5)),
+        (fresnel.Dielectric(1.5, 1.2), lambda c: fresnel.exact(c, 1.5, 1.2)),
+        (fresnel.Schlick(0.04), lambda c: fresnel.schlick(c, 0.04)),
+        (fresnel.SchlickTransmitted(1.0, 1.5), lambda c: fresnel.schlick_ior(c, 1.0, 1.5)),
         (
-            shading.Conductor([0.2, 0.9, 1.1], [3.9, 2.4, 2.2]),
+            fresnel.Conductor([0.2, 0.9, 1.1], [3.9, 2.4, 2.2]),
             lambda c: fresnel.conductor(c, np.array([0.2, 0.9, 1.1]), np.array([3.9, 2.4, 2.2])),
         ),
         (
-            shading.F82Tint([0.9, 0.7, 0.5], [0.8, 0.9, 1.0]),
+            fresnel.F82Tint([0.9, 0.7, 0.5], [0.8, 0.9, 1.0]),
             lambda c: fresnel.f82_tint(c, np.array([0.9, 0.7, 0.5]), np.array([0.8, 0.9, 1.0])),
         ),
         (
-            shading.ConstantFresnel([0.2, 0.5, 1.0]),
+            fresnel.ConstantFresnel([0.2, 0.5, 1.0]),
             lambda c: np.float32([0.2, 0.5, 1.0]) + 0 * c,
         ),
     ],
@@ -205,23 +207,23 @@ def test_fresnel_models_equal_functions(model, fn):
 
 def test_dielectric_matches_independent_reference():
     # The amplitude equations in float64; the lecture form in float32 is within 1e-6.
-    np.testing.assert_allclose(shading.Dielectric(1.5)(COS), ref.dielectric(COS, 1.5), atol=1e-6)
+    np.testing.assert_allclose(fresnel.Dielectric(1.5)(COS), ref.dielectric(COS, 1.5), atol=1e-6)
 
 
 def test_from_ior_and_from_conductor():
     np.testing.assert_array_equal(
-        shading.Schlick.from_ior(1.7, 1.1).r0, fresnel.r0_from_ior(1.7, 1.1)
+        fresnel.Schlick.from_ior(1.7, 1.1).r0, fresnel.r0_from_ior(1.7, 1.1)
     )
-    np.testing.assert_allclose(shading.Schlick.from_ior(1.5).r0, 0.04, rtol=1e-6)
+    np.testing.assert_allclose(fresnel.Schlick.from_ior(1.5).r0, 0.04, rtol=1e-6)
     r0, tint = fresnel.f82_tint_from_conductor(np.array([0.2, 1.1]), np.array([3.9, 2.2]))
-    m = shading.F82Tint.from_conductor(np.array([0.2, 1.1]), np.array([3.9, 2.2]))
+    m = fresnel.F82Tint.from_conductor(np.array([0.2, 1.1]), np.array([3.9, 2.2]))
     np.testing.assert_array_equal(m.r0, r0)
     np.testing.assert_array_equal(m.tint, tint)
 
 
 def test_fresnel_diffuse_reflectance():
     # Mitsuba's fit at 1/1.5 (the internal reflectance of plastic with eta = 1.5).
-    assert abs(float(shading.fresnel_diffuse_reflectance(1 / 1.5)) - 0.596811) < 2e-6
+    assert abs(float(fresnel.diffuse_reflectance(1 / 1.5)) - 0.596811) < 2e-6
     # The quadrature 2 int_0^1 F(mu; 1/eta) mu dmu differs from it by 0.08%: the documented
     # reason for matching Mitsuba's fit rather than integrating.
     quad = 2 * mpmath.quad(
@@ -230,11 +232,11 @@ def test_fresnel_diffuse_reflectance():
     # (0.5963458 by mpmath, also from reciprocity 1 - (1 - F_dr,ext(eta)) / eta^2; the 0.596352
     # quoted in the conventions is off in the 6th digit.)
     assert abs(float(quad) - 0.596346) < 1e-6
-    assert abs(float(shading.fresnel_diffuse_reflectance(1 / 1.5)) - float(quad)) > 4e-4
+    assert abs(float(fresnel.diffuse_reflectance(1 / 1.5)) - float(quad)) > 4e-4
     # d'Eon-Irving branch (eta >= 1): within the fit's stated 0.1% of the quadrature in [1, 2].
     for eta in (1.2, 1.5, 2.0):
         q = float(2 * mpmath.quad(lambda mu, eta=eta: ref.dielectric_mp(mu, eta) * mu, [0, 1]))
-        assert abs(float(shading.fresnel_diffuse_reflectance(eta)) - q) < 1e-3 * q + 1e-5
+        assert abs(float(fresnel.diffuse_reflectance(eta)) - q) < 1e-3 * q + 1e-5
 
 
 # ---- environment ----------------------------------------------------------------------------
@@ -243,8 +245,8 @@ def test_fresnel_diffuse_reflectance():
 def test_environment_irradiance_methods_agree(rng):
     env_map = _low_band_map(rng)
     n = _unit_rows(rng, 200)
-    e_sh = shading.Environment(env_map).irradiance(n)
-    e_brute = shading.Environment(env_map, irradiance="brute").irradiance(n)
+    e_sh = lighting.Environment(env_map).irradiance(n)
+    e_brute = lighting.Environment(env_map, irradiance=lighting.BruteIrradiance()).irradiance(n)
     # The map is band-limited to 2, so bands-2 SH irradiance is exact up to the cube's
     # quadrature of a smooth integrand; the brute sum's midpoint rule over the kink of
     # max(0, cos) at the horizon on 16^2 faces is the larger error: 1.4e-4 relative measured
@@ -257,7 +259,8 @@ def test_weighted_irradiance_with_unit_weight_is_irradiance(rng):
     n = _unit_rows(rng, 100)
     one = lambda c: jnp.ones((*c.shape, 1))  # noqa: E731
     for method in ("sh", "brute"):
-        env = shading.Environment(env_map, irradiance=method, bands=4)
+        strategy = lighting.SHIrradiance(4) if method == "sh" else lighting.BruteIrradiance()
+        env = lighting.Environment(env_map, irradiance=strategy)
         # SH: the Gauss-Legendre Funk-Hecke factors of max(c, 0) equal Ramamoorthi-Hanrahan's
         # closed form (float32: 1e-5); brute: the same texel sum as prefilter.irradiance_at.
         np.testing.assert_allclose(env.weighted_irradiance(n, one), env.irradiance(n), rtol=2e-5)
@@ -270,14 +273,14 @@ def test_plastic_sh_vs_brute(rng):
     # at the horizon on 16^2 faces, up to 8e-4 relative).
     env_map = _low_band_map(rng)
     n = _unit_rows(rng, 200)
-    mat = shading.Material(0.5, fresnel=shading.Dielectric([1.3, 1.5, 1.8]))
-    g_sh = shading.Plastic(mat, shading.Environment(env_map)).fresnel_weighted_irradiance(n)
+    mat = shading.Material(0.5, fresnel=fresnel.Dielectric([1.3, 1.5, 1.8]))
+    g_sh = shading.Plastic(mat, lighting.Environment(env_map)).fresnel_weighted_irradiance(n)
     g_brute = shading.Plastic(
-        mat, shading.Environment(env_map, irradiance="brute")
+        mat, lighting.Environment(env_map, irradiance=lighting.BruteIrradiance())
     ).fresnel_weighted_irradiance(n)
     np.testing.assert_allclose(g_sh, g_brute, rtol=1.5e-3)
     # and the weight matters: G is visibly below the plain irradiance (by ~F_dr,ext ~ 9%)
-    e = shading.Environment(env_map).irradiance(n)
+    e = lighting.Environment(env_map).irradiance(n)
     assert np.all(np.asarray(g_sh) < 0.95 * np.asarray(e))
 
 
@@ -288,11 +291,11 @@ def test_plastic_sh_truncation_on_random_map(rng):
     env_map = _random_map(rng)
     n = _unit_rows(rng, 100)
     mat = shading.Material(0.5)
-    g_sh = shading.Plastic(mat, shading.Environment(env_map, bands=6)).fresnel_weighted_irradiance(
-        n
-    )
+    g_sh = shading.Plastic(
+        mat, lighting.Environment(env_map, irradiance=lighting.SHIrradiance(6))
+    ).fresnel_weighted_irradiance(n)
     g_brute = shading.Plastic(
-        mat, shading.Environment(env_map, irradiance="brute")
+        mat, lighting.Environment(env_map, irradiance=lighting.BruteIrradiance())
     ).fresnel_weighted_irradiance(n)
     np.testing.assert_allclose(g_sh, g_brute, rtol=0.03)
 
@@ -307,13 +310,13 @@ def test_coated_white_furnace(name, specular, exponent, rng):
     nrm = _unit_rows(rng, 64)
     v = _unit_rows(rng, 64)  # back-facing pixels included (they are grazing: F = 1)
     model = FRESNEL_MODELS[name]()
-    out = shading.Coated(shading.Material(1.0, 1.0, exponent, model), env)(nrm, v)
+    out = shading.Coated(shading.Material(1.0, 1.0, exponent, model), env).radiance(v, nrm)
     # SH irradiance of a constant map is pi up to float32 rounding of the projection; the
     # normalized Phong lobe and the chain keep a constant exactly: 1 to 1e-5.
     np.testing.assert_allclose(out, 1.0, atol=1e-5)
     # kd = 0: F (ks = 1, S = 1 up to the float32 rounding of phong_at's 1536-term weighted
     # mean, measured 1.5e-6).
-    out0 = shading.Coated(shading.Material(0.0, 1.0, exponent, model), env)(nrm, v)
+    out0 = shading.Coated(shading.Material(0.0, 1.0, exponent, model), env).radiance(v, nrm)
     cos = np.clip(np.sum(nrm * v, axis=1), 0, 1).astype(np.float32)
     f = np.broadcast_to(model(cos[:, None]), out0.shape)
     np.testing.assert_allclose(out0, f, atol=4e-6)
@@ -334,7 +337,9 @@ def test_plastic_white_furnace_closed_form(rng):
     expect = f * ks + kd * (1 - f) * (1 - fdr_ext) / (eta**2 * (1 - fdr_int))
     for method in ("sh", "brute"):
         env = _uniform_env(irradiance=method)
-        out = shading.Plastic(shading.Material(kd, ks, None, shading.Dielectric(eta)), env)(nrm, v)
+        out = shading.Plastic(
+            shading.Material(kd, ks, None, fresnel.Dielectric(eta)), env
+        ).radiance(v, nrm)
         # sh: the 64-point Gauss-Legendre A_0 of a smooth kernel is exact to float32 (1e-5);
         # brute: the cube midpoint rule over the horizon kink, 2e-4 relative (as irradiance).
         np.testing.assert_allclose(
@@ -344,11 +349,11 @@ def test_plastic_white_furnace_closed_form(rng):
 
 @pytest.mark.parametrize("exponent", [None, 30.0])
 def test_fresnel_switch(exponent, rng):
-    env = shading.Environment(_random_map(rng))
+    env = lighting.Environment(_random_map(rng))
     nrm, v = _front_pairs(rng, 100)
-    mat = shading.Material([0.3, 0.5, 0.7], [0.9, 0.8, 1.0], exponent, shading.Dielectric(1.5))
+    mat = shading.Material([0.3, 0.5, 0.7], [0.9, 0.8, 1.0], exponent, fresnel.Dielectric(1.5))
     exact = shading.Coated(mat, env)
-    schl = shading.Coated(eqx.tree_at(lambda m: m.fresnel, mat, shading.Schlick.from_ior(1.5)), env)
+    schl = shading.Coated(eqx.tree_at(lambda m: m.fresnel, mat, fresnel.Schlick.from_ior(1.5)), env)
     r = shading.reflect(v, nrm)
     big_e = env.irradiance(nrm)
     s = env.specular(r, exponent)
@@ -356,23 +361,25 @@ def test_fresnel_switch(exponent, rng):
     df = fresnel.exact(cos, 1.5) - fresnel.schlick(cos, fresnel.r0_from_ior(1.5))
     expect = (mat.ks * s - mat.kd * big_e / math.pi) * df
     # float32 rounding of two results of size ~1: 1e-6 absolute.
-    np.testing.assert_allclose(exact(nrm, v) - schl(nrm, v), expect, atol=1e-6)
+    np.testing.assert_allclose(exact.radiance(v, nrm) - schl.radiance(v, nrm), expect, atol=1e-6)
 
 
 def test_mirror(rng):
-    env = shading.Environment(_random_map(rng))
+    env = lighting.Environment(_random_map(rng))
     nrm, v = _front_pairs(rng, 100)
-    out = shading.Coated(shading.Material(0.0, 1.0, None, shading.ConstantFresnel(1.0)), env)(
-        nrm, v
-    )
+    out = shading.Coated(
+        shading.Material(0.0, 1.0, None, fresnel.ConstantFresnel(1.0)), env
+    ).radiance(v, nrm)
     np.testing.assert_array_equal(out, env.radiance(shading.reflect(v, nrm)))
 
 
 def test_plastic_with_zero_kd_is_fresnel_mirror(rng):
     # CONVENTIONS: Mitsuba plastic with diffuse 0 is exactly F(c_v; eta) L(r).
-    env = shading.Environment(_random_map(rng))
+    env = lighting.Environment(_random_map(rng))
     nrm, v = _front_pairs(rng, 100)
-    out = shading.Plastic(shading.Material(0.0, 1.0, None, shading.Dielectric(1.5)), env)(nrm, v)
+    out = shading.Plastic(shading.Material(0.0, 1.0, None, fresnel.Dielectric(1.5)), env).radiance(
+        v, nrm
+    )
     cos = np.sum(nrm * v, axis=1)
     expect = ref.dielectric(cos, 1.5)[:, None] * np.asarray(env.radiance(shading.reflect(v, nrm)))
     np.testing.assert_allclose(out, expect, rtol=1e-5, atol=1e-6)
@@ -381,8 +388,8 @@ def test_plastic_with_zero_kd_is_fresnel_mirror(rng):
 def test_buffers(rng):
     env = _uniform_env()
     nrm, v = _front_pairs(rng, 20)
-    shader = shading.Coated(shading.Material(0.5, fresnel=shading.Schlick(0.04)), env)
-    b = shader.buffers(nrm, v)
+    shader = shading.Coated(shading.Material(0.5, fresnel=fresnel.Schlick(0.04)), env)
+    b = shader.buffers(v, nrm)
     cos = np.sum(nrm * v, axis=1)
     np.testing.assert_allclose(b.cos_view, cos, atol=1e-6)
     np.testing.assert_allclose(b.reflection, shading.reflect(v, nrm), atol=1e-6)
@@ -399,14 +406,14 @@ def _central(f, x, h):
 @pytest.mark.x64
 @pytest.mark.parametrize("shader_cls", [shading.Coated, shading.Plastic])
 def test_material_gradients_fd_x64(shader_cls, rng):
-    env = shading.Environment(_random_map(rng))  # the map stays float32; the material is float64
+    env = lighting.Environment(_random_map(rng))  # the map stays float32; the material is float64
     nrm, v = _front_pairs(rng, 50)
     w = rng.uniform(size=(50, 3))
 
     @jax.jit
     def loss(kd, ks, ior):
-        mat = shading.Material(kd, ks, None, shading.Dielectric(ior))
-        return jnp.sum(w * shader_cls(mat, env)(nrm, v))
+        mat = shading.Material(kd, ks, None, fresnel.Dielectric(ior))
+        return jnp.sum(w * shader_cls(mat, env).radiance(v, nrm))
 
     x0 = (np.float64(0.4), np.float64(0.7), np.float64(1.45))
     grads = jax.grad(loss, argnums=(0, 1, 2))(*map(jnp.asarray, x0))
@@ -424,13 +431,15 @@ def test_material_gradients_fd_x64(shader_cls, rng):
 
 @pytest.mark.x64
 def test_schlick_r0_gradient_fd_x64(rng):
-    env = shading.Environment(_random_map(rng))
+    env = lighting.Environment(_random_map(rng))
     nrm, v = _front_pairs(rng, 50)
 
     @jax.jit
     def loss(r0):
         return jnp.sum(
-            shading.Coated(shading.Material(0.4, 1.0, None, shading.Schlick(r0)), env)(nrm, v)
+            shading.Coated(shading.Material(0.4, 1.0, None, fresnel.Schlick(r0)), env).radiance(
+                v, nrm
+            )
         )
 
     g = jax.grad(loss)(jnp.float64(0.05))
@@ -445,13 +454,15 @@ def test_exponent_gradient_fd(specular, rng):
     # s = 45 sits inside one chain segment (levels 64 and 32 of the 16^2 ladder), where the
     # value is a + b log2(s), and the exact lobe is smooth; h = 1 gives a truncation error
     # below 1e-3 relative and a rounding error ~1e-7 * |f| / h: rtol 1e-2.
-    env = shading.Environment(_random_map(rng), specular=specular)
+    env = lighting.Environment(_random_map(rng), specular=lighting.SPECULAR[specular]())
     nrm, v = _front_pairs(rng, 40)
 
     @jax.jit
     def loss(s):
         return jnp.sum(
-            shading.Coated(shading.Material(0.2, 1.0, s, shading.Dielectric(1.5)), env)(nrm, v)
+            shading.Coated(shading.Material(0.2, 1.0, s, fresnel.Dielectric(1.5)), env).radiance(
+                v, nrm
+            )
         )
 
     g = jax.grad(loss)(jnp.float32(45.0))
@@ -466,18 +477,20 @@ def test_no_recompilation_when_material_changes(rng):
     @eqx.filter_jit
     def render(shader, nrm, v):
         traces.append(1)  # runs only while tracing
-        return shader(nrm, v)
+        return shader.radiance(v, nrm)
 
-    env = shading.Environment(_random_map(rng), specular="chain")
+    env = lighting.Environment(_random_map(rng), specular=lighting.ChainPhong())
     nrm, v = _front_pairs(rng, 30)
     outs = []
     for kd, ks, s, ior in [(0.2, 1.0, 30.0, 1.5), (0.6, 0.5, 200.0, 1.33), (0.9, 0.1, 5.0, 2.0)]:
-        mat = shading.Material(kd, ks, s, shading.Dielectric(ior))
+        mat = shading.Material(kd, ks, s, fresnel.Dielectric(ior))
         outs.append(render(shading.Coated(mat, env), nrm, v))
     assert len(traces) == 1
     assert not np.allclose(outs[0], outs[1])
     # and the jitted result equals the eager one
-    np.testing.assert_allclose(outs[2], shading.Coated(mat, env)(nrm, v), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(
+        outs[2], shading.Coated(mat, env).radiance(v, nrm), rtol=1e-6, atol=1e-6
+    )
 
 
 def test_gradients_wrt_map_texels(rng):
@@ -489,8 +502,8 @@ def test_gradients_wrt_map_texels(rng):
     nrm, v = _front_pairs(rng, 20)
 
     def shade(faces, irradiance, exponent):
-        env = shading.Environment(CubeMap(faces), irradiance=irradiance)
-        return jnp.sum(shading.Coated(shading.Material(0.5, 1.0, exponent), env)(nrm, v))
+        env = lighting.Environment(CubeMap(faces), irradiance=lighting.IRRADIANCE[irradiance]())
+        return jnp.sum(shading.Coated(shading.Material(0.5, 1.0, exponent), env).radiance(v, nrm))
 
     for irradiance, exponent in [("brute", None), ("brute", 20.0), ("sh", 20.0)]:
         val, g = jax.value_and_grad(shade)(faces, irradiance, exponent)
@@ -500,12 +513,16 @@ def test_gradients_wrt_map_texels(rng):
 
 
 def test_environment_through_jit_and_grad(rng):
-    env = shading.Environment(_random_map(rng), specular="chain")
+    env = lighting.Environment(_random_map(rng), specular=lighting.ChainPhong())
     nrm, v = _front_pairs(rng, 20)
     mat = shading.Material(0.5, 1.0, 50.0)
-    f = eqx.filter_jit(lambda e, m: shading.Plastic(m, e)(nrm, v))
-    np.testing.assert_allclose(f(env, mat), shading.Plastic(mat, env)(nrm, v), rtol=1e-5, atol=1e-6)
-    g = eqx.filter_jit(eqx.filter_grad(lambda m: jnp.sum(shading.Plastic(m, env)(nrm, v))))(mat)
+    f = eqx.filter_jit(lambda e, m: shading.Plastic(m, e).radiance(v, nrm))
+    np.testing.assert_allclose(
+        f(env, mat), shading.Plastic(mat, env).radiance(v, nrm), rtol=1e-5, atol=1e-6
+    )
+    g = eqx.filter_jit(
+        eqx.filter_grad(lambda m: jnp.sum(shading.Plastic(m, env).radiance(v, nrm)))
+    )(mat)
     for leaf in jax.tree.leaves(g):
         assert np.all(np.isfinite(leaf))
 
@@ -514,10 +531,12 @@ def test_environment_through_jit_and_grad(rng):
 
 
 def test_non_unit_inputs_are_normalized(rng):
-    env = shading.Environment(_random_map(rng))
+    env = lighting.Environment(_random_map(rng))
     nrm, v = _front_pairs(rng, 20)
     shader = shading.Coated(shading.Material(0.5, 1.0, 10.0), env)
-    np.testing.assert_allclose(shader(3 * nrm, 0.5 * v), shader(nrm, v), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        shader.radiance(0.5 * v, 3 * nrm), shader.radiance(v, nrm), rtol=1e-5, atol=1e-6
+    )
 
 
 def test_bad_input():
@@ -525,11 +544,11 @@ def test_bad_input():
     shader = shading.Coated(shading.Material(0.5), env)
     n = np.array([[0.0, 0, 1]])
     with pytest.raises(ValueError, match="normal must be non-zero"):
-        shader(np.zeros((1, 3)), n)
+        shader.radiance(n, np.zeros((1, 3)))
     with pytest.raises(ValueError, match="view must be finite"):
-        shader(n, np.array([[np.nan, 0, 1]]))
+        shader.radiance(np.array([[np.nan, 0, 1]]), n)
     with pytest.raises(ValueError, match=r"normal must have shape \[..., 3\]"):
-        shader(np.ones((4, 2)), n)
+        shader.radiance(n, np.ones((4, 2)))
     with pytest.raises(ValueError, match=r"kd \(diffuse albedo\) must be in"):
         shading.Material(1.2)
     with pytest.raises(ValueError, match=r"ks \(specular colour\) must be in"):
@@ -540,30 +559,37 @@ def test_bad_input():
         shading.Material(0.5, exponent=0.0)
     with pytest.raises(ValueError, match="exponent"):
         env.specular(n, -1.0)
-    with pytest.raises(ValueError, match="specular must be one of"):
-        shading.Environment(env.map, specular="mip")
-    with pytest.raises(ValueError, match="irradiance must be one of"):
-        shading.Environment(env.map, irradiance="fast")
-    with pytest.raises(ValueError, match="bands"):
-        shading.Environment(env.map, bands=-1)
+    with pytest.raises(TypeError, match=r"specular must be a AbstractSpecular \(ExactPhong"):
+        lighting.Environment(env.map, specular="mip")
+    with pytest.raises(TypeError, match=r"irradiance must be a AbstractIrradiance"):
+        lighting.Environment(env.map, irradiance="fast")
+    # the former string options name the strategy that replaces them
+    with pytest.raises(TypeError, match=r"specular=ChainPhong\(\) instead of specular='chain'"):
+        lighting.Environment(env.map, specular="chain")
+    with pytest.raises(TypeError, match=r"irradiance=BruteIrradiance\(\) instead"):
+        lighting.Environment(env.map, irradiance="brute")
+    with pytest.raises(ValueError, match="bands must be an integer from 0 to 32"):
+        lighting.SHIrradiance(-1)
+    with pytest.raises(ValueError, match="bands must be an integer from 0 to 32"):
+        lighting.SHIrradiance(33)
     with pytest.raises(TypeError, match="map must be an environment map"):
-        shading.Environment(np.ones((6, 4, 4, 3)))
+        lighting.Environment(np.ones((6, 4, 4, 3)))
     with pytest.raises(ValueError, match="ior"):
-        shading.Dielectric(-1.5)
+        fresnel.Dielectric(-1.5)
     with pytest.raises(ValueError, match="r0"):
-        shading.Schlick(1.5)
+        fresnel.Schlick(1.5)
     with pytest.raises(ValueError, match="eta"):
         shading.refract(n, n, 0.0)
     with pytest.raises(TypeError, match="Plastic needs a Material whose fresnel is a Dielectric"):
-        shading.Plastic(shading.Material(0.5, fresnel=shading.Schlick(0.04)), env)
+        shading.Plastic(shading.Material(0.5, fresnel=fresnel.Schlick(0.04)), env)
     with pytest.raises(TypeError, match="environment must be an Environment"):
         shading.Coated(shading.Material(0.5), env.map)
     with pytest.raises(TypeError, match="fresnel must be a Fresnel model"):
         shading.Material(0.5, fresnel=1.5)
     with pytest.raises(ValueError, match="kd must be a scalar or have 3 channels"):
         shading.Coated(shading.Material([0.1, 0.2]), env)
-    with pytest.raises(ValueError, match=r"fresnel.eta must be a scalar or have 3 channels"):
-        shading.Coated(shading.Material(0.1, fresnel=shading.Conductor([1, 2, 3, 4], 1.0)), env)
+    with pytest.raises(ValueError, match=r"fresnel.ior must be a scalar or have 3 channels"):
+        shading.Coated(shading.Material(0.1, fresnel=fresnel.Conductor([1, 2, 3, 4], 1.0)), env)
 
 
 def test_shading_does_not_import_raster_or_render():
@@ -584,7 +610,7 @@ def test_shading_does_not_import_raster_or_render():
 def test_weighted_brute_irradiance_beyond_one_chunk(rng):
     # More normals than one chunk (256): the chunked sum with weight 1 is the brute-force
     # irradiance of prefilter.irradiance_at (float32 sums over 6 x 8^2 texels: 1e-5 relative).
-    env = shading.Environment(_random_map(rng), irradiance="brute")
+    env = lighting.Environment(_random_map(rng), irradiance=lighting.BruteIrradiance())
     n = rng.normal(size=(300, 3))
     one = env.weighted_irradiance(n, lambda c: jnp.ones((*c.shape, 1), c.dtype))
     np.testing.assert_allclose(one, env.irradiance(n), rtol=1e-5)

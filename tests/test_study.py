@@ -12,12 +12,12 @@ import mpmath
 import numpy as np
 import pytest
 
-from fresnelfit import study
+from fresnelfit import studies
 
 
 @pytest.fixture(scope="module")
 def dielectric_study():
-    return study.fresnel_accuracy((1.33, 1.5, 2.4))
+    return studies.fresnel_accuracy((1.33, 1.5, 2.4))
 
 
 def _independent_stats(ior, ior_outside, model, cut_deg, n=400_001):
@@ -154,7 +154,9 @@ def test_exact_albedo_matches_mpmath_quadrature(dielectric_study, ior):
 
 def test_integrals_converge():
     results = [
-        study.fresnel_accuracy([1.5], sides=["inside"], models=["schlick_ior"], n_samples=n).rows[0]
+        studies.fresnel_accuracy([1.5], sides=["inside"], models=["schlick_ior"], n_samples=n).rows[
+            0
+        ]
         for n in (501, 2001, 8001, 32001)
     ]
     for key in ("albedo_exact", "albedo", "mae_cos"):
@@ -167,7 +169,7 @@ def test_integrals_converge():
 
 
 def test_conductor_study_rows_and_tint():
-    res = study.conductor_accuracy([(0.2, 3.0), (1.0, 6.7)], n_samples=4001)
+    res = studies.conductor_accuracy([(0.2, 3.0), (1.0, 6.7)], n_samples=4001)
     assert [r.model for r in res.rows] == ["schlick", "f82_tint"] * 2
     for cfg in res.configs:
         rows = {r.model: r for r in res.rows if r.config == cfg["config"]}
@@ -209,12 +211,12 @@ def test_formats_round_trip(dielectric_study):
 )
 def test_invalid_study_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        study.fresnel_accuracy(**kwargs)
+        studies.fresnel_accuracy(**kwargs)
 
 
 def test_plot_writes_png_atomically(tmp_path, dielectric_study):
-    out = study.plot(dielectric_study, tmp_path / "study.png")
+    out = studies.plot(dielectric_study, tmp_path / "study.png")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["study.png"]  # no temporary left
     with pytest.raises(FileNotFoundError, match="does not exist"):
-        study.plot(dielectric_study, tmp_path / "missing" / "study.png")
+        studies.plot(dielectric_study, tmp_path / "missing" / "study.png")

@@ -1,7 +1,7 @@
 """The ``fresnelfit`` command line.
 
 ``fresnelfit demo`` runs the main job; ``fresnelfit study ...`` runs one accuracy study;
-``fit`` fits a material to a dataset folder (:mod:`fresnelfit.dataset`);
+``fit`` fits a material to a dataset folder (:mod:`fresnelfit.io.dataset`);
 ``convert`` and ``prefilter`` work on environment-map files; ``crosscheck`` compares the JAX
 results with the OpenGL reference (exit status 1 when a check fails).  Heavy imports (JAX,
 matplotlib) happen inside the commands so that ``--help`` is instant.
@@ -32,6 +32,8 @@ import sys
 import warnings
 from pathlib import Path
 
+from ..lighting import MAX_BANDS
+from ..prefilter import MAX_EXPONENT
 from ._common import _FORMATS, _MADE_DIRS, _remove_made_dirs
 from ._streams import quiet_when_closed
 from .convert import _run_convert
@@ -45,9 +47,6 @@ __all__ = ["main"]
 
 _KINDS = ("latlong", "cube", "dual_paraboloid", "sphere", "hemisphere")
 
-# The largest Phong exponent the CLI passes on: float32's largest power of two (the maps and
-# the lobes are computed in float32).
-_MAX_EXPONENT = 2.0**127
 
 _EPILOG = """\
 exit status: 0 on success; 2 for bad arguments, bad or unreadable files, and requests too large
@@ -70,16 +69,18 @@ reader (| head) ends the output quietly.
 """
 
 
-def _int_at_least(minimum: int):
-    """An argparse type: an integer >= ``minimum``."""
+def _int_at_least(minimum: int, maximum: int | None = None):
+    """An argparse type: an integer >= ``minimum`` (and <= ``maximum``: the library's own limit,
+    so that the command line accepts what the library does)."""
 
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {value}")
+        if value < minimum or (maximum is not None and value > maximum):
+            want = f">= {minimum}" if maximum is None else f"from {minimum} to {maximum}"
+            raise argparse.ArgumentTypeError(f"expected an integer {want}, got {value}")
         return value
 
     return parse
@@ -109,11 +110,12 @@ def _positive_float(text: str) -> float:
 
 
 def _exponent(text: str) -> float:
-    """An argparse type: a Phong exponent, > 0 and at most float32's largest power of two."""
+    """An argparse type: a Phong exponent in ``(0, prefilter.MAX_EXPONENT]``, the range the
+    prefilters (and their accuracy guarantee) take."""
     value = _positive_float(text)
-    if value > _MAX_EXPONENT:
+    if value > MAX_EXPONENT:
         raise argparse.ArgumentTypeError(
-            f"expected an exponent in (0, 2^127] (the lobes are computed in float32), got {text!r}"
+            f"expected an exponent in (0, {MAX_EXPONENT:g}] (prefilter.MAX_EXPONENT), got {text!r}"
         )
     return value
 
@@ -197,7 +199,7 @@ def _build_parser() -> argparse.ArgumentParser:
     fitp = subcommand(
         "fit",
         help="fit a material (IOR or R0, exponent, albedo) to a dataset's images",
-        description="Fit a material to the images of a dataset folder (fresnelfit.dataset: "
+        description="Fit a material to the images of a dataset folder (fresnelfit.io.dataset: "
         "scene.json, EXR views, the environment map) and write report.json and PNG images of "
         "the observed, fitted and residual images (report.json's start: where the fit began and "
         "what it kept fixed).  Exit status 1 when the fit does not converge.",
@@ -211,9 +213,10 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     fitp.add_argument(
         "--model",
-        choices=("exact", "schlick"),
-        default="exact",
-        help="the Fresnel model fitted: exact dielectric (IOR) or Schlick's (R0); default exact",
+        choices=("dielectric", "schlick"),
+        default="dielectric",
+        help="the Fresnel model fitted, by its name in fresnelfit.fresnel.MODELS: the exact "
+        "dielectric (IOR) or Schlick's (R0); default dielectric",
     )
     fitp.add_argument(
         "--guess",
@@ -296,7 +299,11 @@ def _build_parser() -> argparse.ArgumentParser:
     pre.add_argument("--levels", type=_resolution, help="chain levels (default 8)")
     pre.add_argument("--gloss-scale", type=_finite_float, help="chain ladder (default 10)")
     pre.add_argument("--gloss-bias", type=_finite_float, help="chain ladder (default 1)")
-    pre.add_argument("--bands", type=_int_at_least(0), help="SH bands for --irradiance (default 2)")
+    pre.add_argument(
+        "--bands",
+        type=_int_at_least(0, MAX_BANDS),
+        help=f"SH bands for --irradiance, 0 to {MAX_BANDS} (default 2)",
+    )
     pre.add_argument("--layout", help="output file layout (see fresnelfit.io.LAYOUTS)")
     pre.add_argument("--input-layout", help="input file layout (default: from the file)")
     _nonfinite_flag(pre)
@@ -356,8 +363,8 @@ def _build_parser() -> argparse.ArgumentParser:
         type=float,
         nargs=2,
         action="append",
-        metavar=("ETA", "K"),
-        help="a complex IOR eta + i k (repeatable; default: three examples)",
+        metavar=("N", "K"),
+        help="a metal's complex IOR n + i k (repeatable; default: three examples)",
     )
     common(co)
     return parser

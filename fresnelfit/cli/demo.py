@@ -75,7 +75,7 @@ def _run_demo(args) -> int:
 
     from tqdm import tqdm
 
-    from .. import study
+    from .. import studies as study
     from .._files import transaction, write_text_atomic
     from . import demo_fit
 

@@ -30,10 +30,10 @@ def _objects(names):
 
 
 def _material(model: str, ior: float, exponent: float, kd: float):
-    from .. import shading
+    from .. import fresnel, shading
 
-    fresnel = shading.Schlick.from_ior(ior) if model == "schlick" else shading.Dielectric(ior)
-    return shading.Material(kd, 1.0, exponent, fresnel)
+    f = fresnel.Schlick.from_ior(ior) if model == "schlick" else fresnel.Dielectric(ior)
+    return shading.Material(kd, 1.0, exponent, f)
 
 
 def _r0(ior) -> float:
@@ -48,25 +48,27 @@ def run_fits(out: Path, probe, *, objects, truth: dict, resolution: int, progres
     one row dict per fit."""
     import numpy as np
 
-    from .. import envmap, fit, fresnel, io, render, shading
+    from .. import envmap, fit, fresnel, io, lighting, render, shading
     from .._files import atomic_path
     from .fit import _residual_png
 
     folder = out / "fit"
     _mkdir(folder)
-    env = shading.Environment(envmap.resample(probe, "cube", 16, supersample=2))
+    env = lighting.Environment(envmap.resample(probe, "cube", 16, supersample=2))
     rows, written = [], []
     for name, (obj, cam) in _objects(objects).items():
         scene = render.Scene(
             obj,
-            shading.Coated(_material("exact", truth["ior"], truth["exponent"], truth["kd"]), env),
+            shading.Coated(
+                _material("dielectric", truth["ior"], truth["exponent"], truth["kd"]), env
+            ),
         )
         image = np.asarray(render.render(scene, cam, (resolution, resolution)))
         written.append(io.write_exr(folder / f"{name}.exr", image))
         written.append(io.write_png(folder / f"{name}.png", image))
         if progress is not None:
             progress(f"rendered the {name}")
-        for model in ("exact", "schlick"):
+        for model, label in (("dielectric", "exact"), ("schlick", "schlick")):
             guess = _material(model, GUESS["ior"], GUESS["exponent"], GUESS["kd"])
             free = ("r0" if model == "schlick" else "ior", "exponent", "kd")
             t0 = time.perf_counter()
@@ -86,7 +88,7 @@ def run_fits(out: Path, probe, *, objects, truth: dict, resolution: int, progres
             rows.append(
                 {
                     "object": name,
-                    "model": model,
+                    "model": label,
                     "ior": ior,
                     "ior_stderr": ior_se,
                     "r0": r0,
@@ -106,12 +108,12 @@ def run_fits(out: Path, probe, *, objects, truth: dict, resolution: int, progres
                     "seconds": seconds,
                 }
             )
-            path = folder / f"{name}_{model}_residual.png"
+            path = folder / f"{name}_{label}_residual.png"
             with atomic_path(path) as tmp:
                 _residual_png(tmp, result.residuals[0])
             written.append(path)
             if progress is not None:
-                progress(f"fitted the {name} with {model} Fresnel")
+                progress(f"fitted the {name} with {label} Fresnel")
     return rows, written
 
 

@@ -1,4 +1,4 @@
-"""``fresnelfit fit DATASET_DIR``: fit a material to a dataset (:mod:`fresnelfit.dataset`) and
+"""``fresnelfit fit DATASET_DIR``: fit a material to a dataset (:mod:`fresnelfit.io.dataset`) and
 write a JSON report and PNG images of the residuals."""
 
 from __future__ import annotations
@@ -54,48 +54,46 @@ def _start(ds, model: str, free: tuple[str, ...], overrides: dict):
     a mirror, fresnelfit.fit's meaning of None)."""
     import numpy as np
 
-    from .. import shading
-    from ..fresnel import ior_from_r0
+    from .. import fresnel, shading
 
     base = ds.guess
     if base is None:
         d = DEFAULT_START
-        base = shading.Material(d["kd"], d["ks"], d["exponent"], shading.Dielectric(d["ior"]))
+        base = shading.Material(d["kd"], d["ks"], d["exponent"], fresnel.Dielectric(d["ior"]))
     f = base.fresnel
-    if isinstance(f, shading.Dielectric):
+    if isinstance(f, fresnel.Dielectric):
         ior, outside = np.asarray(f.ior), np.asarray(f.ior_outside)
-    elif isinstance(f, shading.Schlick):
-        ior, outside = np.asarray(ior_from_r0(f.r0)), np.asarray(1.0)
+    elif isinstance(f, fresnel.Schlick):
+        ior, outside = np.asarray(fresnel.ior_from_r0(f.r0)), np.asarray(1.0)
     else:
         raise ValueError(
             "fresnelfit fit fits a dielectric coating; the dataset's guess has a "
             f"{type(f).__name__}"
         )
     if "r0" in overrides:
-        ior = np.asarray(ior_from_r0(overrides["r0"]))
+        ior = np.asarray(fresnel.ior_from_r0(overrides["r0"]))
     ior = np.asarray(overrides.get("ior", ior))
-    if model == "exact":
-        fresnel = shading.Dielectric(ior, outside)
+    if model == fresnel.Dielectric.name:
+        start = fresnel.Dielectric(ior, outside)
         free = tuple("ior" if n == "r0" else n for n in free)
     else:
-        fresnel = shading.Schlick.from_ior(ior, outside)
+        start = fresnel.Schlick.from_ior(ior, outside)
         free = tuple("r0" if n == "ior" else n for n in free)
     exponent = overrides.get("exponent", base.exponent)
     material = shading.Material(
-        overrides.get("kd", base.kd), overrides.get("ks", base.ks), exponent, fresnel
+        overrides.get("kd", base.kd), overrides.get("ks", base.ks), exponent, start
     )
     return material, tuple(dict.fromkeys(free))
 
 
 def _ior_r0(material) -> dict:
     """Both descriptions of the fitted Fresnel model: IOR and R0."""
-    from .. import shading
-    from ..fresnel import ior_from_r0, r0_from_ior
+    from .. import fresnel
 
     f = material.fresnel
-    if isinstance(f, shading.Schlick):
-        return {"r0": f.r0, "ior": ior_from_r0(f.r0)}
-    return {"ior": f.ior, "r0": r0_from_ior(f.ior, f.ior_outside)}
+    if isinstance(f, fresnel.Schlick):
+        return {"r0": f.r0, "ior": fresnel.ior_from_r0(f.r0)}
+    return {"ior": f.ior, "r0": fresnel.r0_from_ior(f.ior, f.ior_outside)}
 
 
 def _py(x):
@@ -171,6 +169,7 @@ def _fit_views(ds, env, material, free, max_steps: int):
     from tqdm import tqdm
 
     from .. import fit as _fit
+    from .. import shading
 
     with tqdm(desc="fresnelfit fit", unit="iteration", file=sys.stderr) as bar:
 
@@ -185,7 +184,7 @@ def _fit_views(ds, env, material, free, max_steps: int):
             env,
             material,
             free=free,
-            shader=ds.shader,
+            shader=shading.SHADERS[ds.shader],
             mask=ds.masks,
             supersample=ds.supersample,
             max_steps=max_steps,
@@ -326,9 +325,8 @@ def _print_summary(args, ds, report: dict, result, truth: dict | None) -> None:
 def _run_fit(args) -> int:
     import warnings
 
-    from .. import dataset
     from .._files import OutputFolder
-    from ..io import NegativeRadianceWarning
+    from ..io import NegativeRadianceWarning, dataset
     from ._common import _check_out_folder, _mkdir
 
     free = _parse_free(args.free)

@@ -158,8 +158,8 @@ def _run_prefilter(args) -> int:
         # A context manager: a failure ends the progress line before the error is printed.
         with tqdm(total=len(exponents), desc="prefilter chain", unit="level") as bar:
             for level, exponent in enumerate(exponents):
-                lres = prefilter._resolution_of(src_for_chain, level)
-                m = prefilter.phong(src_for_chain, exponent, resolution=lres, method=method)
+                lres = prefilter.level_size(src_for_chain, level)
+                m = prefilter.phong(src_for_chain, exponent, size=lres, method=method)
                 m.levels[0].block_until_ready()
                 maps.append(m)
                 bar.update()
@@ -184,13 +184,11 @@ def _run_prefilter(args) -> int:
         _check_prefilter_memory(args, src, src_shape, how, bands, 1)
         with tqdm(total=2, desc="prefilter", unit="step") as steps:
             if args.irradiance:
-                m = prefilter.irradiance(src, method=method, bands=bands, resolution=res)
+                m = prefilter.irradiance(src, method=method, bands=bands, size=res)
             elif args.blinn_phong is not None:
-                m = prefilter.blinn_phong(
-                    src, args.blinn_phong, args.view, resolution=res, method=method
-                )
+                m = prefilter.blinn_phong(src, args.blinn_phong, args.view, size=res, method=method)
             else:
-                m = prefilter.phong(src, args.exponent, resolution=res, method=method)
+                m = prefilter.phong(src, args.exponent, size=res, method=method)
             m.levels[0].block_until_ready()
             steps.update()
             with transaction(protect=protect):

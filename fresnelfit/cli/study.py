@@ -11,7 +11,7 @@ from ._common import _check_outputs, _check_study_memory
 
 
 def _run_study(args) -> int:
-    from .. import study
+    from .. import studies as study
     from .._files import transaction, write_text_atomic
 
     _check_study_memory(args.samples)

@@ -16,6 +16,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
 from .. import _programs
+from .._numerics import safe_normalize
 from .._validate import check_directions, check_finite_array, check_range, is_traced
 from . import _sampling
 
@@ -110,13 +111,6 @@ def _as_square_image(x, name: str) -> jax.Array:
     if img.shape[0] != img.shape[1]:
         raise ValueError(f"{name} must be square [N, N, C]; got {tuple(img.shape)}")
     return img
-
-
-def safe_normalize(v: jax.Array) -> jax.Array:
-    """``v / |v|`` with finite gradients at ``v = 0`` (where the result is 0)."""
-    n2 = jnp.sum(v * v, axis=-1, keepdims=True)
-    ok = n2 > 0
-    return jnp.where(ok, v * jax.lax.rsqrt(jnp.where(ok, n2, 1)), 0)
 
 
 class AbstractEnvMap(eqx.Module):

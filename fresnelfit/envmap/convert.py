@@ -41,20 +41,20 @@ def _is_int(x) -> bool:
     return isinstance(x, int | np.integer) and not isinstance(x, bool | np.bool_)
 
 
-def _shape(cls, resolution) -> tuple[int, int]:
+def _shape(cls, size) -> tuple[int, int]:
     """``(H, W)`` of a layer: an int N (lat-long: N x 2N) or, for lat-long, ``(H, W)``."""
-    if _is_int(resolution) and resolution >= 1:
-        n = int(resolution)
+    if _is_int(size) and size >= 1:
+        n = int(size)
         return (n, 2 * n) if cls is LatLong else (n, n)
     if (
         cls is LatLong
-        and isinstance(resolution, tuple | list)
-        and len(resolution) == 2
-        and all(_is_int(r) and r >= 1 for r in resolution)
+        and isinstance(size, tuple | list)
+        and len(size) == 2
+        and all(_is_int(r) and r >= 1 for r in size)
     ):
-        return int(resolution[0]), int(resolution[1])
+        return int(size[0]), int(size[1])
     what = "an int N (N x 2N) or (H, W)" if cls is LatLong else "a positive int N"
-    raise ValueError(f"resolution for {cls.kind} must be {what}; got {resolution!r}")
+    raise ValueError(f"size for {cls.kind} must be {what}; got {size!r}")
 
 
 def _check_kind_convention(cls, convention) -> str | None:
@@ -106,14 +106,14 @@ def _check_memory(cls, shape, k: int, channels: int, what: str) -> None:
         nbytes,
         f"{what} into a {cls.kind} map of {layers} x {h} x {w} texels with {k} x {k} samples "
         f"each ({points:.3g} lookups)",
-        hint="lower the resolution or the supersampling",
+        hint="use a smaller size or less supersampling",
     )
 
 
 def _tabulate(
     cls,
     fn,
-    resolution,
+    size,
     supersample,
     rotation,
     *,
@@ -124,7 +124,7 @@ def _tabulate(
     """Average ``fn`` over ``k x k`` stratified points of every texel of a new map."""
     convention = _check_kind_convention(cls, convention)
     k = _check_supersample(supersample)
-    shape = _shape(cls, resolution)
+    shape = _shape(cls, size)
     _check_memory(cls, shape, k, channels, what or "tabulating a function")
     # Validate the frame here (concretely); the tabulation itself is compiled once per
     # (kind, shape, k, fn, convention) and cached: fn is a pytree (e.g. a map's bound
@@ -161,7 +161,7 @@ def _tabulate_jit(cls, fn, shape, k, rotation, chunk: int = 1 << 18, convention=
 def from_function(
     kind,
     fn: Callable[[jax.Array], jax.Array],
-    resolution,
+    size,
     *,
     supersample: int = 1,
     rotation=None,
@@ -176,7 +176,7 @@ def from_function(
     ``"fresnelfit"``, ``"mitsuba"`` or ``"openexr"``; None: ``"fresnelfit"``); other kinds
     take only None; with a map as ``kind``, None means that map's grid.  Texels outside a
     disk map's domain are filled with ``fn`` continued past the rim (see each class).
-    ``resolution`` is ``N`` (lat-long: ``N x 2N``, or ``(H, W)``).  ``fn`` receives unit world
+    ``size`` is ``N`` (lat-long: ``N x 2N``, or ``(H, W)``).  ``fn`` receives unit world
     directions, evaluated in chunks.
 
     A request whose memory (at least the lookup directions and values of every sample point)
@@ -188,20 +188,20 @@ def from_function(
         raise TypeError(f"fn must be a function of directions [..., 3]; got {type(fn).__name__}")
     if convention is None and isinstance(kind, AbstractEnvMap):
         convention = getattr(kind, "convention", None)  # a map as kind: its grid too
-    return _tabulate(cls, fn, resolution, supersample, rotation, convention=convention)
+    return _tabulate(cls, fn, size, supersample, rotation, convention=convention)
 
 
 def resample(
     src: AbstractEnvMap,
     kind,
-    resolution,
+    size,
     *,
     supersample: int = 2,
     rotation=None,
     lod=None,
     convention: str | None = None,
 ) -> AbstractEnvMap:
-    """Convert ``src`` into a map of ``kind`` at ``resolution`` (any kind into any other).
+    """Convert ``src`` into a map of ``kind`` at ``size`` (any kind into any other).
 
     Each new texel averages bilinear lookups of ``src`` at ``supersample x supersample``
     stratified points of its footprint (pass ``lod`` to read from ``src``'s mip chain instead,
@@ -224,7 +224,7 @@ def resample(
     return _tabulate(
         cls,
         fn,
-        resolution,
+        size,
         supersample,
         rotation,
         channels=src.channels,

@@ -1,28 +1,33 @@
-r"""Fitting a material to images with optimistix: Fresnel (IOR, R0, conductor eta and k), the
+r"""Fitting a material to images with optimistix: Fresnel (IOR, R0, a conductor's IOR and k), the
 Phong exponent and the albedos, with uncertainties.
 
     result = fit.fit(images, mesh, cameras, environment, guess, free=("ior", "exponent", "kd"))
     result.params["ior"], result.stderr["ior"], result.converged
 
-**The model.**  Each view's image is :func:`fresnelfit.render.shade_samples` of the view's
-samples (rasterized once: the geometry and cameras are known, only the material is fitted) with
-a ``Coated`` or ``Plastic`` shader of the material; ``environment`` is a
-:class:`~fresnelfit.shading.Environment`.  Only the covered samples are shaded, and an exact
+**The model.**  Each view's image is the render pipeline's stages on the view's samples
+(:func:`fresnelfit.render.view_samples` once: the geometry and cameras are known, only the
+material is fitted; then :func:`~fresnelfit.render.shade` and
+:func:`~fresnelfit.render.resolve` at each iteration) with the ``shader`` class
+(:class:`~fresnelfit.shading.Coated` or :class:`~fresnelfit.shading.Plastic`) of the material;
+``environment`` is a :class:`~fresnelfit.lighting.Environment`.  Only the covered samples are
+shaded (:func:`~fresnelfit.render.covered`), and an exact
 Phong sum is tabulated once at their reflection directions
-(:meth:`~fresnelfit.shading.Environment.with_lookups`, up to :data:`TABLE_BYTES`), so an
+(:meth:`~fresnelfit.lighting.Environment.with_lookups`, up to :data:`TABLE_BYTES`), so an
 iteration costs one ``exp`` per sample and texel.  The residual is
 ``sqrt(weight) * (image - observed)`` over every pixel, channel and view (pixels outside the
-mask have weight 0), or its Huber version ``sign(r) sqrt(2 huber(r))`` with ``loss="huber"``
-(written as ``r`` itself within ``huber_delta``, so that it is differentiable at 0).  The
+mask have weight 0), or its Huber version ``sign(r) sqrt(2 huber(r))`` with
+``loss=Huber(delta)`` (written as ``r`` itself within ``delta``, so that it is differentiable
+at 0); ``loss=L2()`` is the default.  The
 residual is divided by the weighted images' RMS, computed in float64: radiance in units of
 1e-30 to 1e30 converges alike.
 
 **Parameters.**  ``free`` names leaves of the initial ``material``: ``"kd"``, ``"ks"``,
 ``"exponent"`` (the material must be glossy), and those of its Fresnel model: ``"ior"``
-(``Dielectric``, ``SchlickTransmitted``), ``"r0"`` (``Schlick``), ``"eta"`` and ``"k"``
+(``Dielectric``, ``SchlickTransmitted``, ``Conductor``), ``"r0"`` (``Schlick``) and ``"k"``
 (``Conductor``).  Each is optimised through a bijection onto its valid range and reported in
 natural units: ``ior = ior_outside + e^u`` (so ``ior > ior_outside``), ``r0``, ``kd`` and
-``ks`` in ``(0, 1)`` by a logistic, ``exponent``, ``eta``, ``k`` ``= e^u``.  A per-channel leaf
+``ks`` in ``(0, 1)`` by a logistic, ``exponent``, a conductor's ``ior`` and ``k`` ``= e^u``.
+A per-channel leaf
 (``kd`` of shape ``[C]``) is fitted per channel.
 
 **Solvers.**  The residual follows optimistix's contract, ``fn(params, args)`` with the data in
@@ -51,17 +56,19 @@ checks of the inputs), ``_solve`` (:func:`fit` and its compiled steps), ``_stats
 """
 
 from ._batch import BatchFitResult, fit_batch
-from ._problem import FREE, SAMPLE_BUCKET, TABLE_BYTES
+from ._problem import FREE, L2, SAMPLE_BUCKET, TABLE_BYTES, Huber
 from ._solve import FitResult, fit
 from ._stats import STATIONARY_COSINE
 
 __all__ = [
     "FREE",
+    "L2",
     "SAMPLE_BUCKET",
     "STATIONARY_COSINE",
     "TABLE_BYTES",
     "BatchFitResult",
     "FitResult",
+    "Huber",
     "fit",
     "fit_batch",
 ]

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from .. import lighting as _lighting
 from .. import shading as _shading
 from .._validate import check_memory
 from ..camera import Camera
@@ -19,7 +20,10 @@ from ..mesh import Mesh
 from . import _stats
 from ._params import _check_radiance, _fit_dtype, _natural, _with
 from ._problem import (
+    L2,
+    Huber,
     _check_delta,
+    _check_loss,
     _fit_bytes,
     _labels,
     _prepare,
@@ -58,15 +62,14 @@ def fit_batch(
     observed,
     mesh: Mesh,
     camera: Camera,
-    environment: _shading.Environment,
+    environment: _lighting.Environment,
     material: _shading.Material,
     *,
     free=("ior", "exponent", "kd"),
-    shader: str = "coated",
+    shader: type[_shading.AbstractShader] = _shading.Coated,
     mask=None,
     weights=None,
-    loss: str = "l2",
-    huber_delta: float | None = None,
+    loss: L2 | Huber | None = None,
     supersample: int = 1,
     solver=None,
     max_steps: int = 100,
@@ -98,8 +101,8 @@ def fit_batch(
     # precision (checked before anything is set up).
     entries = [obs[i].astype(_fit_dtype())[None] for i in range(obs.shape[0])]
     deltas = None
-    if loss == "huber":
-        deltas = [_check_delta(huber_delta, e, f"observed[{i}]") for i, e in enumerate(entries)]
+    if isinstance(_check_loss(loss), Huber):
+        deltas = [_check_delta(loss.delta, e, f"observed[{i}]") for i, e in enumerate(entries)]
     spec, problem, u0 = _prepare(
         solver,
         obs[0],
@@ -113,14 +116,13 @@ def fit_batch(
         weights,
         loss,
         supersample,
-        huber_delta,
     )
     params, solver = spec.params, spec.solver
     per_device = -(-obs.shape[0] // len(devs))
     one = _fit_bytes(
-        problem.background.size // problem.background.shape[-1],
-        problem.background.shape[-1],
-        problem.normal.shape[0],
+        int(np.size(problem.samples.mask)),
+        problem.observed.shape[-1],
+        problem.samples.view.shape[0],
         environment,
         material,
         sum(int(np.size(p.where(material))) for p in params),

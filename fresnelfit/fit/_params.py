@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import fresnel as _fresnel
 from .. import shading as _shading
 from ..camera import Camera
 
@@ -35,9 +36,10 @@ class _Param:
     hi: float | None
 
     def __reduce__(self):
-        # Pickled by name (its accessors are lambdas): a later process's compiled fit steps
-        # are found by a hash of their static arguments (fresnelfit._programs).
-        return (_param_named, (self.name,))
+        # Pickled by its key in _BY_KEY (its accessors are lambdas): a later process's
+        # compiled fit steps are found by a hash of their static arguments (fresnelfit._programs).
+        key = next(k for k, p in _BY_KEY.items() if p is self)
+        return (_param_named, (key,))
 
     def forward(self, u, m):
         lo = self.lo(m)
@@ -82,13 +84,15 @@ _KS = _Param("ks", lambda m: m.ks, _zero, 1.0)
 _EXPONENT = _Param("exponent", lambda m: m.exponent, _zero, None)
 _IOR = _Param("ior", lambda m: m.fresnel.ior, lambda m: m.fresnel.ior_outside, None)
 _R0 = _Param("r0", lambda m: m.fresnel.r0, _zero, 1.0)
-_ETA = _Param("eta", lambda m: m.fresnel.eta, _zero, None)
+# A conductor's IOR (the real part of its complex index) is only positive: e^u.
+_CONDUCTOR_IOR = _Param("ior", lambda m: m.fresnel.ior, _zero, None)
 _K = _Param("k", lambda m: m.fresnel.k, _zero, None)
-_BY_NAME = {p.name: p for p in (_KD, _KS, _EXPONENT, _IOR, _R0, _ETA, _K)}
+_BY_KEY = {p.name: p for p in (_KD, _KS, _EXPONENT, _IOR, _R0, _K)}
+_BY_KEY["conductor ior"] = _CONDUCTOR_IOR
 
 
-def _param_named(name: str) -> _Param:
-    return _BY_NAME[name]
+def _param_named(key: str) -> _Param:
+    return _BY_KEY[key]
 
 
 def _params_of(material: _shading.Material) -> dict[str, _Param]:
@@ -97,12 +101,12 @@ def _params_of(material: _shading.Material) -> dict[str, _Param]:
     if material.exponent is not None:
         out["exponent"] = _EXPONENT
     f = material.fresnel
-    if isinstance(f, _shading.Dielectric | _shading.SchlickTransmitted):
+    if isinstance(f, _fresnel.Dielectric | _fresnel.SchlickTransmitted):
         out["ior"] = _IOR
-    elif isinstance(f, _shading.Schlick):
+    elif isinstance(f, _fresnel.Schlick):
         out["r0"] = _R0
-    elif isinstance(f, _shading.Conductor):
-        out["eta"], out["k"] = _ETA, _K
+    elif isinstance(f, _fresnel.Conductor):
+        out["ior"], out["k"] = _CONDUCTOR_IOR, _K
     return out
 
 

@@ -13,6 +13,7 @@ import numpy as np
 import optimistix as optx
 from jax.flatten_util import ravel_pytree
 
+from .. import lighting as _lighting
 from .. import render as _render
 from .. import shading as _shading
 from .._validate import check_memory
@@ -20,13 +21,59 @@ from ..mesh import Mesh
 from ._params import _check_free, _check_images, _natural, _Param, _with
 
 #: The names ``free`` accepts, by where they live.
-FREE = ("kd", "ks", "exponent", "ior", "r0", "eta", "k")
+FREE = ("kd", "ks", "exponent", "ior", "r0", "k")
 
 
-_SHADERS = {"coated": _shading.Coated, "plastic": _shading.Plastic}
+class L2(eqx.Module):
+    """The least-squares loss: half the sum of the weighted squared residuals (the default)."""
 
 
-_LOSSES = ("l2", "huber")
+class Huber(eqx.Module):
+    """Huber's loss: quadratic within ``delta`` of the image, linear beyond, so that outliers
+    (specular highlights the model misses, dead pixels) weigh less.  ``delta`` in the images'
+    units; None (default): 1% of the mean absolute observed value (each entry's own in
+    :func:`~fresnelfit.fit.fit_batch`)."""
+
+    delta: float | None = None
+
+    def __check_init__(self):
+        d = self.delta
+        if d is None:
+            return
+        if isinstance(d, bool) or not isinstance(d, int | float | np.number):
+            raise TypeError(f"Huber's delta must be a positive number or None; got {d!r}")
+        if not (np.isfinite(d) and d > 0):
+            raise ValueError(f"Huber's delta must be a positive number; got {d!r}")
+
+
+def _check_shader(shader) -> type:
+    """A shader class of :mod:`fresnelfit.shading` (``Coated``, ``Plastic``)."""
+    if isinstance(shader, type) and issubclass(shader, _shading.AbstractShader):
+        return shader
+    if isinstance(shader, str) and shader in ("coated", "plastic"):
+        raise TypeError(
+            f"shader takes the shader class, not a string: shader=shading.{shader.title()} "
+            f"instead of shader={shader!r}"
+        )
+    raise TypeError(
+        "shader must be a shader class of fresnelfit.shading (shading.Coated, "
+        f"shading.Plastic); got {shader!r}"
+    )
+
+
+def _check_loss(loss):
+    """The loss object (None: :class:`L2`)."""
+    if loss is None:
+        return L2()
+    if isinstance(loss, L2 | Huber):
+        return loss
+    if isinstance(loss, str) and loss in ("l2", "huber"):
+        name = "L2" if loss == "l2" else "Huber"
+        raise TypeError(
+            f"loss takes a loss object, not a string: loss=fit.{name}() instead of "
+            f"loss={loss!r} (Huber(delta) takes the delta)"
+        )
+    raise TypeError(f"loss must be fit.L2() or fit.Huber(delta=None); got {loss!r}")
 
 
 def _to_py(x):
@@ -47,38 +94,26 @@ def _labels(params, u) -> list[str]:
 
 class _Problem(eqx.Module):
     """The data of one fit (the ``args`` of the residual): the ``M`` samples the mesh covers,
-    all views together (unit ``normal`` and ``view`` ``[M, 3]``, their flat ``index`` into
-    ``background`` ``[V, kH, kW, C]``, the radiance of the uncovered samples), targets
-    ``[V, H, W, C]``, sqrt weights, environment (tabulated at the samples' reflection
-    directions when its specular is the exact Phong sum) and base material.  ``scale``
-    (:func:`_residual_scale`) divides the residual, so that the solver's tolerances are
-    relative to the images' own scale."""
+    all views together (:func:`fresnelfit.render.covered` of the views'
+    :func:`~fresnelfit.render.view_samples`: grid ``[V, kH, kW]``), targets ``[V, H, W, C]``,
+    sqrt weights, environment (tabulated at the samples' reflection directions when its
+    specular strategy gains from it) and base material.  ``scale`` (:func:`_residual_scale`)
+    divides the residual, so that the solver's tolerances are relative to the images' own
+    scale."""
 
-    normal: jax.Array
-    view: jax.Array
-    index: jax.Array
-    background: jax.Array
+    samples: _render.ViewSamples
     observed: jax.Array  # [V, H, W, C]
     sqrt_w: jax.Array  # [V, H, W, C]
-    environment: _shading.Environment
+    environment: _lighting.Environment
     material: _shading.Material
     huber_delta: jax.Array | None
     scale: jax.Array
-    supersample: int = eqx.field(static=True)
 
     def images(self, shader) -> jax.Array:
-        """``shader`` at the covered samples, the background elsewhere, box-filtered:
-        ``[V, H, W, C]`` (what :func:`fresnelfit.render.shade_samples` gives per view, for
-        the covered samples' cost only)."""
-        colour = shader(self.normal, self.view)
-        bg = self.background
-        v, kh, kw, c = bg.shape
-        flat = bg.reshape(-1, c).astype(colour.dtype)
-        # Padding samples write to one scratch row past the end, dropped again.
-        flat = jnp.concatenate([flat, jnp.zeros((1, c), flat.dtype)])
-        flat = flat.at[self.index].set(colour)[:-1]
-        box = lambda x: _render._box(x, self.supersample)  # noqa: E731
-        return jax.vmap(box)(flat.reshape(v, kh, kw, c))
+        """The render pipeline's stages 2 and 3 on the covered samples:
+        ``resolve(shade(samples, shader), 0)``, ``[V, H, W, C]`` (what
+        :func:`fresnelfit.render.render` gives per view, at the covered samples' cost)."""
+        return _render.resolve(_render.shade(self.samples, shader), 0.0)
 
 
 #: The covered samples of a fit are padded to a multiple of this many: fits of other objects
@@ -137,32 +172,33 @@ def _residual_scale(sqrt_w, observed) -> float:
 
 
 def _default_delta(images) -> float:
-    """The default ``huber_delta``: 1% of the mean absolute observed value (float64)."""
+    """The default Huber delta: 1% of the mean absolute observed value (float64)."""
     return 0.01 * float(np.mean(np.abs(np.asarray(images, np.float64))))
 
 
-def _check_delta(huber_delta, images, where: str = "observed") -> float:
-    """``huber_delta`` checked, or the default for ``images`` (refused when it is 0)."""
-    if huber_delta is None:
-        delta = _default_delta(images)
-        if not (np.isfinite(delta) and delta > 0):
-            raise ValueError(
-                f"huber_delta: the default (1% of the mean observed value) is {delta} for "
-                f"{where}, which is all zero; pass a positive huber_delta"
-            )
-        return delta
-    if isinstance(huber_delta, bool) or not isinstance(huber_delta, int | float | np.number):
-        raise TypeError(f"huber_delta must be a positive number or None; got {huber_delta!r}")
-    if not (np.isfinite(huber_delta) and huber_delta > 0):
-        raise ValueError(f"huber_delta must be a positive number; got {huber_delta!r}")
-    return float(huber_delta)
+def _check_delta(delta, images, where: str = "observed") -> float:
+    """:class:`Huber`'s ``delta`` (checked by the class), or the default for ``images``
+    (refused when it is 0)."""
+    if delta is not None:
+        return float(delta)
+    delta = _default_delta(images)
+    if not (np.isfinite(delta) and delta > 0):
+        raise ValueError(
+            f"Huber's delta: the default (1% of the mean observed value) is {delta} for "
+            f"{where}, which is all zero; pass a positive delta, Huber(delta)"
+        )
+    return delta
+
+
+def _exact_specular(env, material) -> bool:
+    return isinstance(env.specular_strategy, _lighting.ExactPhong) and material.exponent is not None
 
 
 def _tabulated(environment, material, normal, view):
     """``environment`` with its exact Phong sum tabulated at the samples' reflection
-    directions (:meth:`~fresnelfit.shading.Environment.with_lookups`) when that is what the
+    directions (:meth:`~fresnelfit.lighting.Environment.with_lookups`) when that is what the
     shader evaluates and the table fits in :data:`TABLE_BYTES`; else as it is."""
-    if environment.specular_method != "exact" or material.exponent is None:
+    if not _exact_specular(environment, material):
         return environment
     texels = int(np.count_nonzero(np.asarray(environment.map.solid_angles()) > 0))
     if 8.0 * normal.shape[0] * texels > TABLE_BYTES:
@@ -192,7 +228,7 @@ _BYTES_PER_COVERED, _BYTES_PER_SAMPLE = 512, 64
 
 _MEMORY_HINT = (
     "fit fewer or smaller views, a smaller supersample, a smaller environment map "
-    "(envmap.resample) or specular='chain'"
+    "(envmap.resample) or specular=lighting.ChainPhong()"
 )
 
 
@@ -204,10 +240,10 @@ def _fit_bytes(samples: int, channels: int, covered=None, env=None, material=Non
     if covered is not None:
         texels = int(np.count_nonzero(np.asarray(env.map.solid_angles()) > 0))
         pairs = 0
-        if env.specular_method == "exact" and material.exponent is not None:
+        if _exact_specular(env, material):
             tabled = 8.0 * covered * texels <= TABLE_BYTES
             pairs += _BYTES_PER_PAIR["table" if tabled else "sum"]
-        if env.irradiance_method == "brute":
+        if isinstance(env.irradiance_strategy, _lighting.BruteIrradiance):
             pairs += _BYTES_PER_PAIR["sum"]
         residuals = samples * channels  # an upper bound of the pixels' residuals
         nbytes += covered * (_BYTES_PER_COVERED + pairs * texels) + 24 * residuals * (p + 1)
@@ -234,40 +270,38 @@ def _prepare(
     weights,
     loss,
     supersample,
-    huber_delta,
 ):
     if not isinstance(mesh, Mesh):
         raise TypeError(f"mesh must be a fresnelfit.mesh.Mesh; got {type(mesh).__name__}")
-    if not isinstance(environment, _shading.Environment):
+    if not isinstance(environment, _lighting.Environment):
         raise TypeError(
-            "environment must be a fresnelfit.shading.Environment; got "
+            "environment must be a fresnelfit.lighting.Environment; got "
             f"{type(environment).__name__}"
         )
     if not isinstance(material, _shading.Material):
         raise TypeError(
             f"material must be a fresnelfit.shading.Material; got {type(material).__name__}"
         )
-    if shader not in _SHADERS:
-        raise ValueError(f"shader must be one of {tuple(_SHADERS)}; got {shader!r}")
-    if loss not in _LOSSES:
-        raise ValueError(f"loss must be one of {_LOSSES}; got {loss!r}")
+    shader_cls, loss = _check_shader(shader), _check_loss(loss)
     params = _check_free(free, material)
-    shader_cls = _SHADERS[shader]
     shader_cls(material, environment)  # checks the material suits the shader (Plastic: IOR)
+    if mesh.normals is None:
+        raise ValueError("mesh needs normals to be shaded (mesh.vertex_normals)")
     images, cams, masks, wts = _check_images(observed, cameras, environment, mask, weights)
     dtype = images[0].dtype
     h, w, c = images[0].shape
-    k = _render._check_supersample(supersample)
+    k = _render.scene.check_supersample(supersample)
     what = f"a fit of {len(cams)} view(s) of {h}x{w} pixels, supersample {k}"
     _check_fit_memory(what, len(cams) * k * k * h * w, c)
     kw = {}
     if len(cams) > 1:  # the views share one compiled rasterizer
         clips = [cam.project(mesh.vertices) for cam in cams]
-        kw = _render._shared_capacities(clips, mesh.faces, (k * h, k * w), kw)
-    samples, sqrt_w = [], []
+        kw = _render.samples.shared_capacities(clips, mesh.faces, (k * h, k * w), kw)
+    scene = _render.Scene(mesh, shader_cls(material, environment))
+    views, sqrt_w = [], []
     for i, cam in enumerate(cams):
-        s = _render.view_samples(mesh, cam, (h, w), channels=c, supersample=k, background=0.0, **kw)
-        samples.append(s)
+        s = _render.view_samples(scene, cam, (h, w), supersample=k, **kw)
+        views.append(s)
         covered = np.asarray(s.mask).reshape(h, k, w, k).all(axis=(1, 3))
         m = covered if masks[i] is None else masks[i]
         wt = (
@@ -287,40 +321,18 @@ def _prepare(
             )
         sqrt_w.append(np.sqrt(wt))
     delta = None
-    if loss == "huber":
-        delta = jnp.asarray(_check_delta(huber_delta, np.stack(images)), dtype)
-    covered = np.concatenate([np.asarray(s.mask).ravel() for s in samples])
-    index = np.flatnonzero(covered)
-    if index.size == 0:
-        raise ValueError("the mesh covers no pixel of any view: check the cameras and the mesh")
-    # Padded to a multiple of SAMPLE_BUCKET (copies of the first sample, written to a scratch
-    # row), so that views of other objects at the same image size reuse the compiled steps.
-    pad = (-index.size) % SAMPLE_BUCKET
-    picked = np.concatenate([index, np.full(pad, index[0])])
-    normal, view = (
-        jnp.asarray(
-            np.concatenate([np.asarray(getattr(s, a)).reshape(-1, 3) for s in samples])[picked]
-        )
-        for a in ("normal", "view")
-    )
-    index = np.concatenate([index, np.full(pad, covered.size)])
+    if isinstance(loss, Huber):
+        delta = jnp.asarray(_check_delta(loss.delta, np.stack(images)), dtype)
+    # Only the covered samples are shaded, padded to a multiple of SAMPLE_BUCKET, so that
+    # views of other objects at the same image size reuse the compiled steps.
+    samples = _render.covered(views, bucket=SAMPLE_BUCKET)
     n_params = sum(int(np.size(p.where(material))) for p in params)
-    _check_fit_memory(what, covered.size, c, picked.size, environment, material, n_params)
-    environment = _tabulated(environment, material, normal, view)
+    grid = int(np.size(samples.mask))
+    _check_fit_memory(what, grid, c, samples.view.shape[0], environment, material, n_params)
+    environment = _tabulated(environment, material, samples.normal, samples.view)
     observed, weights = jnp.asarray(np.stack(images)), jnp.asarray(np.stack(sqrt_w), dtype)
-    problem = _Problem(
-        normal,
-        view,
-        jnp.asarray(index, jnp.int32),
-        jnp.stack([s.background for s in samples]),
-        observed,
-        weights,
-        environment,
-        material,
-        delta,
-        jnp.asarray(_residual_scale(weights, observed), dtype),
-        samples[0].supersample,
-    )
+    scale = jnp.asarray(_residual_scale(weights, observed), dtype)
+    problem = _Problem(samples, observed, weights, environment, material, delta, scale)
     spec = _Spec(params, shader_cls, _check_solver(solver))
     u0 = {p.name: jnp.asarray(p.inverse(p.where(material), material), dtype) for p in params}
     return spec, problem, u0

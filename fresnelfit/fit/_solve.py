@@ -15,11 +15,13 @@ import numpy as np
 import optimistix as optx
 
 from .. import _programs
+from .. import fresnel as _fresnel
+from .. import lighting as _lighting
 from .. import shading as _shading
 from ..mesh import Mesh
 from . import _stats
 from ._params import _natural, _with
-from ._problem import _labels, _prepare, _Spec, _split, _terms_fn, _to_py
+from ._problem import L2, Huber, _labels, _prepare, _Spec, _split, _terms_fn, _to_py
 
 
 @dataclasses.dataclass
@@ -155,12 +157,12 @@ def _random_start(params, material, rng) -> dict:
     for p in params:
         shape = np.shape(p.where(material))
         lo = np.asarray(p.lo(material), np.float64)
-        if p.name == "ior":
+        if p.name == "k" or (p.name == "ior" and isinstance(material.fresnel, _fresnel.Conductor)):
+            x = rng.uniform(0.1, 4.0, shape)
+        elif p.name == "ior":
             x = lo * rng.uniform(1.1, 3.0, shape)
         elif p.name == "exponent":
             x = np.exp(rng.uniform(math.log(2.0), math.log(1e3), shape))
-        elif p.name in ("eta", "k"):
-            x = rng.uniform(0.1, 4.0, shape)
         else:  # kd, ks, r0 in (0, 1)
             x = rng.uniform(0.05, 0.95, shape)
         out[p.name] = p.inverse(x, material)
@@ -171,15 +173,14 @@ def fit(
     observed,
     mesh: Mesh,
     cameras,
-    environment: _shading.Environment,
+    environment: _lighting.Environment,
     material: _shading.Material,
     *,
     free=("ior", "exponent", "kd"),
-    shader: str = "coated",
+    shader: type[_shading.AbstractShader] = _shading.Coated,
     mask=None,
     weights=None,
-    loss: str = "l2",
-    huber_delta: float | None = None,
+    loss: L2 | Huber | None = None,
     supersample: int = 1,
     solver=None,
     max_steps: int = 100,
@@ -192,10 +193,12 @@ def fit(
     **Arguments:** ``observed``: an image ``[H, W, C]`` or a list (or ``[V, H, W, C]``), with
     ``cameras`` one :class:`~fresnelfit.camera.Camera` or a list of the same length; ``mesh``
     (with normals); ``environment``; ``material``: the initial guess, whose Fresnel model says
-    what ``"ior"``/``"r0"``/``"eta"``/``"k"`` mean; ``shader``: ``"coated"`` or
-    ``"plastic"``; ``mask``: ``[H, W]`` bool per view (default: the pixels the mesh covers
-    fully); ``weights``: ``[H, W]`` or ``[H, W, C]`` per view; ``loss``: ``"l2"`` or
-    ``"huber"`` (``huber_delta``, default 1% of the mean observed value); ``supersample``:
+    what ``"ior"``/``"r0"``/``"k"`` mean; ``shader``: the shader class,
+    :class:`~fresnelfit.shading.Coated` (default) or :class:`~fresnelfit.shading.Plastic`;
+    ``mask``: ``[H, W]`` bool per view (default: the pixels the mesh covers fully);
+    ``weights``: ``[H, W]`` or ``[H, W, C]`` per view; ``loss``: :class:`L2` ``()``
+    (default, or None) or :class:`Huber` ``(delta)`` (default delta 1% of the mean observed value);
+    ``supersample``:
     as :func:`fresnelfit.render.render`; ``solver``: an optimistix least-squares solver or
     minimiser (default Levenberg-Marquardt, rtol 1e-5, atol 1e-7: float32 residuals); ``max_steps``;
     ``starts``: the number of starts (the first is ``material``, the others drawn from
@@ -231,7 +234,6 @@ def fit(
         weights,
         loss,
         supersample,
-        huber_delta,
     )
     params = spec.params
     rng = np.random.default_rng(

@@ -13,7 +13,7 @@ from collections.abc import Callable
 import jax.numpy as jnp
 import numpy as np
 
-from .. import camera, envmap, fresnel, mesh, raster, render, scenes, shading
+from .. import camera, envmap, fresnel, lighting, mesh, raster, render, scenes, shading
 from . import envmap as gle
 from . import fresnel as glf
 from . import raster as glr
@@ -273,14 +273,14 @@ def _check_raster(ctx, col: _Collector, tol: dict) -> None:
 def _shaded_scenes(probe):
     """The demo's shading scenes: a glossy and a mirror sphere under the bundled probe."""
     cube = envmap.resample(probe, "cube", 32, supersample=2)
-    env_mirror = shading.Environment(cube)
-    env_glossy = shading.Environment(cube, specular="chain", chain_levels=5)
+    env_mirror = lighting.Environment(cube)
+    env_glossy = lighting.Environment(cube, specular=lighting.ChainPhong(5))
     sphere = mesh.uv_sphere(32, 64)
     kd = jnp.array([0.6, 0.35, 0.2])
     models = {
-        "exact": shading.Dielectric(1.5),
-        "Schlick": shading.Schlick.from_ior(1.5),
-        "conductor": shading.Conductor(jnp.array([0.2, 0.9, 1.1]), jnp.array([3.9, 2.5, 2.3])),
+        "exact": fresnel.Dielectric(1.5),
+        "Schlick": fresnel.Schlick.from_ior(1.5),
+        "conductor": fresnel.Conductor(jnp.array([0.2, 0.9, 1.1]), jnp.array([3.9, 2.5, 2.3])),
     }
     shaded = {}
     # Exact Fresnel mirror and glossy, rendered; Schlick and the conductor glossy too, shaded
@@ -294,7 +294,7 @@ def _shaded_scenes(probe):
     ):
         material = shading.Material(kd, 1.0, exponent, models[fname])
         shaded[f"Coated {fname} {gloss}"] = render.Scene(sphere, shading.Coated(material, env))
-    plastic = shading.Material(kd, 1.0, None, shading.Dielectric(1.49, 1.000277))
+    plastic = shading.Material(kd, 1.0, None, fresnel.Dielectric(1.49, 1.000277))
     shaded["Plastic exact mirror"] = render.Scene(sphere, shading.Plastic(plastic, env_mirror))
     return shaded, cube
 
@@ -339,19 +339,19 @@ def _check_shading(ctx, col: _Collector, tol: dict, probe) -> None:
         "Plastic exact mirror",
     ):
         shader = scenes[name].shader
-        got = gls.shade(ctx, shader, n, v)
-        ref = np.asarray(shader(jnp.asarray(n, jnp.float32), jnp.asarray(v, jnp.float32)))
+        got = gls.shade(ctx, shader, v, n)
+        ref = np.asarray(shader.radiance(jnp.asarray(v, jnp.float32), jnp.asarray(n, jnp.float32)))
         mean = float(np.mean(np.abs(ref)))
         # No rasterization: every pixel is the same formula and the same texture reads; the
         # worst pixel within 2^-8 of the mean (GPU filter weights, as the lookups above).
         col.add(
-            f"{name}: shade(n, v)",
+            f"{name}: shade(v, n)",
             "shading.glsl",
-            "shader(normal, view)",
+            "shader.radiance(view, normal)",
             got / mean,
             ref / mean,
             "max |d|",
-            tol[f"{name}: shade(n, v)"],
+            tol[f"{name}: shade(v, n)"],
         )
 
 
@@ -419,8 +419,8 @@ def _check_reflection_maps(ctx, col: _Collector, tol: dict) -> None:
         # sampling the same texels.
         tex = r.render_cube_texture(centre, n)
         try:
-            env = shading.Environment(envmap.CubeMap(jnp.asarray(faces["fbo"])))
-            mirror = shading.Material(0.0, 1.0, None, shading.Schlick(1.0))
+            env = lighting.Environment(envmap.CubeMap(jnp.asarray(faces["fbo"])))
+            mirror = shading.Material(0.0, 1.0, None, fresnel.Schlick(1.0))
             scene = render.Scene(mesh.uv_sphere(32, 64), shading.Coated(mirror, env))
             cam = camera.Camera(
                 camera.look_at((0, 0.3, 3), (0, 0, 0), (0, 1, 0)),

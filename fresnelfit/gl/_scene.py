@@ -17,8 +17,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .. import envmap as _envmap
+from .. import lighting as _lighting
 from .. import render as _render
 from .. import shading as _shading
+from ..render.shaded import _shader_name
 from ._cubemap import GLCubeMap
 from ._gl import (
     GL_CLIP_DISTANCE0,
@@ -154,7 +156,7 @@ def _channels_of(scene) -> int:
 
 def _check_background(background, channels: int):
     """``("constant", [4] float32)`` or ``("map", CubeMap)``."""
-    if isinstance(background, _shading.Environment):
+    if isinstance(background, _lighting.Environment):
         background = background.map
     if isinstance(background, _envmap.AbstractEnvMap):
         if not isinstance(background, _envmap.CubeMap):
@@ -199,10 +201,10 @@ class SceneDrawer(Releasable):
         if not isinstance(scene, _render.Scene):
             raise TypeError(f"scene must be a fresnelfit.render.Scene; got {type(scene).__name__}")
         shaded = isinstance(scene.shader, _shading.AbstractShader)
-        if not shaded and scene.shader is not _render._default_shader:
+        if not shaded and scene.shader is not _render.scene.default_shader:
             raise TypeError(
                 "GL renders the default shader (the scene's attributes) and fresnelfit.shading "
-                f"shaders only; {_render._shader_name(scene.shader)} has no GL counterpart"
+                f"shaders only; {_shader_name(scene.shader)} has no GL counterpart"
             )
         if not shaded and not 1 <= scene.attributes.shape[1] <= 4:
             raise ValueError(

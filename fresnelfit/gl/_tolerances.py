@@ -38,13 +38,13 @@ _TOLERANCE_TABLE = {
     "depth": (6e-7, 2e-6),  # 1.79e-7
     "normals": (3e-5, 1e-4),  # 9.82e-6
     # Shaded images / their mean: p99 |d| and the share of the 64^2 pixels beyond 1e-2;
-    # shade(n, v) / its mean: max |d|
+    # shade(v, n) / its mean: max |d|
     "rendered": (2e-5, 2e-3),  # 6.20e-6
     "rendered, silhouette": (5e-4, 1e-2),  # 0: 2 pixels
-    "Coated exact glossy: shade(n, v)": (3e-5, 1 / 256),  # 1.05e-5
-    "Coated Schlick glossy: shade(n, v)": (3e-5, 1 / 256),  # 9.54e-6
-    "Coated conductor glossy: shade(n, v)": (5e-5, 1 / 256),  # 1.53e-5
-    "Plastic exact mirror: shade(n, v)": (1e-4, 1 / 256),  # 3.24e-5
+    "Coated exact glossy: shade(v, n)": (3e-5, 1 / 256),  # 1.05e-5
+    "Coated Schlick glossy: shade(v, n)": (3e-5, 1 / 256),  # 9.54e-6
+    "Coated conductor glossy: shade(v, n)": (5e-5, 1 / 256),  # 1.53e-5
+    "Plastic exact mirror: shade(v, n)": (1e-4, 1 / 256),  # 3.24e-5
     # Reflection maps: the share of the 64^2 texels beyond 1e-3 (or 1e-2), the chain's max |d|
     "room cube face": (7.5e-4, 1.5e-2),  # 1 texel (+Z and -Z): 3 texels
     "room cube: FBO vs copy-to-texture": (0.0, 0.0),  # 0: the same pixels

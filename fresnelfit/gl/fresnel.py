@@ -120,7 +120,7 @@ FUNCTIONS: types.MappingProxyType[str, GLSLFunction] = types.MappingProxyType(
             "fresnel_conductor",
             (
                 _COS,
-                Param("eta", "a refractive index", lo=0.0, lo_open=True),
+                Param("ior", "a refractive index", lo=0.0, lo_open=True),
                 Param("k", "extinction coefficient", lo=0.0),
                 _IOR_OUT,
             ),

@@ -61,6 +61,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from .._validate import check_resolution
+from ..raster._checks import _check_faces as _raster_faces
 from ._gl import (
     Releasable,
     _build_program,
@@ -123,16 +124,9 @@ class GLRaster(NamedTuple):
 
 
 def _check_faces(faces) -> np.ndarray:
-    f = np.asarray(faces)
-    if f.dtype == np.bool_ or not np.issubdtype(f.dtype, np.integer):
-        raise TypeError(f"faces must hold integers; got dtype {f.dtype}")
-    if f.ndim != 2 or f.shape[1] != 3:
-        raise ValueError(f"faces must have shape [F, 3] (triangles); got {f.shape}")
-    if f.shape[0] == 0:
-        raise ValueError("faces must not be empty")
-    if f.min() < 0 or f.max() >= 2**31:
-        bad = f[(f < 0) | (f >= 2**31)][0]
-        raise ValueError(f"faces must index vertices in [0, 2^31); got {bad}")
+    """The JAX rasterizer's check of the faces (:func:`fresnelfit.raster.rasterize`), for any
+    vertex index below 2^31 (GL draws from an index buffer), as contiguous uint32."""
+    f = _raster_faces(np.asarray(faces), 2**31, "vertices")
     return np.ascontiguousarray(f, dtype=np.uint32)
 
 
@@ -163,7 +157,7 @@ class GLMeshRenderer(Releasable):
 
     **Arguments:** ``ctx``: a context from :func:`fresnelfit.gl.create_context`; ``faces``:
     integer ``[F, 3]`` vertex indices (uploaded once, as a ``uint32`` index buffer; drawn in
-    this order); ``resolution``: ``(H, W)``; ``channels``: ``K``, the number of attribute
+    this order); ``shape``: ``(H, W)``; ``channels``: ``K``, the number of attribute
     floats per vertex, 1 to 4; ``cull_backfaces``: drop triangles whose corners run clockwise
     in NDC (as :func:`fresnelfit.raster.rasterize`).
 
@@ -178,21 +172,21 @@ class GLMeshRenderer(Releasable):
         self,
         ctx: moderngl.Context,
         faces,
-        resolution: tuple[int, int],
+        shape: tuple[int, int],
         *,
         channels: int = 4,
         cull_backfaces: bool = False,
     ):
         _check_context(ctx)
-        h, w = check_resolution(resolution)
+        h, w = check_resolution(shape)
         if isinstance(channels, bool) or not isinstance(channels, int) or not 1 <= channels <= 4:
             raise ValueError(f"channels must be an int from 1 to 4; got {channels!r}")
         f = _check_faces(faces)
         info = ctx.info
         limit = min(info["GL_MAX_RENDERBUFFER_SIZE"], *info["GL_MAX_VIEWPORT_DIMS"])
         if max(h, w) > limit:
-            raise ValueError(f"resolution must be at most {limit} pixels a side here; got {h}x{w}")
-        self.ctx, self.resolution, self.channels = ctx, (h, w), channels
+            raise ValueError(f"shape must be at most {limit} pixels a side here; got {h}x{w}")
+        self.ctx, self.shape, self.channels = ctx, (h, w), channels
         self.cull_backfaces = bool(cull_backfaces)
         self.face_count = f.shape[0]
         self._min_vertices = int(f.max()) + 1
@@ -218,7 +212,7 @@ class GLMeshRenderer(Releasable):
             raise
 
     def _framebuffer(self, what: str) -> moderngl.Framebuffer:
-        ctx, (h, w) = self.ctx, self.resolution
+        ctx, (h, w) = self.ctx, self.shape
         _unbind_released_framebuffer(ctx)  # moderngl rebinds the bound one after creating ours
         color = ctx.renderbuffer((w, h), 4, dtype="f4")
         self._objects.append(color)
@@ -291,7 +285,7 @@ class GLMeshRenderer(Releasable):
         if self._vao is None:
             raise ValueError("no vertices uploaded yet: call upload(clip_positions, attributes)")
         ctx = self.ctx
-        what = f"drawing {self.face_count} triangles into {self.resolution[0]}x{self.resolution[1]}"
+        what = f"drawing {self.face_count} triangles into {self.shape[0]}x{self.shape[1]}"
         check_gl_error(ctx, f"was pending before {what} (left by earlier GL work)")
         with _drawing_into(ctx, self._fbo, depth_test=True, cull_backfaces=self.cull_backfaces):
             self._fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
@@ -302,7 +296,7 @@ class GLMeshRenderer(Releasable):
     def read(self) -> GLRaster:
         """The images last drawn, row 0 at the top: a :class:`GLRaster`."""
         self._check_live()
-        h, w = self.resolution
+        h, w = self.shape
         fbo = self._fbo
         raw = fbo.read(components=4, attachment=0, dtype="f4")
         attr = np.frombuffer(raw, np.float32).reshape(h, w, 4)[::-1, :, : self.channels]
@@ -355,7 +349,7 @@ def render_mesh(
     clip_positions,
     faces,
     attributes,
-    resolution: tuple[int, int],
+    shape: tuple[int, int],
     *,
     cull_backfaces: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -364,7 +358,7 @@ def render_mesh(
 
     **Arguments:** ``clip_positions`` real ``[V, 4]`` (the vertices after the world-to-clip
     transform, before the divide), ``faces`` integer ``[F, 3]``, ``attributes`` real
-    ``[V, K]`` with ``K`` in 1..4 (interpolated perspective-correctly), ``resolution``
+    ``[V, K]`` with ``K`` in 1..4 (interpolated perspective-correctly), ``shape``
     ``(H, W)``; ``cull_backfaces`` drops triangles whose corners run clockwise in NDC.  All
     are rounded to float32.
 
@@ -382,7 +376,7 @@ def render_mesh(
     if not 1 <= channels <= 4:
         raise ValueError(f"attributes must have shape [V, K] with K in 1..4; got {attr.shape}")
     with GLMeshRenderer(
-        ctx, faces, resolution, channels=channels, cull_backfaces=cull_backfaces
+        ctx, faces, shape, channels=channels, cull_backfaces=cull_backfaces
     ) as renderer:
         out = renderer.render(clip_positions, attr)
     return out.coverage, out.attributes, out.depth

@@ -26,7 +26,7 @@ direction is ``-ray`` for a camera (the ray through the sample, from the inverse
 its window position, as :meth:`fresnelfit.camera.Camera.ray_directions`) and the unit vector
 toward the centre for the reflection maps; normals are interpolated and normalized per sample.
 ``background`` is a constant (scalar or ``[C]``) or a :class:`~fresnelfit.envmap.CubeMap`
-(or an :class:`~fresnelfit.shading.Environment` of one) looked up along each sample's ray.
+(or an :class:`~fresnelfit.lighting.Environment` of one) looked up along each sample's ray.
 ``supersample=k`` (camera views) draws ``kH x kW`` samples and averages each ``k x k`` block
 (the box filter of :func:`fresnelfit.render.render`).
 
@@ -118,13 +118,13 @@ class GLRenderer(SceneDrawer):
             size=size,
         )
 
-    def render(self, camera, resolution, *, supersample: int = 1) -> np.ndarray:
+    def render(self, camera, shape, *, supersample: int = 1) -> np.ndarray:
         """The scene seen by ``camera`` (a :class:`fresnelfit.camera.Camera`): float32
         ``[H, W, C]``, row 0 at the top; ``supersample`` as :func:`fresnelfit.render.render`."""
         self._check_live()
-        _render._check_camera(camera)
-        h, w = check_resolution(resolution)
-        k = _render._check_supersample(supersample)
+        _render.scene.check_camera(camera)
+        h, w = check_resolution(shape)
+        k = _render.scene.check_supersample(supersample)
         view = np.asarray(camera.view, np.float64)
         projection = np.asarray(camera.projection, np.float64)
         with RenderTarget(self.ctx, (k * h, k * w)) as target:
@@ -137,7 +137,7 @@ class GLRenderer(SceneDrawer):
     def render_cube_texture(
         self,
         center,
-        resolution: int,
+        size: int,
         *,
         near: float = 0.01,
         far: float = 100.0,
@@ -149,12 +149,12 @@ class GLRenderer(SceneDrawer):
         world-aligned: GLSL's ``texture(cube, d)`` is what a ray from ``center`` along ``d``
         sees) by ``method`` ``"fbo"`` or ``"copy"`` (module docstring); ``mipmaps=True`` then
         runs ``glGenerateMipmap``.  ``into``: an existing RGBA float32 cube texture of
-        ``resolution`` texels to draw into (else a new one, which the caller releases).
+        ``size`` texels to draw into (else a new one, which the caller releases).
         Raises ``ValueError`` for a feedback loop (``into`` sampled by this renderer)."""
         self._check_live()
-        c = _render._check_center(center)
-        _render._check_near_far(near, far)
-        n = _render._check_size(resolution)
+        c = _render.scene.check_center(center)
+        _render.scene.check_near_far(near, far)
+        n = _render.scene.check_size(size)
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}; got {method!r}")
         ctx = self.ctx
@@ -171,7 +171,7 @@ class GLRenderer(SceneDrawer):
                 for face in range(6):
                     # GL's orientation of face k: fresnelfit's mirrored face view with eye y
                     # flipped (y = +tc), so that window row i is texel row i.
-                    view = np.diag([1.0, -1.0, 1.0, 1.0]) @ _render._cube_face_view(face, c)
+                    view = np.diag([1.0, -1.0, 1.0, 1.0]) @ _camera.cube_face_view(face, c)
                     if method == "fbo":
                         target.attach_cube_face(cube, face)
                     self._draw_view(target, view, projection)
@@ -188,12 +188,12 @@ class GLRenderer(SceneDrawer):
             raise
         return cube
 
-    def render_cube(self, center, resolution: int, **kw) -> np.ndarray:
+    def render_cube(self, center, size: int, **kw) -> np.ndarray:
         """:meth:`render_cube_texture` read back: float32 ``[6, N, N, C]`` (GL face order, row
         ``i`` at ``t = (i + 1/2) / N``), or with ``mipmaps=True`` a list of such arrays, one per
         mip level (``[6, N >> l, N >> l, C]``)."""
         mipmaps = kw.get("mipmaps", False)
-        cube = self.render_cube_texture(center, resolution, **kw)
+        cube = self.render_cube_texture(center, size, **kw)
         try:
             levels = read_cube(cube, self.channels, all_levels=mipmaps)
         finally:
@@ -204,15 +204,15 @@ class GLRenderer(SceneDrawer):
     # ---- dual paraboloid -----------------------------------------------------------------
 
     def render_dual_paraboloid(
-        self, center, resolution: int, *, near: float = 0.01, far: float = 100.0
+        self, center, size: int, *, near: float = 0.01, far: float = 100.0
     ) -> np.ndarray:
         """The lecture's dual-paraboloid map from ``center``: float32 ``[2, N, N, C]`` (front,
         back; row ``i`` at ``t = (i + 1/2) / N``), as
         :func:`fresnelfit.render.render_dual_paraboloid`."""
         self._check_live()
-        c = _render._check_center(center)
-        _render._check_near_far(near, far)
-        n = _render._check_size(resolution)
+        c = _render.scene.check_center(center)
+        _render.scene.check_near_far(near, far)
+        n = _render.scene.check_size(size)
         halves = []
         with RenderTarget(self.ctx, n) as target:
             for layer in (0, 1):
@@ -234,18 +234,18 @@ class GLRenderer(SceneDrawer):
 # One-shot API
 
 
-def render(ctx, scene, camera, resolution, *, supersample=1, background=0.0, cull_backfaces=False):
+def render(ctx, scene, camera, shape, *, supersample=1, background=0.0, cull_backfaces=False):
     """GL's :func:`fresnelfit.render.render`: float32 ``[H, W, C]``, row 0 at the top (see the
     module docstring for the shaders and backgrounds GL supports)."""
     with GLRenderer(ctx, scene, background=background, cull_backfaces=cull_backfaces) as r:
-        return r.render(camera, resolution, supersample=supersample)
+        return r.render(camera, shape, supersample=supersample)
 
 
 def render_cube(
     ctx,
     scene,
     center,
-    resolution,
+    size,
     *,
     near=0.01,
     far=100.0,
@@ -256,11 +256,11 @@ def render_cube(
     """GL's :func:`fresnelfit.render.render_cube` by ``method`` ``"fbo"`` or ``"copy"``:
     float32 ``[6, N, N, C]`` faces (a list per mip level with ``mipmaps=True``)."""
     with GLRenderer(ctx, scene, background=background) as r:
-        return r.render_cube(center, resolution, near=near, far=far, method=method, mipmaps=mipmaps)
+        return r.render_cube(center, size, near=near, far=far, method=method, mipmaps=mipmaps)
 
 
-def render_dual_paraboloid(ctx, scene, center, resolution, *, near=0.01, far=100.0, background=0.0):
+def render_dual_paraboloid(ctx, scene, center, size, *, near=0.01, far=100.0, background=0.0):
     """GL's :func:`fresnelfit.render.render_dual_paraboloid`: float32 ``[2, N, N, C]``
     (front, back), by the paraboloid vertex shader."""
     with GLRenderer(ctx, scene, background=background) as r:
-        return r.render_dual_paraboloid(center, resolution, near=near, far=far)
+        return r.render_dual_paraboloid(center, size, near=near, far=far)

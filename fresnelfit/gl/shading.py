@@ -6,17 +6,18 @@ shading model, the Fresnel model, mirror or prefiltered chain), its uniforms (``
 Fresnel parameters, the chain's exponents, Gauss-Legendre nodes) and its textures (the
 environment as a seamless ``samplerCube``; the chain's levels in the mip levels of one cube
 texture).  :func:`fresnelfit.gl.render.render` draws scenes with it; :func:`shade` evaluates it
-at given normals and view directions, pixel by pixel, as ``shader(normal, view)`` does in JAX.
+at given view directions and normals, pixel by pixel, as ``shader.radiance(view, normal)``
+does in JAX.
 
     ctx = fresnelfit.gl.create_context()
-    values = fresnelfit.gl.shading.shade(ctx, shader, normals, views)  # [..., C] float32
+    values = fresnelfit.gl.shading.shade(ctx, shader, views, normals)  # [..., C] float32
 
 **What GL supports.**  The environment map must be a :class:`~fresnelfit.envmap.CubeMap`
-(any rotation; 1 to 4 channels), its irradiance ``"sh"`` with at most 8 bands (the map's SH
-coefficients, projected by JAX, go into a uniform block; the Funk-Hecke factors of the cosine
-kernel, or of ``(1 - F) cos`` for ``Plastic``, are integrated in GLSL by 64-point
+(any rotation; 1 to 4 channels), its irradiance ``SHIrradiance(bands)`` with at most 8 bands
+(the map's SH coefficients, projected by JAX, go into a uniform block; the Funk-Hecke factors
+of the cosine kernel, or of ``(1 - F) cos`` for ``Plastic``, are integrated in GLSL by 64-point
 Gauss-Legendre quadrature, once per shader in a pass of their own), and its specular term a
-mirror (``exponent=None``) or ``specular="chain"`` (the exact per-texel sum has no GL
+mirror (``exponent=None``) or ``specular=ChainPhong()`` (the exact per-texel sum has no GL
 counterpart here: it costs a loop over every texel per pixel).  The Fresnel model must be
 ``Dielectric``, ``Schlick`` or ``Conductor`` (``shaders/fresnel.glsl``).  Anything else raises
 ``ValueError`` naming it.
@@ -30,6 +31,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .. import envmap as _envmap
+from .. import fresnel as _fresnel
+from .. import lighting as _lighting
 from .. import shading as _shading
 from ._cubemap import GLCubeMap
 from ._gl import Releasable, _check_context, _is_live, fragment_pass
@@ -44,7 +47,9 @@ __all__ = ["INCLUDES", "MAX_BANDS", "GLShading", "shade"]
 MAX_BANDS = 8
 #: The GLSL libraries a shading fragment shader includes, in order (after its defines).
 INCLUDES = ("fresnel.glsl", "sh.glsl", "shading.glsl")
-_FRESNEL_MODELS = {_shading.Dielectric: 0, _shading.Schlick: 1, _shading.Conductor: 2}
+#: The Fresnel models shaders/fresnel.glsl evaluates (FRESNEL_MODEL), by their names in
+#: fresnelfit.fresnel.MODELS; the GLSL function takes the model's parameters in order.
+_FRESNEL_MODELS = {"dielectric": 0, "schlick": 1, "conductor": 2}
 _QUAD_NODES = 64  # as fresnelfit.shading's zonal factors (and shading.glsl)
 
 
@@ -90,30 +95,33 @@ class GLShading(Releasable):
                 "shader must be a fresnelfit.shading.Coated or Plastic (GL has no counterpart of "
                 f"other shaders); got {type(shader).__name__}"
             )
-        env: _shading.Environment = shader.environment
+        env: _lighting.Environment = shader.environment
         material: _shading.Material = shader.material
         if not isinstance(env.map, _envmap.CubeMap):
             raise ValueError(
                 "GL shading samples the environment as a samplerCube: its map must be a "
                 f"CubeMap (envmap.resample(map, 'cube', N)); got {type(env.map).__name__}"
             )
-        if env.irradiance_method != "sh" or env.bands > MAX_BANDS:
+        irradiance = env.irradiance_strategy
+        if not isinstance(irradiance, _lighting.SHIrradiance) or irradiance.bands > MAX_BANDS:
             raise ValueError(
                 f"GL shading takes irradiance from SH coefficients, at most {MAX_BANDS} bands: "
-                f"the Environment needs irradiance='sh' and bands <= {MAX_BANDS}; got "
-                f"irradiance={env.irradiance_method!r}, bands={env.bands}"
+                f"the Environment needs irradiance=SHIrradiance(bands) with bands <= "
+                f"{MAX_BANDS}; got irradiance={irradiance!r}"
             )
+        bands = irradiance.bands
         mirror = material.exponent is None
-        if not mirror and env.specular_method != "chain":
+        if not mirror and not isinstance(env.specular_strategy, _lighting.ChainPhong):
             raise ValueError(
                 "GL shading reads a glossy specular term from the prefiltered chain in mip "
-                "levels: the Environment needs specular='chain' (the exact per-texel sum has no "
-                "GL counterpart)"
+                "levels: the Environment needs specular=ChainPhong() (the exact per-texel sum "
+                "has no GL counterpart)"
             )
         if environment is not None and not mirror:
             raise ValueError("environment= replaces the map of a mirror (exponent=None) only")
-        model = _FRESNEL_MODELS.get(type(material.fresnel))
-        if model is None:
+        f = material.fresnel
+        model = _FRESNEL_MODELS.get(f.name)
+        if model is None or _fresnel.MODELS[f.name] is not type(f):
             raise ValueError(
                 "GL shading supports Dielectric, Schlick and Conductor Fresnel models; got "
                 f"{type(material.fresnel).__name__}"
@@ -122,13 +130,7 @@ class GLShading(Releasable):
         c = self.channels
         if not 1 <= c <= 4:
             raise ValueError(f"GL shading needs 1 to 4 channels; the environment has {c}")
-        f = material.fresnel
-        if model == 0:
-            params = (f.ior, f.ior_outside, 1.0)
-        elif model == 1:
-            params = (f.r0, 1.0, 1.0)
-        else:
-            params = (f.eta, f.k, f.ior_outside)
+        params = (*f.values(), 1.0, 1.0)[:3]  # padded: the GLSL function takes three
         uniforms = {
             "kd": _channels4(material.kd, "kd", c, 0.0),
             "ks": _channels4(material.ks, "ks", c, 0.0),
@@ -136,7 +138,7 @@ class GLShading(Releasable):
                 f"fresnel_{n}": _channels4(p, f"fresnel parameter {n}", c, 1.0)
                 for n, p in zip("abc", params, strict=True)
             },
-            "sh_bands": env.bands,
+            "sh_bands": bands,
         }
         t, w = np.polynomial.legendre.leggauss(_QUAD_NODES)
         uniforms["quad_nodes"] = (0.5 * (t + 1)).astype(np.float32)
@@ -147,7 +149,7 @@ class GLShading(Releasable):
             f"#define SHADING_MODEL {1 if isinstance(shader, _shading.Plastic) else 0}",
             f"#define FRESNEL_MODEL {model}",
             f"#define SPECULAR {0 if mirror else 1}",
-            f"#define SH_MAX_BANDS {env.bands}",
+            f"#define SH_MAX_BANDS {bands}",
         ]
         self._owned: list = []
         if mirror:
@@ -160,7 +162,7 @@ class GLShading(Releasable):
                     raise ValueError("environment has been released")
                 self.texture = environment
         else:
-            chain = env.chain
+            chain = env.specular_state
             levels = [np.asarray(m.levels[0]) for m in chain.maps]
             self._cube = GLCubeMap(ctx, levels[0], mipmaps=levels[1:] or None)
             self._owned.append(self._cube)
@@ -171,19 +173,19 @@ class GLShading(Releasable):
                 log2 = np.array([log2[0], log2[0] - 1], np.float32)
             uniforms["chain_log2"] = log2
             uniforms["exponent"] = float(np.asarray(material.exponent))
-        coeffs = np.zeros((env.coefficients.shape[0], 4), np.float32)
-        coeffs[:, :c] = np.asarray(env.coefficients, np.float32)
+        coeffs = np.zeros((env.irradiance_state.shape[0], 4), np.float32)
+        coeffs[:, :c] = np.asarray(env.irradiance_state, np.float32)
         self._program = _Program("\n".join(defines) + "\n", uniforms, coeffs.tobytes())
         self._sh_buffer = ctx.buffer(self._program.sh_block)
         self._owned.append(self._sh_buffer)
         self.textures = (self.texture,)
         # The band factors are the same at every pixel: GLSL integrates them once, here.
-        bands = np.zeros((env.bands + 1, 4), np.float32)
-        bands[:, 0] = np.arange(env.bands + 1)
+        table = np.zeros((bands + 1, 4), np.float32)
+        table[:, 0] = np.arange(bands + 1)
         factors = fragment_pass(
             ctx,
             self.fragment_shader(_FRAGMENT_FACTORS),
-            [bands],
+            [table],
             "integrating the SH band factors",
             setup=self.apply,
         )
@@ -255,22 +257,23 @@ def _unit_rows(x, name: str) -> np.ndarray:
     return a
 
 
-def shade(ctx: moderngl.Context, shader, normals, views) -> np.ndarray:
-    """``shader(normals, views)`` evaluated by GLSL, one fragment per direction pair.
+def shade(ctx: moderngl.Context, shader, views, normals) -> np.ndarray:
+    """``shader.radiance(views, normals)`` evaluated by GLSL, one fragment per direction pair
+    (the same ``(view, normal)`` order).
 
-    **Arguments:** ``shader`` a ``Coated`` or ``Plastic`` (module docstring); ``normals`` and
-    ``views`` real ``[..., 3]`` (broadcast together; normalized in GLSL).
+    **Arguments:** ``shader`` a ``Coated`` or ``Plastic`` (module docstring); ``views`` and
+    ``normals`` real ``[..., 3]`` (broadcast together; normalized in GLSL).
 
     **Returns:** float32 ``[..., C]``, one fragment per pair
     (:func:`fresnelfit.gl._gl.fragment_pass`).
     """
-    n = _unit_rows(normals, "normals")
     v = _unit_rows(views, "views")
+    n = _unit_rows(normals, "normals")
     try:
         n, v = np.broadcast_arrays(n, v)
     except ValueError:
         raise ValueError(
-            f"normals and views must broadcast together; got {n.shape} and {v.shape}"
+            f"views and normals must broadcast together; got {v.shape} and {n.shape}"
         ) from None
     batch = n.shape[:-1]
     count = int(np.prod(batch))

@@ -3,7 +3,7 @@ descriptor (``fstat``) and read only from it, never again by name.
 
 :func:`open_regular` opens a file a caller names (links followed), for the public readers.
 :func:`open_inside` opens a file that must lie inside a folder, for
-:func:`fresnelfit.dataset.read`: the path is resolved (every link followed) and checked, the
+:func:`fresnelfit.io.dataset.read`: the path is resolved (every link followed) and checked, the
 resolved path is opened without following a link at its end, and what was opened must be the
 file that was checked (the same device and inode), a regular file and, where the system says
 where an open file lies (Linux's ``/proc/self/fd``, macOS's ``F_GETPATH``), inside the folder.

@@ -9,7 +9,8 @@ from jaxtyping import Array, ArrayLike, Float, Int
 from .. import _programs
 from .._numerics import float_dtype
 from .._validate import check_memory, is_traced
-from .rasterize import Fragments, _check_faces, _check_finite_rows, _real_array
+from ._checks import _check_faces, _check_finite_rows, _real_array
+from .rasterize import Fragments
 
 __all__ = ["interpolate"]
 
@@ -72,7 +73,7 @@ def interpolate(
     check_memory(
         4 * h * w * (5 * k + 8),  # corners [H, W, 3, K], the result, ids and barycentrics
         f"interpolating {k} attributes at {h} x {w} pixels",
-        hint="lower the resolution",
+        hint="use a smaller image shape",
     )
     tid = fragments.triangle_id
     if not is_traced(tid):

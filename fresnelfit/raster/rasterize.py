@@ -51,7 +51,9 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
 from .. import _programs
-from .._validate import check_memory, check_resolution, is_traced
+from .._validate import check_memory, is_traced
+from ._checks import _check_capacity, _check_inputs
+from ._clip import _clip_one, _clip_polygon, _edges, _plane_values, _planes, _screen
 
 __all__ = ["Fragments", "capacities", "rasterize"]
 
@@ -81,266 +83,12 @@ class Fragments(eqx.Module):
         return self.triangle_id >= 0
 
 
-# ---- argument checks -------------------------------------------------------------------------
-
-
-def _real_array(x, name: str):
-    """``x`` as an array of real numbers (a JAX array as given, anything else as NumPy, not yet
-    converted to JAX's dtype), or ``TypeError`` naming ``name``."""
-    if isinstance(x, jax.Array):
-        a = x
-    else:
-        try:
-            a = np.asarray(x)
-        except (TypeError, ValueError) as err:  # ragged lists
-            raise TypeError(f"{name} must be an array of real numbers; got {x!r:.80}") from err
-    if a.dtype == np.bool_ or not (
-        np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)
-    ):
-        raise TypeError(f"{name} must be an array of real numbers; got {x!r:.80}")
-    return a
-
-
-def _first_bad_row(bad: np.ndarray) -> str:
-    rows = np.nonzero(bad)[0]
-    return f"{len(rows)} of {len(bad)} rows (first: row {int(rows[0])})"
-
-
-def _check_finite_rows(a, name: str) -> None:
-    """A concrete ``a`` ``[N, ...]`` finite, and within the range of the dtype JAX stores it in
-    (a float64 value beyond float32's range would become inf).  NumPy throughout: it stays
-    concrete inside a caller's ``jit``."""
-    if is_traced(a):
-        return
-    v = np.asarray(a)
-    if np.issubdtype(v.dtype, np.integer):
-        return
-    stored = jax.dtypes.canonicalize_dtype(v.dtype)
-    with np.errstate(invalid="ignore"):
-        bad = ~np.all(np.isfinite(v).reshape(len(v), -1), axis=1)
-        if bad.any():
-            raise ValueError(f"{name} must be finite; {_first_bad_row(bad)} hold NaN or Inf")
-        big = float(np.finfo(stored).max)
-        bad = ~np.all((np.abs(v) <= big).reshape(len(v), -1), axis=1)
-    if bad.any():
-        raise ValueError(
-            f"{name} must lie within {np.dtype(stored).name}'s range (+-{big:.3g}), the dtype "
-            f"computed in; {_first_bad_row(bad)} do not: rescale or enable jax_enable_x64"
-        )
-
-
-def _check_capacity(value, name: str, lo: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < lo:
-        what = "a positive int" if lo == 1 else f"an int >= {lo}"
-        raise ValueError(f"{name} must be {what}; got {value!r}")
-    return int(value)
-
-
-def _check_faces(faces, n: int, what: str) -> jax.Array:
-    """Integer faces ``[F, 3]``, ``F >= 1``, indices (concrete) in ``[0, n)``, as int32."""
-    if isinstance(faces, jax.Array):
-        f = faces
-    else:
-        try:
-            f = np.asarray(faces)
-        except (TypeError, ValueError) as err:  # ragged lists
-            raise TypeError(f"faces must be an integer array [F, 3]; got {faces!r:.80}") from err
-    if f.dtype == np.bool_ or not np.issubdtype(f.dtype, np.integer):
-        raise TypeError(f"faces must hold integers (vertex indices); got {f.dtype}")
-    if f.ndim != 2 or f.shape[1] != 3:
-        raise ValueError(f"faces must have shape [F, 3] (triangles); got {tuple(f.shape)}")
-    if f.shape[0] == 0:
-        raise ValueError("faces must not be empty; got shape (0, 3)")
-    if not is_traced(f):
-        fa = np.asarray(f)  # NumPy: concrete even inside a caller's jit
-        if fa.min() < 0 or fa.max() >= n:
-            i, k = (int(a) for a in np.argwhere((fa < 0) | (fa >= n))[0])
-            raise ValueError(
-                f"faces must index {what}, in [0, {n - 1}]; got faces[{i}, {k}] = {int(fa[i, k])}"
-            )
-    return jnp.asarray(f, jnp.int32)
-
-
-def _check_inputs(clip_positions, faces, resolution, clip_distance):
-    resolution = check_resolution(resolution)
-    pos = _real_array(clip_positions, "clip_positions")
-    if pos.ndim != 2 or pos.shape[1] != 4:
-        raise ValueError(f"clip_positions must have shape [V, 4]; got {tuple(pos.shape)}")
-    if not np.issubdtype(pos.dtype, np.floating):
-        raise TypeError(f"clip_positions must be floating point; got {pos.dtype}")
-    n = pos.shape[0]
-    if n == 0:
-        raise ValueError("clip_positions must not be empty; got 0 vertices")
-    f = _check_faces(faces, n, "the vertices of clip_positions")
-    _check_finite_rows(pos, "clip_positions")
-    if clip_distance is not None:
-        cd = _real_array(clip_distance, "clip_distance")
-        if cd.shape != (n,):
-            raise ValueError(
-                f"clip_distance must have shape [V] = [{n}] (one value per vertex); got "
-                f"{tuple(cd.shape)}"
-            )
-        _check_finite_rows(cd, "clip_distance")
-        clip_distance = jnp.asarray(cd)
-    return jnp.asarray(pos), f, resolution, clip_distance
-
-
-# ---- clipping --------------------------------------------------------------------------------
-
-_SQRT3_2 = math.sqrt(3.0) / 2
-_GUARD_DIRECTIONS = ((0.0, 1.0), (-_SQRT3_2, -0.5), (_SQRT3_2, -0.5))
-
-
-def _guard_beta(resolution) -> float:
-    """The guard planes' ``beta``: 64, less for large images so that clipped vertices stay
-    within about 2^14 pixels of the image (where 1/256-pixel snapping is exact in float32),
-    and at least 3 (the planes must contain GL's view volume, which needs beta >= 2.37)."""
-    return float(min(64.0, max(3.0, 2.0**14 / max(resolution) - 1.5)))
-
-
-def _planes(resolution, user: bool) -> tuple[tuple[float, ...], ...]:
-    """Clip planes as coefficients of ``(x, y, z, w[, u])`` (``u``: the user clip distance);
-    a point is kept where every plane's value is >= 0."""
-    beta = _guard_beta(resolution)
-    tail = (0.0,) if user else ()
-    planes = [(0.0, 0.0, 1.0, 1.0, *tail)]  # near: z + w >= 0
-    if user:
-        planes.append((0.0, 0.0, 0.0, 0.0, 1.0))
-    planes += [(-c, -s, -1.0, beta, *tail) for c, s in _GUARD_DIRECTIONS]
-    return tuple(planes)
-
-
-def _plane_values(v, planes):
-    """Each plane's value at points ``v [..., D]`` -> ``[..., P]``: the non-zero terms summed
-    in a fixed order, so a vertex gets bitwise the same values wherever it is evaluated."""
-    out = []
-    for coef in planes:
-        acc = None
-        for k, a in enumerate(coef):
-            if a == 0:
-                continue
-            term = v[..., k] if a == 1 else a * v[..., k]
-            acc = term if acc is None else acc + term
-        out.append(acc)
-    return jnp.stack(out, -1)
-
-
-def _cut(pa, pb, da, db):
-    """Where segment ``(a, b)`` crosses ``d = 0``; the endpoints are put in a canonical
-    (lexicographic) order first, so both triangles of an edge make bitwise the same point."""
-    swap = _lex_less(pb, pa)
-    p0, p1 = jnp.where(swap[..., None], pb, pa), jnp.where(swap[..., None], pa, pb)
-    d0, d1 = jnp.where(swap, db, da), jnp.where(swap, da, db)
-    denom = d0 - d1
-    t = d0 / jnp.where(denom != 0, denom, 1.0)
-    return p0 + t[..., None] * (p1 - p0)
-
-
-def _clip_one(tri, d):
-    """Clip triangles ``[F, 3, D]`` to ``d >= 0`` (``d [F, 3]``: one plane's values).
-
-    Returns two slots per triangle: vertices ``[F, 2, 3, D]`` and validity ``[F, 2]``; the
-    corner order (orientation) is kept.
-    """
-    inside = d >= 0
-    n_in = jnp.sum(inside, axis=-1)
-    # Rotate each triangle so that its odd vertex (the only one inside, or the only one
-    # outside) comes first; a rotation keeps the orientation.
-    lone_in = n_in == 1
-    lone = jnp.where(lone_in, jnp.argmax(inside, -1), jnp.argmin(inside, -1))
-    order = (lone[:, None] + jnp.arange(3)[None, :]) % 3
-    rt = jnp.take_along_axis(tri, order[:, :, None], axis=1)
-    rd = jnp.take_along_axis(d, order, axis=1)
-    q01 = _cut(rt[:, 0], rt[:, 1], rd[:, 0], rd[:, 1])
-    q02 = _cut(rt[:, 0], rt[:, 2], rd[:, 0], rd[:, 2])
-    v0, v1, v2 = rt[:, 0], rt[:, 1], rt[:, 2]
-    # One vertex inside: (v0, q01, q02).  Two inside (v0 outside): the quad (q01, v1, v2, q02)
-    # as (q01, v1, v2) and (q01, v2, q02).
-    lone3 = lone_in[:, None, None]
-    full = (n_in == 3)[:, None, None]
-    first_v = jnp.where(
-        full, tri, jnp.where(lone3, jnp.stack([v0, q01, q02], 1), jnp.stack([q01, v1, v2], 1))
-    )
-    verts = jnp.stack([first_v, jnp.stack([q01, v2, q02], 1)], 1)
-    valid = jnp.stack([n_in > 0, n_in == 2], 1)
-    return verts, valid
-
-
-def _clip_polygon(tri, planes):
-    """Clip triangles ``[C, 3, D]`` to every plane in turn (Sutherland-Hodgman) and fan the
-    convex polygons that remain: vertices ``[C, N - 2, 3, D]`` and validity ``[C, N - 2]``
-    with ``N = 3 + len(planes)`` (each plane adds at most one corner to a convex polygon)."""
-    c, _, dim = tri.shape
-    n_max = 3 + len(planes)
-    verts = jnp.zeros((c, n_max, dim), tri.dtype).at[:, :3].set(tri)
-    count = jnp.full((c,), 3, jnp.int32)
-    idx = jnp.arange(n_max, dtype=jnp.int32)[None, :]
-    rows = jnp.arange(c, dtype=jnp.int32)[:, None]
-    for plane in planes:
-        d = _plane_values(verts, (plane,))[..., 0]  # [C, N]
-        valid = idx < count[:, None]
-        nxt = jnp.where(idx + 1 < count[:, None], idx + 1, 0)
-        vn = jnp.take_along_axis(verts, nxt[..., None], axis=1)
-        dn = jnp.take_along_axis(d, nxt, axis=1)
-        inside, inside_n = d >= 0, dn >= 0
-        q = _cut(verts, vn, d, dn)
-        # Per edge (corner i to corner i + 1): corner i if inside, then the crossing if any.
-        keep = jnp.stack([valid & inside, valid & (inside != inside_n)], 2).reshape(c, 2 * n_max)
-        cand_v = jnp.stack([verts, q], 2).reshape(c, 2 * n_max, dim)
-        at = jnp.where(keep, jnp.cumsum(keep, axis=1) - 1, n_max)  # n_max: dropped
-        verts = jnp.zeros_like(verts).at[rows, at].set(cand_v, mode="drop")
-        count = jnp.minimum(jnp.sum(keep, axis=1), n_max).astype(jnp.int32)
-    k = jnp.arange(1, n_max - 1)
-    fan_v = jnp.stack(
-        [jnp.broadcast_to(verts[:, :1], (c, n_max - 2, dim)), verts[:, 1:-1], verts[:, 2:]], 2
-    )
-    return fan_v, k[None, :] + 1 < count[:, None]
-
-
-def _lex_less(a, b):
-    """``a < b`` lexicographically over the last axis (for canonical edge order)."""
-    less = jnp.zeros(a.shape[:-1], bool)
-    equal = jnp.ones(a.shape[:-1], bool)
-    for k in range(a.shape[-1]):
-        less = less | (equal & (a[..., k] < b[..., k]))
-        equal = equal & (a[..., k] == b[..., k])
-    return less
-
-
-def _screen(v, h, w):
-    """Clip ``[..., 4+]`` -> screen ``x, y`` (pixels, row 0 at the top), ``z_ndc``, ``w``
-    (finite only where ``w != 0``; the set-up drops slots with a corner at ``w <= 0``)."""
-    wc = v[..., 3]
-    inv = 1.0 / jnp.where(wc != 0, wc, 1.0)
-    x = (v[..., 0] * inv + 1) * (0.5 * w)
-    y = (1 - v[..., 1] * inv) * (0.5 * h)
-    return x, y, v[..., 2] * inv, wc
-
-
-def _edges(x, y):
-    """Canonical edges of triangles ``x, y [..., 3]`` (screen, snapped): for edge ``k`` (from
-    corner ``k + 1`` to ``k + 2``) the coefficients ``(a, b)`` and base point ``(x0, y0)`` of
-    ``e(p) = a (px - x0) + b (py - y0)`` with the endpoints in a canonical order (by position),
-    and the sign that orients the edge as the triangle traverses it.  On the 1/256-pixel grid
-    the differences are exact in float32, and the triangles sharing an edge evaluate bitwise
-    the same expression."""
-    out = []
-    for k in range(3):
-        i, j = (k + 1) % 3, (k + 2) % 3
-        xi, yi, xj, yj = x[..., i], y[..., i], x[..., j], y[..., j]
-        swap = (xj < xi) | ((xj == xi) & (yj < yi))
-        x0, y0 = jnp.where(swap, xj, xi), jnp.where(swap, yj, yi)
-        x1, y1 = jnp.where(swap, xi, xj), jnp.where(swap, yi, yj)
-        out.append((y0 - y1, x1 - x0, x0, y0, jnp.where(swap, -1.0, 1.0)))
-    return out
-
-
-def _classify(pos, faces, resolution, clip_distance, checked_faces=True):
+def _classify(pos, faces, shape, clip_distance, checked_faces=True):
     """Each triangle's corners ``[F, 3, D]`` (clip position, then the user clip distance if
     any; no gradient), the clip planes' values there ``[F, 3, P]``, and which triangles are
     drawn whole or cut by one plane (``simple``) or cut by several (``multi``)."""
     n_v = pos.shape[0]
-    planes = _planes(resolution, clip_distance is not None)
+    planes = _planes(shape, clip_distance is not None)
     vdata = pos
     if clip_distance is not None:
         vdata = jnp.concatenate([pos, clip_distance.astype(pos.dtype)[:, None]], axis=1)
@@ -358,13 +106,11 @@ def _classify(pos, faces, resolution, clip_distance, checked_faces=True):
     return tri, d, planes, ~gone & (n_cut <= 1), ~gone & (n_cut >= 2), cut
 
 
-def _setup(pos, faces, resolution, cull_backfaces, clip_distance, max_clipped, checked_faces):
+def _setup(pos, faces, shape, cull_backfaces, clip_distance, max_clipped, checked_faces):
     """Clipping, screen set-up, bounding boxes and tile counts of every triangle slot."""
-    h, w = resolution
+    h, w = shape
     f = faces.shape[0]
-    tri, d, planes, simple, multi, cut = _classify(
-        pos, faces, resolution, clip_distance, checked_faces
-    )
+    tri, d, planes, simple, multi, cut = _classify(pos, faces, shape, clip_distance, checked_faces)
     # Cut by at most one plane: that plane (or, uncut, the near plane: the whole triangle).
     k_sel = jnp.argmax(cut, axis=-1)
     d_sel = jnp.take_along_axis(d, k_sel[:, None, None], axis=2)[..., 0]
@@ -442,13 +188,13 @@ def _setup(pos, faces, resolution, cull_backfaces, clip_distance, max_clipped, c
 
 
 @_programs.jit
-def _multi_count(pos, faces, resolution, clip_distance=None):
-    return jnp.sum(_classify(pos, faces, resolution, clip_distance)[4])
+def _multi_count(pos, faces, shape, clip_distance=None):
+    return jnp.sum(_classify(pos, faces, shape, clip_distance)[4])
 
 
 @_programs.jit
-def _pair_total(pos, faces, resolution, cull_backfaces, clip_distance, max_clipped):
-    st = _setup(pos, faces, resolution, cull_backfaces, clip_distance, max_clipped, True)
+def _pair_total(pos, faces, shape, cull_backfaces, clip_distance, max_clipped):
+    st = _setup(pos, faces, shape, cull_backfaces, clip_distance, max_clipped, True)
     return st["total"]
 
 
@@ -456,15 +202,15 @@ def _pair_total(pos, faces, resolution, cull_backfaces, clip_distance, max_clipp
 def _rasterize(
     pos,
     faces,
-    resolution,
+    shape,
     cull_backfaces,
     max_tile_pairs,
     clip_distance,
     max_clipped,
     checked_faces=True,
 ):
-    h, w = resolution
-    st = _setup(pos, faces, resolution, cull_backfaces, clip_distance, max_clipped, checked_faces)
+    h, w = shape
+    st = _setup(pos, faces, shape, cull_backfaces, clip_distance, max_clipped, checked_faces)
     owner = st["owner"]
     x, y, z, edges, area, orient = st["x"], st["y"], st["z"], st["edges"], st["area"], st["orient"]
     tx0, ty0, ntx, counts, total = st["tx0"], st["ty0"], st["ntx"], st["counts"], st["total"]
@@ -541,15 +287,15 @@ def _rasterize(
 _BYTES_PER_SLOT, _BYTES_PER_PAIR, _BYTES_PER_PIXEL = 160, 128, 192
 
 
-def _check_raster_memory(n_faces, resolution, max_tile_pairs=0, max_clipped=0, extra=0, what=""):
-    h, w = resolution
+def _check_raster_memory(n_faces, shape, max_tile_pairs=0, max_clipped=0, extra=0, what=""):
+    h, w = shape
     slots = 2 * n_faces + max_clipped * 6
     need = _BYTES_PER_SLOT * slots + _BYTES_PER_PAIR * max_tile_pairs
     need += _BYTES_PER_PIXEL * h * w + extra
     desc = what or f"rasterizing {n_faces} triangles at {h} x {w} pixels"
     if max_tile_pairs:
         desc += f" ({max_tile_pairs} triangle-tile pairs)"
-    hint = "lower the resolution or split the mesh"
+    hint = "use a smaller image shape or split the mesh"
     if max_tile_pairs:
         hint += " (or pass smaller max_tile_pairs / max_clipped_triangles)"
     check_memory(need, desc, hint=hint)
@@ -558,7 +304,7 @@ def _check_raster_memory(n_faces, resolution, max_tile_pairs=0, max_clipped=0, e
 def rasterize(
     clip_positions: Float[ArrayLike, "V 4"],
     faces: Int[ArrayLike, "F 3"],
-    resolution: tuple[int, int],
+    shape: tuple[int, int],
     *,
     cull_backfaces: bool = False,
     max_tile_pairs: int | None = None,
@@ -590,40 +336,38 @@ def rasterize(
     **Raises** (concrete arguments) ``TypeError`` for non-numeric or non-floating positions,
     non-integer faces or a non-numeric clip distance; ``ValueError`` for wrong shapes, empty
     inputs, NaN or Inf (also a float64 value beyond float32's range when JAX stores float32),
-    a face index outside ``[0, V)``, a bad resolution or capacity; and
+    a face index outside ``[0, V)``, a bad shape or capacity; and
     :class:`~fresnelfit._validate.RequestTooLargeError` (a ``ValueError``) when the estimated
     memory exceeds the machine's, before allocating.  **Under** ``jit``/``vmap``/``grad`` only
     shapes (and the memory estimate) are checked: a triangle with a non-finite corner or an
     index outside ``[0, V)`` is not drawn.
     """
-    pos, f, resolution, clip_distance = _check_inputs(
-        clip_positions, faces, resolution, clip_distance
-    )
-    h, w = resolution
+    pos, f, shape, clip_distance = _check_inputs(clip_positions, faces, shape, clip_distance)
+    h, w = shape
     n_faces = f.shape[0]
-    _check_raster_memory(n_faces, resolution)
+    _check_raster_memory(n_faces, shape)
     if h * w >= 2**31 - 1:  # pixel indices are int32
-        raise ValueError(f"resolution must have fewer than 2^31 pixels; got {h} x {w}")
+        raise ValueError(f"shape must have fewer than 2^31 pixels; got {h} x {w}")
     if n_faces * _KEY >= 2**31:  # slot keys are int32
         raise ValueError(f"faces must number fewer than 2^28; got {n_faces}")
     if max_clipped_triangles is None:
-        max_clipped = _default_clipped(pos, f, resolution, clip_distance)
+        max_clipped = _default_clipped(pos, f, shape, clip_distance)
     else:
         max_clipped = _check_capacity(max_clipped_triangles, "max_clipped_triangles", 0)
     if max_tile_pairs is None:
         max_tile_pairs = _default_capacity(
-            pos, f, resolution, bool(cull_backfaces), clip_distance, max_clipped
+            pos, f, shape, bool(cull_backfaces), clip_distance, max_clipped
         )
     else:
         max_tile_pairs = _check_capacity(max_tile_pairs, "max_tile_pairs", 1)
-    _check_raster_memory(n_faces, resolution, max_tile_pairs, max_clipped)
+    _check_raster_memory(n_faces, shape, max_tile_pairs, max_clipped)
     for value, name in ((max_tile_pairs, "max_tile_pairs"), (max_clipped, "max_clipped_triangles")):
         if value >= 2**31:  # indexed with int32
             raise ValueError(f"{name} must be below 2^31; got {value}")
     ids_slot, overflow, clip_overflow, owner = _rasterize(
         pos,
         f,
-        resolution,
+        shape,
         bool(cull_backfaces),
         max_tile_pairs,
         clip_distance,
@@ -641,7 +385,7 @@ def rasterize(
         overflow,
         "rasterize: more (triangle, tile) pairs than max_tile_pairs; pass a larger value",
     )
-    return _fragments(pos, f, ids_slot, owner, resolution)
+    return _fragments(pos, f, ids_slot, owner, shape)
 
 
 def _fail_if(x: jax.Array, flag: jax.Array, message: str) -> jax.Array:
@@ -657,7 +401,7 @@ def _fail_if(x: jax.Array, flag: jax.Array, message: str) -> jax.Array:
 def capacities(
     clip_positions: Float[ArrayLike, "*views V 4"],
     faces: Int[ArrayLike, "F 3"],
-    resolution: tuple[int, int],
+    shape: tuple[int, int],
     *,
     cull_backfaces: bool = False,
     clip_distance: Float[ArrayLike, "*views V"] | None = None,
@@ -678,9 +422,7 @@ def capacities(
         raise ValueError(
             f"clip_distance must give one row per view ({len(views)}); got {len(distances)}"
         )
-    checked = [
-        _check_inputs(v, faces, resolution, d) for v, d in zip(views, distances, strict=True)
-    ]
+    checked = [_check_inputs(v, faces, shape, d) for v, d in zip(views, distances, strict=True)]
     clipped = max(_default_clipped(p, f, r, d) for p, f, r, d in checked)
     pairs = max(
         _default_capacity(p, f, r, bool(cull_backfaces), d, clipped) for p, f, r, d in checked
@@ -706,31 +448,29 @@ def _count_now(fn, *args) -> int:
     return int(out)
 
 
-def _default_clipped(pos, faces, resolution, clip_distance=None) -> int:
+def _default_clipped(pos, faces, shape, clip_distance=None) -> int:
     if is_traced(pos) or is_traced(faces) or is_traced(clip_distance):
         return min(faces.shape[0], TRACED_MAX_CLIPPED)
-    need = _count_now(_multi_count, pos, faces, resolution, clip_distance)
+    need = _count_now(_multi_count, pos, faces, shape, clip_distance)
     return 0 if need == 0 else min(-(-need // 16) * 16, faces.shape[0])
 
 
 def _default_capacity(
-    pos, faces, resolution, cull_backfaces=False, clip_distance=None, max_clipped=None
+    pos, faces, shape, cull_backfaces=False, clip_distance=None, max_clipped=None
 ) -> int:
-    h, w = resolution
+    h, w = shape
     tiles = math.ceil(h / TILE) * math.ceil(w / TILE)
     if is_traced(pos) or is_traced(faces) or is_traced(clip_distance):
         return 8 * faces.shape[0] + 4 * tiles
     if max_clipped is None:
-        max_clipped = _default_clipped(pos, faces, resolution, clip_distance)
+        max_clipped = _default_clipped(pos, faces, shape, clip_distance)
     # The exact count, from the same set-up code, rounded up.
-    need = _count_now(
-        _pair_total, pos, faces, resolution, cull_backfaces, clip_distance, max_clipped
-    )
+    need = _count_now(_pair_total, pos, faces, shape, cull_backfaces, clip_distance, max_clipped)
     return _round_up(max(need, 1))
 
 
 @_programs.jit
-def _fragments(pos, faces, ids_slot, owner, resolution) -> Fragments:
+def _fragments(pos, faces, ids_slot, owner, shape) -> Fragments:
     """Differentiable barycentrics and depth of the winning triangles (one compiled program:
     called eagerly, its few dozen operations would each be compiled, or loaded, on their own).
 
@@ -743,7 +483,7 @@ def _fragments(pos, faces, ids_slot, owner, resolution) -> Fragments:
     no division by a small ``w`` (a corner near or behind the eye) amplifies rounding.  The
     depth is ``(b . z) / (b . w)``.  Per triangle one row of coefficients, per pixel one gather.
     """
-    h, w = resolution
+    h, w = shape
     covered = ids_slot >= 0
     slot = jnp.where(covered, ids_slot, 0)
     tri_id = jnp.where(covered, owner[slot], -1)

@@ -1,7 +1,8 @@
 """The fast method of :mod:`fresnelfit.prefilter`: plans and sums for exact Phong prefiltering.
 
 :func:`_fast` prefilters a map with a concrete exponent through the truncated lobe sums of
-:mod:`fresnelfit._lobes`.  Its plan (which source texels each target tile must visit: NumPy
+:mod:`fresnelfit.prefilter._lobes`.  Its plan (which source texels each target tile must
+visit: NumPy
 work, about a second for a 6 x 128^2 chain) depends only on the map's kind, grid, sizes and
 exponent, so it is made once per process (:func:`_phong_plan`) and kept in the cache folder's
 ``plans/`` (:mod:`fresnelfit._cache`) for later processes, named by a hash of the job and of
@@ -21,9 +22,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _cache, _lobes, _programs
-from ._validate import check_memory
-from .envmap import AbstractEnvMap
+from .. import _cache, _programs
+from .._validate import check_memory
+from ..envmap import AbstractEnvMap
+from ..envmap.convert import _LAYERS, _build, _shape
+from . import _lobes
 
 
 def _convention(envmap) -> str | None:
@@ -38,11 +41,12 @@ def _local_grid(cls, shape: tuple[int, int], convention: str | None = None):
     The directions are float32, what a compiled ``texel_directions`` of an unrotated map of this
     kind and shape returns (an eager call may round a few of them differently in the last bit).
     They are nearly but not exactly unit: the definition normalizes them, and both methods sum
-    with these same vectors (see :func:`fresnelfit._lobes.make_plan`), since a direction off by
+    with these same vectors (see :func:`fresnelfit.prefilter._lobes.make_plan`), since a
+    direction off by
     one float32 rounding (``~6e-8``) changes a weight by ``s 6e-8`` times the angle to the
     lobe's axis.
     """
-    from .envmap.convert import _LAYERS, _build
+    from ..envmap.convert import _LAYERS, _build
 
     layers = _LAYERS.get(cls, 1)
     h, w = shape
@@ -75,7 +79,7 @@ def _plan_name(cls, src_shape, dst_shape, exponent: float, view, convention) -> 
     """The name under which the plan of this job is kept across processes, in ``plans/`` of
     fresnelfit's cache folder (:mod:`fresnelfit._cache`): a hash of the job and of the code
     that makes plans, so an edited planner never reads an old plan.  The file holds the name
-    too (:func:`fresnelfit._lobes.parse_plan`): a renamed file is no other job's plan."""
+    too (:func:`fresnelfit.prefilter._lobes.parse_plan`): a renamed file is no other job's plan."""
     code = hashlib.sha256()
     for module in (_lobes, sys.modules[__name__]):
         code.update(Path(module.__file__).read_bytes())
@@ -90,7 +94,7 @@ def _plan_name(cls, src_shape, dst_shape, exponent: float, view, convention) -> 
 def _phong_plan(
     cls, src_shape, dst_shape, exponent: float, view=None, convention=None
 ) -> _lobes.Plan:
-    """The fast method's plan (:mod:`fresnelfit._lobes`): made once per process, and read
+    """The fast method's plan (:mod:`fresnelfit.prefilter._lobes`): made once per process, and read
     back from the cache folder by later processes (planning a chain is NumPy work that a
     warm first call would otherwise repeat)."""
     folder = _cache.folder("plans")
@@ -133,7 +137,6 @@ def _half_vectors(d, omega, view):
 
 def _check_fast_memory(cls, src_shape, dst_shape, exponent: float, channels: int) -> None:
     """Refuse a fast prefiltering whose plan and results cannot fit (an upper estimate)."""
-    from .envmap.convert import _LAYERS
 
     layers = _LAYERS.get(cls, 1)
     nt = layers * dst_shape[0] * dst_shape[1]
@@ -157,7 +160,6 @@ def _check_fast_memory(cls, src_shape, dst_shape, exponent: float, channels: int
 
 
 def _fast(envmap: AbstractEnvMap, exponent: float, resolution, view=None) -> AbstractEnvMap:
-    from .envmap.convert import _build, _shape
 
     cls = type(envmap)
     src_shape, dst_shape = envmap.resolution, _shape(cls, resolution)

@@ -1,34 +1,4 @@
-r"""Fresnel reflectance: exact dielectric and conductor formulas, and their approximations.
-
-Conventions (the same everywhere in fresnelfit):
-
-* ``cos_theta`` is the cosine of the angle between the surface normal and the direction of the
-  incident light, measured on the side the light comes from; it lies in ``[0, 1]``
-  (1 = normal incidence, 0 = grazing).  Back-facing configurations are the caller's business:
-  flip the normal and swap ``ior`` and ``ior_outside``.
-* ``ior`` is the refractive index of the medium the light would enter (``n_t``) and
-  ``ior_outside`` that of the medium it comes from (``n_i``, default 1: vacuum or air).  The
-  *relative* IOR is ``ior / ior_outside``.  A relative IOR below 1 (light leaving glass or water)
-  is valid; beyond the critical angle the light is totally internally reflected and the
-  reflectance is exactly 1.
-* Reflectances are fractions of incident power in ``[0, 1]``; for unpolarized light they are the
-  mean of the s- and p-polarized reflectances.
-
-Every function broadcasts its arguments (NumPy rules), computes in float32 unless an argument is
-a float64 array and ``jax_enable_x64`` is on, and is differentiable in every argument with finite
-gradients on the whole closed domain: ``cos_theta`` exactly 0 and 1, relative IOR exactly 1, and
-both sides of the critical angle.  (At exactly the critical angle the one-sided derivative of
-the exact reflectance is infinite; the returned gradient there is that of the totally reflecting
-side, 0.)  Square roots and divisions are sanitised *before* they are evaluated, so no NaN
-reaches a gradient.
-
-Invalid arguments raise ``ValueError`` when the values are concrete (NumPy arrays, Python
-numbers, JAX arrays outside ``jit``): IORs and extinction coefficients must be at most
-``MAX_IOR`` (``1e6``: beyond it the formulas' intermediate terms leave float32's range), and
-arguments whose shapes do not broadcast are named.  Under a JAX transformation the checks
-cannot run; there ``cos_theta`` is clamped to ``[0, 1]`` and the result is NaN wherever an IOR
-is ``<= 0``, an extinction coefficient is negative, or ``r0`` is outside its range.
-"""
+"""The Fresnel formulas as functions of arrays (the conventions: :mod:`fresnelfit.fresnel`)."""
 
 from __future__ import annotations
 
@@ -36,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from ._numerics import as_float, elementwise_partials, float_dtype, safe_div, safe_sqrt
-from ._validate import check_range
+from .._numerics import as_float, elementwise_partials, float_dtype, safe_div, safe_sqrt
+from .._validate import check_range
 
 __all__ = [
     "F82_COS",
@@ -45,6 +15,7 @@ __all__ = [
     "brewster_cos",
     "conductor",
     "critical_cos",
+    "diffuse_reflectance",
     "exact",
     "exact_sp",
     "f82_tint",
@@ -313,30 +284,31 @@ def ior_from_r0(
 
 def conductor(
     cos_theta: Float[ArrayLike, "*#batch"],
-    eta: Float[ArrayLike, "*#batch"],
+    ior: Float[ArrayLike, "*#batch"],
     k: Float[ArrayLike, "*#batch"],
     ior_outside: Float[ArrayLike, "*#batch"] = 1.0,
 ) -> Float[Array, "*batch"]:
-    r"""Exact unpolarized reflectance of a conductor with complex IOR ``eta + i k``.
+    r"""Exact unpolarized reflectance of a conductor with complex IOR ``ior + i k``.
 
-    The closed form for a complex relative index ``n = (eta + i k) / ior_outside`` (e.g.
+    The closed form for a complex relative index ``n = (ior + i k) / ior_outside`` (e.g.
     Lazányi and Szirmay-Kalos 2005, eqs. 3-4): with ``s^2 = 1 - cos^2``,
-    ``a^2 + b^2 = sqrt((eta^2 - k^2 - s^2)^2 + 4 eta^2 k^2)`` and
-    ``a = sqrt((a^2 + b^2 + eta^2 - k^2 - s^2) / 2)``,
+    ``a^2 + b^2 = sqrt((n^2 - k^2 - s^2)^2 + 4 n^2 k^2)`` and
+    ``a = sqrt((a^2 + b^2 + n^2 - k^2 - s^2) / 2)`` (``n``, ``k`` relative to ``ior_outside``),
 
     $$R_s = \frac{a^2+b^2 - 2a\cos + \cos^2}{a^2+b^2 + 2a\cos + \cos^2},\quad
       R_p = R_s \frac{\cos^2(a^2+b^2) - 2a\cos s^2 + s^4}{\cos^2(a^2+b^2) + 2a\cos s^2 + s^4},$$
 
     and ``R = (R_s + R_p) / 2``.  At normal incidence it is
-    ``((eta - 1)^2 + k^2) / ((eta + 1)^2 + k^2)``; with ``k = 0`` it equals :func:`exact` with
-    ``ior = eta``.
+    ``((n - 1)^2 + k^2) / ((n + 1)^2 + k^2)``; with ``k = 0`` it equals :func:`exact` with
+    the same ``ior``.
 
-    **Arguments:** ``cos_theta`` in [0, 1]; ``eta`` > 0; ``k`` >= 0 (the extinction
+    **Arguments:** ``cos_theta`` in [0, 1]; ``ior`` > 0, the real part of the metal's
+    (absolute) refractive index; ``k`` >= 0 (the extinction
     coefficient); ``ior_outside`` > 0, the (real) IOR of the medium the light comes from.
     """
-    dtype = _common_dtype(cos_theta=cos_theta, eta=eta, k=k, ior_outside=ior_outside)
+    dtype = _common_dtype(cos_theta=cos_theta, ior=ior, k=k, ior_outside=ior_outside)
     cos = _cos_input(cos_theta, dtype)
-    n = _ior_input(eta, "eta", dtype)
+    n = _ior_input(ior, "ior", dtype)
     check_range(k, "k", lo=0.0, hi=MAX_IOR, meaning="extinction coefficient")
     kk = as_float(k, dtype)
     ni = _ior_input(ior_outside, "ior_outside", dtype)
@@ -407,22 +379,22 @@ def f82_tint(
 
 
 def f82_tint_from_conductor(
-    eta: Float[ArrayLike, "*#batch"],
+    ior: Float[ArrayLike, "*#batch"],
     k: Float[ArrayLike, "*#batch"],
     ior_outside: Float[ArrayLike, "*#batch"] = 1.0,
 ) -> tuple[Float[Array, "*batch"], Float[Array, "*batch"]]:
     """``(r0, tint)`` for :func:`f82_tint` matching :func:`conductor` at 0 and ~82 degrees."""
-    dtype = _common_dtype(eta=eta, k=k, ior_outside=ior_outside)
+    dtype = _common_dtype(ior=ior, k=k, ior_outside=ior_outside)
     one = jnp.ones((), dtype)
-    r0 = conductor(one, eta, k, ior_outside)
-    r82 = conductor(jnp.asarray(F82_COS, dtype), eta, k, ior_outside)
+    r0 = conductor(one, ior, k, ior_outside)
+    r82 = conductor(jnp.asarray(F82_COS, dtype), ior, k, ior_outside)
     s82 = r0 + (1 - r0) * (1 - F82_COS) ** 5
     return r0, r82 / s82
 
 
 def lazanyi(
     cos_theta: Float[ArrayLike, "*#batch"],
-    eta: Float[ArrayLike, "*#batch"],
+    ior: Float[ArrayLike, "*#batch"],
     k: Float[ArrayLike, "*#batch"],
     a: Float[ArrayLike, "*#batch"] = 0.0,
     alpha: Float[ArrayLike, "*#batch"] = 6.0,
@@ -431,17 +403,17 @@ def lazanyi(
 
     Lazányi, I. and Szirmay-Kalos, L. "Fresnel Term Approximations for Metals." WSCG 2005:
 
-    $$F(\theta) \approx \frac{(\eta - 1)^2 + 4\eta(1 - \cos\theta)^5 + k^2}{(\eta + 1)^2 + k^2}
+    $$F(\theta) \approx \frac{(n - 1)^2 + 4n(1 - \cos\theta)^5 + k^2}{(n + 1)^2 + k^2}
        - a \cos\theta (1 - \cos\theta)^\alpha,$$
 
     exact at normal incidence and at grazing; ``a`` (>= 0) is fitted per material to pull the
     curve down near grazing, with ``alpha`` around 6 (the value :func:`f82_tint` fixes).  With
-    ``a = 0`` this is Schlick's polynomial with ``R0`` of the complex IOR.  The IOR is relative to
-    vacuum.
+    ``a = 0`` this is Schlick's polynomial with ``R0`` of the complex IOR.  ``ior + i k`` is
+    the metal's IOR relative to vacuum (``n = ior`` above).
     """
-    dtype = _common_dtype(cos_theta=cos_theta, eta=eta, k=k, a=a, alpha=alpha)
+    dtype = _common_dtype(cos_theta=cos_theta, ior=ior, k=k, a=a, alpha=alpha)
     cos = _clamp01(_cos_input(cos_theta, dtype))
-    n = _ior_input(eta, "eta", dtype)
+    n = _ior_input(ior, "ior", dtype)
     check_range(k, "k", lo=0.0, hi=MAX_IOR, meaning="extinction coefficient")
     check_range(a, "a", lo=0.0, meaning="grazing correction weight")
     check_range(alpha, "alpha", lo=0.0, lo_open=True, meaning="grazing correction exponent")
@@ -455,3 +427,26 @@ def lazanyi(
     pw = jnp.where(m > 0, safe_m**al, jnp.zeros_like(m))
     valid = (n > 0) & (kk >= 0) & (aa >= 0) & (al > 0)
     return _nan_unless(valid, base - aa * cos * pw)
+
+
+def diffuse_reflectance(eta: Float[ArrayLike, "*#batch"]) -> Float[Array, "*batch"]:
+    r"""Mitsuba 3's fit of the diffuse Fresnel reflectance ``F_dr(eta) = 2 int_0^1 F(mu; eta) mu
+    dmu`` (``fresnel_diffuse_reflectance`` in Mitsuba's ``fresnel.h``), ``eta`` the relative IOR.
+
+    For ``eta < 1`` the fit of Egan and Hilgeman (1973),
+    ``-1.4399 eta^2 + 0.7099 eta + 0.6681 + 0.0636 / eta``; otherwise that of d'Eon and Irving
+    (2011), a quintic in ``x = 1 / eta``:
+    ``0.919317 - 3.4793 x + 6.75335 x^2 - 7.80989 x^3 + 4.98554 x^4 - 1.36881 x^5``.
+    ``diffuse_reflectance(1 / 1.5) = 0.596811`` (quadrature, by mpmath: 0.596346): this is
+    the internal reflectance Mitsuba's ``plastic`` uses, reproduced so that fresnelfit agrees
+    with it.  Differentiable in ``eta`` (> 0).
+    """
+    check_range(eta, "eta", lo=0.0, lo_open=True, meaning="a relative refractive index")
+    e = as_float(eta, float_dtype(eta))
+    safe = jnp.where(e > 0, e, 1)
+    x = 1 / safe
+    approx_1 = 0.0636 * x + (safe * (safe * -1.4399 + 0.7099) + 0.6681)
+    approx_2 = 0.919317 + x * (
+        -3.4793 + x * (6.75335 + x * (-7.80989 + x * (4.98554 + x * -1.36881)))
+    )
+    return jnp.where(e > 0, jnp.where(e < 1, approx_1, approx_2), jnp.nan)

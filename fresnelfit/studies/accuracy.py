@@ -38,8 +38,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from . import fresnel
-from ._validate import check_memory
+from .. import fresnel
+from .._validate import check_memory
 
 __all__ = [
     "DIELECTRIC_MODELS",
@@ -65,7 +65,7 @@ DIELECTRIC_MODELS: dict[str, Callable] = {
 class ModelError:
     """Error statistics of one approximate model in one configuration (angles in degrees)."""
 
-    config: str  # e.g. "n=1.5 outside" or "eta=0.2 k=3"
+    config: str  # e.g. "n=1.5 outside" or "n=0.2 k=3"
     model: str
     max_over: float
     max_over_deg: float
@@ -276,26 +276,27 @@ def conductor_accuracy(
 ) -> AccuracyStudy:
     """Compare Schlick and F82-tint with :func:`fresnelfit.fresnel.conductor`.
 
-    ``complex_iors`` holds ``(eta, k)`` pairs.  Schlick uses the exact ``R0`` of each complex
-    IOR; F82-tint uses :func:`fresnelfit.fresnel.f82_tint_from_conductor`.  Other arguments as
-    for :func:`fresnel_accuracy`.
+    ``complex_iors`` holds ``(ior, k)`` pairs (the metal's complex IOR ``ior + i k``).
+    Schlick uses the exact ``R0`` of each complex IOR; F82-tint uses
+    :func:`fresnelfit.fresnel.f82_tint_from_conductor`.  Other arguments as for
+    :func:`fresnel_accuracy`.
     """
     n = _check_n_samples(n_samples)
     cut = math.radians(_check_cut(relative_cut_deg))
     pairs = [(np.float64(e), np.float64(k)) for e, k in complex_iors]
     if not pairs:
-        raise ValueError("complex_iors must name at least one (eta, k) pair")
+        raise ValueError("complex_iors must name at least one (ior, k) pair")
     for e, k in pairs:
         if not (math.isfinite(e) and math.isfinite(k) and e > 0 and k >= 0):
-            raise ValueError(f"each (eta, k) needs eta > 0 and k >= 0; got ({e:g}, {k:g})")
+            raise ValueError(f"each (ior, k) needs ior > 0 and k >= 0; got ({e:g}, {k:g})")
     rows, configs = [], []
     with jax.enable_x64(True):
         for e, k in pairs:
             grids = _pieces([0.0, math.pi / 2], n)
             r0, tint = (np.float64(v) for v in fresnel.f82_tint_from_conductor(e, k))
-            config = f"eta={e:g} k={k:g}"
+            config = f"n={e:g} k={k:g}"
             configs.append(
-                {"config": config, "eta": float(e), "k": float(k), "r0": r0, "f82_tint": tint}
+                {"config": config, "ior": float(e), "k": float(k), "r0": r0, "f82_tint": tint}
             )
 
             def f_exact(t, e=e, k=k):
@@ -323,7 +324,7 @@ def plot(study: AccuracyStudy, path: str | Path, *, dpi: int = 120) -> Path:
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    from ._files import atomic_path
+    from .._files import atomic_path
 
     path = Path(path)
     theta = np.linspace(0, math.pi / 2, 901)
@@ -343,7 +344,7 @@ def plot(study: AccuracyStudy, path: str | Path, *, dpi: int = 120) -> Path:
                     for m in {r.model for r in study.rows if r.config == cfg["config"]}
                 }
             else:
-                ref = np.asarray(fresnel.conductor(cos, cfg["eta"], cfg["k"]))
+                ref = np.asarray(fresnel.conductor(cos, cfg["ior"], cfg["k"]))
                 curves = {
                     "schlick": np.asarray(fresnel.schlick(cos, cfg["r0"])),
                     "f82_tint": np.asarray(fresnel.f82_tint(cos, cfg["r0"], cfg["f82_tint"])),

@@ -29,7 +29,7 @@ reads and checks one, and ``fresnelfit fit DATASET_DIR`` fits it.
 * ``environment``: ``file`` (read with :func:`fresnelfit.io.read_envmap`; optional ``layout``,
   ``convention``); optional ``resample`` (:func:`fresnelfit.envmap.resample` before shading,
   keeping the exact Phong sum affordable), ``irradiance``, ``bands``, ``specular`` (as
-  :class:`fresnelfit.shading.Environment`).
+  :class:`fresnelfit.lighting.Environment`).
 * ``views``: the image file, the camera's GL ``view`` (world to eye) and ``projection``
   (:class:`fresnelfit.camera.Camera`), row-major nested lists; an optional ``mask`` (an EXR
   whose first channel is 1 where pixels are fitted and 0 elsewhere; any other value, NaN
@@ -38,7 +38,7 @@ reads and checks one, and ``fresnelfit fit DATASET_DIR`` fits it.
   were resolved with (as :func:`fresnelfit.render.render`).
 * ``truth`` (optional: synthetic data) and ``guess`` (optional: a starting point): materials as
   ``{"kd", "ks", "exponent" (null for a mirror), "fresnel": {"model": "dielectric", "ior",
-  "ior_outside"} | {"model": "schlick", "r0"} | {"model": "conductor", "eta", "k",
+  "ior_outside"} | {"model": "schlick", "r0"} | {"model": "conductor", "ior", "k",
   "ior_outside"}}``; ``kd``, ``ks`` and the Fresnel parameters are numbers or one per channel.
 
 A malformed dataset raises :class:`DatasetError` (a ``ValueError``) naming the file and the
@@ -68,7 +68,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import math
 import os
 import re
 import shutil
@@ -78,6 +77,27 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from .. import camera, envmap, lighting, shading
+from .. import mesh as _mesh
+from ..render.scene import MAX_SUPERSAMPLE
+from ._common import NegativeRadianceWarning
+from ._open import Refused, confined_resolver, load_mesh, open_inside
+from ._scene_json import (
+    _MAX_DEPTH,
+    DatasetError,
+    _check_channels,
+    _environment_options,
+    _fail,
+    _get,
+    _matrix,
+    _nesting,
+    material_from_json,
+    material_to_json,
+    strategies,
+)
+from .maps import _build_map, _input_paths, _read_arrays
+from .openexr import _read_exr_stream, write_exr
 
 __all__ = [
     "FORMAT",
@@ -93,22 +113,7 @@ __all__ = [
 FORMAT = "fresnelfit-dataset"
 VERSION = 1
 SCENE = "scene.json"
-_MAX_SUPERSAMPLE = 64  # as fresnelfit.render
-_MAX_BANDS = 32  # SH bands of an environment's irradiance (32^2 coefficients per channel)
-# The deepest nesting of lists and objects scene.json may have (a valid one has 5: the rows of
-# a view's matrix); deeper ones are refused before Python's recursion limit is near.
-_MAX_DEPTH = 32
 _GENERATORS = ("uv_sphere", "icosphere", "torus", "box", "plane")
-_SHADERS = ("coated", "plastic")
-_MODELS = {
-    "dielectric": ("ior", "ior_outside"),
-    "schlick": ("r0",),
-    "conductor": ("eta", "k", "ior_outside"),
-}
-
-
-class DatasetError(ValueError):
-    """A dataset that cannot be read: the message names the file and the field."""
 
 
 @dataclasses.dataclass
@@ -116,7 +121,7 @@ class Dataset:
     """A dataset read by :func:`read`: ``images`` ``[H, W, C]`` float32 per view, ``cameras``,
     ``masks`` (bool ``[H, W]`` or ``None`` per view), ``mesh``, ``envmap`` (the map as read, or
     resampled as ``scene.json`` asks), ``environment`` (the
-    :class:`~fresnelfit.shading.Environment` options), ``shader``, ``supersample``, ``truth``
+    :class:`~fresnelfit.lighting.Environment` options), ``shader``, ``supersample``, ``truth``
     and ``guess`` (Materials or ``None``), ``root``, the raw ``scene`` dict and ``files``:
     every file that was read, resolved (``scene.json``, the environment's, the mesh's, the
     images and masks)."""
@@ -136,36 +141,11 @@ class Dataset:
     files: list = dataclasses.field(default_factory=list)
 
     def environment(self):
-        """The :class:`~fresnelfit.shading.Environment` to shade this dataset with."""
-        from . import shading
-
-        return shading.Environment(self.envmap, **self.environment_options)
+        """The :class:`~fresnelfit.lighting.Environment` to shade this dataset with."""
+        return lighting.Environment(self.envmap, **strategies(self.environment_options))
 
 
 # ---- reading ------------------------------------------------------------------------------
-
-
-def _fail(where: str, message: str):
-    raise DatasetError(f"{where}: {message}")
-
-
-def _field(where: str, key: str) -> str:
-    """``where.key``, or ``where key`` for a top-level field (``where`` ends in ``:``)."""
-    return f"{where} {key}" if where.endswith(":") else f"{where}.{key}"
-
-
-def _get(d: dict, key: str, where: str, kind=None, required: bool = True):
-    if not isinstance(d, dict):
-        _fail(where, f"expected an object, got {type(d).__name__}")
-    if key not in d:
-        if required:
-            _fail(_field(where, key), "missing")
-        return None
-    value = d[key]
-    if kind is not None and not isinstance(value, kind):
-        names = kind.__name__ if isinstance(kind, type) else "/".join(k.__name__ for k in kind)
-        _fail(_field(where, key), f"expected {names}, got {value!r}")
-    return value
 
 
 def _open(root: Path, path: Path, where: str, shown: str, *, missing_ok: bool = False):
@@ -173,8 +153,6 @@ def _open(root: Path, path: Path, where: str, shown: str, *, missing_ok: bool = 
     dataset folder ``root``, opened once (:func:`fresnelfit.io._open.open_inside`: read only
     from that descriptor); a :class:`DatasetError` at ``where`` naming ``shown`` otherwise.  A
     missing file is refused too, unless ``missing_ok`` (``FileNotFoundError``)."""
-    from .io._open import Refused, open_inside
-
     try:
         return open_inside(root, path, shown, missing_ok=missing_ok)
     except Refused as err:
@@ -202,18 +180,6 @@ def _read_bytes(f, where: str, shown: str) -> bytes:
         raise DatasetError(f"{where}: cannot read {shown!r}: {err.strerror or err}") from None
 
 
-def _nesting(value) -> int:
-    """How deeply lists and objects nest in a parsed JSON value (1 for ``[]``), counted without
-    recursion and only up to one level past :data:`_MAX_DEPTH`."""
-    deepest, stack = 0, [(value, 1)]
-    while stack and deepest <= _MAX_DEPTH:
-        v, depth = stack.pop()
-        if isinstance(v, dict | list):
-            deepest = max(deepest, depth)
-            stack.extend((c, depth + 1) for c in (v.values() if isinstance(v, dict) else v))
-    return deepest
-
-
 def _read_scene(root: Path) -> tuple[Path, dict]:
     """``scene.json`` of the dataset in ``root``: its path and its parsed contents."""
     scene_path = root / SCENE
@@ -233,101 +199,10 @@ def _read_scene(root: Path) -> tuple[Path, dict]:
     return scene_path, scene
 
 
-def _number(x, where: str, *, lo: float | None = None, lo_open: bool = False) -> float:
-    if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
-        _fail(where, f"expected a finite number, got {x!r}")
-    if lo is not None and (x <= lo if lo_open else x < lo):
-        _fail(where, f"expected a number {'>' if lo_open else '>='} {lo:g}, got {x!r}")
-    return float(x)
-
-
-def _numbers(x, where: str, **check):
-    """A number or a list of numbers (one per channel)."""
-    if isinstance(x, list):
-        if not x:
-            _fail(where, "expected a number or a non-empty list of numbers, got []")
-        return np.array([_number(v, f"{where}[{i}]", **check) for i, v in enumerate(x)])
-    return _number(x, where, **check)
-
-
-def _matrix(x, where: str) -> np.ndarray:
-    ok = isinstance(x, list) and len(x) == 4 and all(isinstance(r, list) and len(r) == 4 for r in x)
-    if not ok:
-        _fail(where, f"expected a 4x4 matrix as 4 lists of 4 numbers, got {x!r:.80}")
-    return np.array(
-        [[_number(v, f"{where}[{i}][{j}]") for j, v in enumerate(r)] for i, r in enumerate(x)]
-    )
-
-
-def material_from_json(d: dict, where: str = "material"):
-    """A :class:`~fresnelfit.shading.Material` from its ``scene.json`` form (module
-    docstring); :class:`DatasetError` names ``where`` and the field for a bad one."""
-    from . import shading
-
-    kd = _numbers(_get(d, "kd", where), f"{where}.kd", lo=0.0)
-    ks = _numbers(d.get("ks", 1.0), f"{where}.ks", lo=0.0)
-    exponent = d.get("exponent")
-    if exponent is not None:
-        exponent = _number(exponent, f"{where}.exponent", lo=0.0, lo_open=True)
-    fd = _get(d, "fresnel", where, dict)
-    model = _get(fd, "model", f"{where}.fresnel", str)
-    if model not in _MODELS:
-        _fail(f"{where}.fresnel.model", f"expected one of {list(_MODELS)}, got {model!r}")
-    values = {}
-    for name in _MODELS[model]:
-        field = f"{where}.fresnel.{name}"
-        if name == "ior_outside":
-            values[name] = _numbers(fd.get(name, 1.0), field, lo=0.0, lo_open=True)
-        else:
-            values[name] = _numbers(_get(fd, name, f"{where}.fresnel"), field, lo=0.0, lo_open=True)
-    if model == "schlick" and np.any(np.asarray(values["r0"]) >= 1):
-        _fail(f"{where}.fresnel.r0", f"expected values in (0, 1), got {fd['r0']!r}")
-    cls = {
-        "dielectric": shading.Dielectric,
-        "schlick": shading.Schlick,
-        "conductor": shading.Conductor,
-    }[model]
-    try:
-        return shading.Material(kd, ks, exponent, cls(**values))
-    except (ValueError, TypeError) as err:
-        raise DatasetError(f"{where}: {err}") from None
-
-
-def material_to_json(material) -> dict:
-    """The ``scene.json`` form of a Material with a Dielectric, Schlick or Conductor model."""
-    from . import shading
-
-    def num(x):
-        a = np.asarray(x, np.float64)
-        return float(a) if a.ndim == 0 else [float(v) for v in a.ravel()]
-
-    f = material.fresnel
-    if isinstance(f, shading.Dielectric):
-        fd = {"model": "dielectric", "ior": num(f.ior), "ior_outside": num(f.ior_outside)}
-    elif isinstance(f, shading.Schlick):
-        fd = {"model": "schlick", "r0": num(f.r0)}
-    elif isinstance(f, shading.Conductor):
-        fd = {
-            "model": "conductor",
-            "eta": num(f.eta),
-            "k": num(f.k),
-            "ior_outside": num(f.ior_outside),
-        }
-    else:
-        raise TypeError(
-            "a dataset material's fresnel must be a Dielectric, Schlick or Conductor; got "
-            f"{type(f).__name__}"
-        )
-    exponent = None if material.exponent is None else float(material.exponent)
-    return {"kd": num(material.kd), "ks": num(material.ks), "exponent": exponent, "fresnel": fd}
-
-
 def _load_mesh(root: Path, path: Path, f, where: str, files: list):
     """The mesh file ``path`` read from its open file ``f`` (:func:`fresnelfit.mesh.load`'s
     steps), every file the mesh names read once from inside the dataset and added to
     ``files`` (:func:`fresnelfit.io._open.confined_resolver`)."""
-    from .io._open import confined_resolver, load_mesh
-
     resolver, refused = confined_resolver(root, path.parent, files)
     # trimesh logs a traceback of its own when a texture the resolver refused cannot be
     # loaded; the refusal is raised below, in one line.
@@ -347,8 +222,6 @@ def _load_mesh(root: Path, path: Path, f, where: str, files: list):
 
 
 def _read_mesh(root: Path, d, where: str, files: list):
-    from . import mesh as _mesh
-
     if not isinstance(d, dict):
         _fail(where, f"expected an object, got {d!r}")
     if "file" in d:
@@ -373,8 +246,6 @@ def _read_mesh(root: Path, d, where: str, files: list):
 
 def _read_image(path: Path, f, where: str, *, finite: bool = True) -> np.ndarray:
     """The EXR ``path`` read from its open file ``f`` (closed after)."""
-    from .io.openexr import _read_exr_stream
-
     try:
         with f:
             image, _ = _read_exr_stream(f, path)
@@ -387,35 +258,6 @@ def _read_image(path: Path, f, where: str, *, finite: bool = True) -> np.ndarray
     if finite and bad.any():
         _fail(where, f"{path.name} has {int(bad.sum())} NaN or Inf values")
     return image
-
-
-def _environment_options(env: dict, where: str) -> dict:
-    """The ``irradiance``, ``bands`` and ``specular`` options of the environment object,
-    checked here so that a bad one names scene.json (not a later Environment)."""
-    from . import shading
-
-    options = {key: env[key] for key in ("irradiance", "bands", "specular") if key in env}
-    for key, allowed in (("irradiance", shading._IRRADIANCE), ("specular", shading._SPECULAR)):
-        if key in options and options[key] not in allowed:
-            _fail(f"{where}.{key}", f"expected one of {list(allowed)}, got {options[key]!r}")
-    bands = options.get("bands", 2)
-    if isinstance(bands, bool) or not isinstance(bands, int) or not 0 <= bands <= _MAX_BANDS:
-        _fail(f"{where}.bands", f"expected an integer from 0 to {_MAX_BANDS}, got {bands!r}")
-    return options
-
-
-def _check_channels(d: dict, channels: int, where: str) -> None:
-    """Per-channel material values (``kd``, ``ks``, the Fresnel parameters) must have one
-    value, or one per channel of the images."""
-    fields = [(f"{where}.{k}", d.get(k)) for k in ("kd", "ks")]
-    fresnel = d.get("fresnel") if isinstance(d.get("fresnel"), dict) else {}
-    fields += [(f"{where}.fresnel.{k}", v) for k, v in fresnel.items() if k != "model"]
-    for field, value in fields:
-        if isinstance(value, list) and len(value) not in (1, channels):
-            _fail(
-                field,
-                f"expected one number or {channels} (one per image channel), got {len(value)}",
-            )
 
 
 def _read_mask(path: Path, f, where: str, shape: tuple) -> np.ndarray:
@@ -439,9 +281,6 @@ def _read_environment(root: Path, env: dict, ew: str, files: list):
     """The environment map of ``scene.json``'s ``environment`` object (``ew`` names it), every
     file it is read from (after ``{face}``/``{half}`` expansion) opened once by :func:`_open`
     and added to ``files``."""
-    from . import envmap
-    from .io.maps import _build_map, _input_paths, _read_arrays
-
     path = root / _name(_get(env, "file", ew), f"{ew}.file")
     try:
         inputs = _input_paths(path, env.get("layout"))
@@ -486,8 +325,6 @@ def read(path: str | os.PathLike) -> Dataset:
     unreadable or wrongly sized image, mask, mesh or environment file, a file that resolves
     outside the folder or is not a regular file, a mask value other than 0 or 1, or a bad field;
     the message names the file and the field (``scene.json: views[2].projection: ...``)."""
-    from . import camera
-
     root = Path(path)
     if not root.is_dir():
         raise DatasetError(f"{root}: not a dataset folder (no such folder)")
@@ -501,12 +338,12 @@ def read(path: str | os.PathLike) -> Dataset:
     if type(scene.get("version")) is not int or scene["version"] != VERSION:
         _fail(f"{where}: version", f"expected {VERSION}, got {scene.get('version')!r}")
     shader = scene.get("shader", "coated")
-    if shader not in _SHADERS:
-        _fail(f"{where}: shader", f"expected one of {list(_SHADERS)}, got {shader!r}")
+    if shader not in shading.SHADERS:
+        _fail(f"{where}: shader", f"expected one of {list(shading.SHADERS)}, got {shader!r}")
     k = scene.get("supersample", 1)
-    if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= _MAX_SUPERSAMPLE:
+    if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= MAX_SUPERSAMPLE:
         _fail(
-            f"{where}: supersample", f"expected an integer from 1 to {_MAX_SUPERSAMPLE}, got {k!r}"
+            f"{where}: supersample", f"expected an integer from 1 to {MAX_SUPERSAMPLE}, got {k!r}"
         )
 
     env = _get(scene, "environment", f"{where}:", dict)
@@ -591,11 +428,9 @@ def write(
     ``[H, W]`` or ``None`` per view; ``truth``, ``guess``: Materials.  The folder is built
     under a temporary name beside ``path`` and renamed into place when complete; an existing
     ``path`` is refused unless ``overwrite``.  Returns ``path``; :func:`read` checks it."""
-    from . import io as fio
-
     target = Path(path)
-    if shader not in _SHADERS:
-        raise ValueError(f"shader must be one of {_SHADERS}; got {shader!r}")
+    if shader not in shading.SHADERS:
+        raise ValueError(f"shader must be one of {shading.SHADERS}; got {shader!r}")
     if target.exists() and not overwrite:
         raise FileExistsError(f"{target} exists; pass overwrite=True to replace it")
     if len(images) != len(cameras):
@@ -621,7 +456,7 @@ def write(
         views = []
         for i, (image, cam) in enumerate(zip(images, cameras, strict=True)):
             name = f"view_{i:03d}.exr"
-            fio.write_exr(tmp / name, np.asarray(image, np.float32))
+            write_exr(tmp / name, np.asarray(image, np.float32))
             v = {
                 "image": name,
                 "view": np.asarray(cam.view, np.float64).tolist(),
@@ -629,7 +464,7 @@ def write(
             }
             if masks[i] is not None:
                 v["mask"] = f"mask_{i:03d}.exr"
-                fio.write_exr(tmp / v["mask"], np.asarray(masks[i], np.float32)[..., None])
+                write_exr(tmp / v["mask"], np.asarray(masks[i], np.float32)[..., None])
             views.append(v)
         scene = {
             "format": FORMAT,
@@ -649,7 +484,7 @@ def write(
         text = re.sub(r"\[\s+([^\[\]{}]+?)\s+\]", lambda m: f"[{' '.join(m[1].split())}]", text)
         (tmp / SCENE).write_text(text + "\n", encoding="utf-8")
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore", fio.NegativeRadianceWarning)
+            warnings.simplefilter("ignore", NegativeRadianceWarning)
             read(tmp)  # what is written must read back
         if target.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old.", dir=target.parent))

@@ -5,9 +5,9 @@ IORs (1.1 to 3.0 by default) and Phong exponents, fits every image with another 
 (:func:`fresnelfit.fit.fit_batch`: the whole grid is one sharded batch per pair), and reports
 the recovered R0, IOR, exponent and kd, their bias against the truth and the residual left:
 
-* ``("exact", "schlick")``: exact-Fresnel data fitted with Schlick's approximation (the
+* ``("dielectric", "schlick")``: exact-Fresnel data fitted with Schlick's approximation (the
   question users ask: what does Schlick do to the IOR it recovers?);
-* ``("schlick", "exact")``: the reverse;
+* ``("schlick", "dielectric")``: the reverse;
 * ``("plastic", "coated")``: physically based data (Mitsuba's ``plastic``,
   :class:`~fresnelfit.shading.Plastic`) fitted with the lecture's coated model.
 
@@ -23,24 +23,24 @@ from pathlib import Path
 
 import numpy as np
 
-from . import camera as _camera
-from . import fresnel, render, shading
-from .fit import fit_batch
-from .mesh import Mesh, uv_sphere
+from .. import camera as _camera
+from .. import fresnel, lighting, render, shading
+from ..fit import fit_batch
+from ..mesh import Mesh, uv_sphere
 
 __all__ = ["PAIRS", "BiasRow", "BiasStudy", "model_bias"]
 
 #: The (render model, fit model) pairs :func:`model_bias` runs by default.
-PAIRS = (("exact", "schlick"), ("schlick", "exact"), ("plastic", "coated"))
-_RENDER = ("exact", "schlick", "plastic")
-_FIT = ("exact", "schlick", "coated", "plastic")
+PAIRS = (("dielectric", "schlick"), ("schlick", "dielectric"), ("plastic", "coated"))
+_RENDER = ("dielectric", "schlick", "plastic")
+_FIT = ("dielectric", "schlick", "coated", "plastic")
 
 
 def _material(model: str, ior, exponent, kd) -> shading.Material:
     if model == "schlick":
-        f = shading.Schlick(float(fresnel.r0_from_ior(ior)))
+        f = fresnel.Schlick(float(fresnel.r0_from_ior(ior)))
     else:
-        f = shading.Dielectric(float(ior))
+        f = fresnel.Dielectric(float(ior))
     return shading.Material(kd, 1.0, exponent, f)
 
 
@@ -106,7 +106,7 @@ class BiasStudy:
         matplotlib.use("Agg", force=False)
         import matplotlib.pyplot as plt
 
-        from ._files import atomic_path
+        from .._files import atomic_path
 
         path = Path(path)
         fig, axes = plt.subplots(1, 4, figsize=(15, 3.6), layout="constrained")
@@ -136,7 +136,7 @@ class BiasStudy:
 
 
 def model_bias(
-    environment: shading.Environment,
+    environment: lighting.Environment,
     *,
     pairs=PAIRS,
     iors=(1.1, 1.3, 1.5, 1.8, 2.2, 2.6, 3.0),
@@ -149,11 +149,12 @@ def model_bias(
 ) -> BiasStudy:
     """Render with each pair's first model and fit with its second (module docstring).
 
-    **Arguments:** ``environment``: a glossy-capable :class:`~fresnelfit.shading.Environment`
+    **Arguments:** ``environment``: a glossy-capable :class:`~fresnelfit.lighting.Environment`
     (exact or chain specular); ``pairs``: ``(render model, fit model)`` with render models
-    ``"exact"``, ``"schlick"``, ``"plastic"`` and fit models ``"exact"``, ``"schlick"``,
-    ``"coated"`` (= exact Fresnel, the lecture's model), ``"plastic"``; ``iors``,
-    ``exponents``: the truth grid; ``kd``: the true albedo; ``mesh``, ``camera``,
+    ``"dielectric"``, ``"schlick"`` (the Fresnel models of :data:`fresnelfit.fresnel.MODELS`
+    under the coated shader), ``"plastic"`` and fit models ``"dielectric"``, ``"schlick"``,
+    ``"coated"`` (= the coated shader with exact Fresnel, the lecture's model), ``"plastic"``;
+    ``iors``, ``exponents``: the truth grid; ``kd``: the true albedo; ``mesh``, ``camera``,
     ``resolution``: the view (default a ``uv_sphere(32, 64)`` from (0.4, 0.6, 2.8)).  Every
     fit starts from IOR 1.5 (R0 0.04), exponent 40 and kd 0.5 and frees the Fresnel
     parameter, the exponent and kd.
@@ -182,7 +183,7 @@ def model_bias(
         for ior, e in truths:
             shader = _shader(render_model)(_material(render_model, ior, e, kd), environment)
             images.append(np.asarray(render.render(render.Scene(mesh, shader), camera, resolution)))
-        fit_fresnel = "schlick" if fit_model == "schlick" else "exact"
+        fit_fresnel = "schlick" if fit_model == "schlick" else "dielectric"
         guess = _material(fit_fresnel, 1.5, 40.0, 0.5)
         free = ("r0" if fit_model == "schlick" else "ior", "exponent", "kd")
         result = fit_batch(
@@ -192,7 +193,7 @@ def model_bias(
             environment,
             guess,
             free=free,
-            shader="plastic" if fit_model == "plastic" else "coated",
+            shader=shading.Plastic if fit_model == "plastic" else shading.Coated,
             max_steps=max_steps,
         )
         for b, (ior, e) in enumerate(truths):

@@ -63,7 +63,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _cache
+from .. import _cache
 
 __all__ = ["Plan", "dump_plan", "lobe_sums", "make_plan", "parse_plan", "tile_grid"]
 

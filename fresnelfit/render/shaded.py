@@ -1,0 +1,74 @@
+"""Stage 2, shade: a shader evaluated at every sample of :class:`ViewSamples`."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .samples import ViewSamples
+from .scene import default_shader
+
+
+class Shaded(eqx.Module):
+    """The shader's radiance at every sample, ``colour`` ``[*S, C]``, beside the samples it
+    was shaded at; ``fresnel`` ``[*S, c]`` is the shader's Fresnel term where it has one (an
+    environment shader's :meth:`~fresnelfit.shading.AbstractShader.buffers`), else None.
+    Made by :func:`shade`, resolved into an image by :func:`~fresnelfit.render.resolve`."""
+
+    samples: ViewSamples
+    colour: Float[Array, "*S C"]
+    fresnel: Float[Array, "*S c"] | None
+
+
+def _shader_name(shader) -> str:
+    if shader is default_shader:
+        return "the default shader (the scene's attributes)"
+    name = getattr(shader, "__qualname__", None) or type(shader).__name__
+    return f"shader {name!r}"
+
+
+def _check_colour(shader, colour, shape: tuple[int, ...]) -> jax.Array:
+    """The shader's output, checked: a floating ``[*S, C]`` array with ``C >= 1``."""
+    name = _shader_name(shader)
+    want = ", ".join(str(n) for n in shape)
+    axes = {1: "[N, C]", 2: "[H, W, C]"}.get(len(shape), "[..., C]")
+    try:
+        out = colour if isinstance(colour, jax.Array) else jnp.asarray(colour)
+    except (TypeError, ValueError) as err:
+        raise TypeError(
+            f"{name} must return an array of shape {axes} = [{want}, C]; got "
+            f"{type(colour).__name__}"
+        ) from err
+    if out.shape[:-1] != tuple(shape) or out.ndim != len(shape) + 1 or out.shape[-1] < 1:
+        raise ValueError(
+            f"{name} must return shape {axes} = [{want}, C] with C >= 1 channels (the "
+            f"inputs are per-sample arrays of shape [{want}, ...]); got {list(out.shape)}"
+        )
+    if not jnp.issubdtype(out.dtype, jnp.floating):
+        raise TypeError(f"{name} must return floating-point colours; got dtype {out.dtype}")
+    return out
+
+
+def shade(samples: ViewSamples, shader) -> Shaded:
+    """Stage 2: ``shader(samples.inputs)`` at every sample (:mod:`fresnelfit.shading`'s
+    protocol), checked to be a floating ``[*S, C]`` array, and the shader's Fresnel term
+    where it has one (``shader.buffers``).  Differentiable in the shader's leaves.
+
+    **Raises** ``TypeError`` for samples that are not :class:`ViewSamples` or an output that
+    is not a floating array; ``ValueError`` (naming the shader and the expected shape) for an
+    output of another shape.
+    """
+    if not isinstance(samples, ViewSamples):
+        raise TypeError(
+            f"samples must be fresnelfit.render.ViewSamples; got {type(samples).__name__}"
+        )
+    shape = samples.view.shape[:-1]
+    colour = _check_colour(shader, shader(samples.inputs), shape)
+    fresnel = None
+    buffers = getattr(shader, "buffers", None)
+    if buffers is not None and samples.normal is not None:
+        fresnel = buffers(samples.view, samples.normal).fresnel
+        fresnel = jnp.broadcast_to(fresnel, (*shape, fresnel.shape[-1]))
+    return Shaded(samples, colour, fresnel)
