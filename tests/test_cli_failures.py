@@ -425,10 +425,10 @@ def _no_work(*args, **kwargs):
 def test_out_a_dangling_link_is_refused_before_any_work(
     tiny_dataset, tmp_path, monkeypatch, capsys, command
 ):
-    from fresnelfit import fit, study
+    from fresnelfit import fit, studies
 
     monkeypatch.setattr(fit, "fit", _no_work)
-    monkeypatch.setattr(study, "fresnel_accuracy", _no_work)  # the demo's first step
+    monkeypatch.setattr(studies, "fresnel_accuracy", _no_work)  # the demo's first step
     link = tmp_path / "dangling"
     link.symlink_to(tmp_path / "nowhere")
     argv = [command, *([str(tiny_dataset)] if command == "fit" else []), "--out", str(link)]

@@ -66,29 +66,4 @@ from .models import Schlick as Schlick
 from .models import SchlickTransmitted as SchlickTransmitted
 from .models import from_name as from_name
 
-__all__ = [
-    "F82_COS",
-    "MAX_IOR",
-    "MODELS",
-    "AbstractFresnel",
-    "Conductor",
-    "ConstantFresnel",
-    "Dielectric",
-    "F82Tint",
-    "Schlick",
-    "SchlickTransmitted",
-    "brewster_cos",
-    "conductor",
-    "critical_cos",
-    "diffuse_reflectance",
-    "exact",
-    "exact_sp",
-    "f82_tint",
-    "f82_tint_from_conductor",
-    "from_name",
-    "ior_from_r0",
-    "lazanyi",
-    "r0_from_ior",
-    "schlick",
-    "schlick_ior",
-]
+__all__ = [*formulas.__all__, *models.__all__]

@@ -9,6 +9,7 @@ the parameters a fit recovers.
   another (:func:`fresnelfit.fit.fit_batch`), behind ``docs/model_bias.md``.
 """
 
+from . import accuracy as accuracy
 from .accuracy import DIELECTRIC_MODELS as DIELECTRIC_MODELS
 from .accuracy import SIDES as SIDES
 from .accuracy import AccuracyStudy as AccuracyStudy
@@ -18,13 +19,4 @@ from .accuracy import fresnel_accuracy as fresnel_accuracy
 from .accuracy import plot as plot
 from .accuracy import simpson as simpson
 
-__all__ = [
-    "DIELECTRIC_MODELS",
-    "SIDES",
-    "AccuracyStudy",
-    "ModelError",
-    "conductor_accuracy",
-    "fresnel_accuracy",
-    "plot",
-    "simpson",
-]
+__all__ = accuracy.__all__
