@@ -108,7 +108,7 @@ def _buffers(shaded: Shaded, image: jax.Array) -> RenderOutput:
         depth=jnp.where(count > 0, depth, 1.0),
         view=unit_mean(v),
         reflection=reflection,
-        fresnel=None if shaded.fresnel is None else mean(shaded.fresnel),
+        fresnel=None if (f := shaded.fresnel) is None else mean(f),
     )
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -13,13 +15,24 @@ from .scene import default_shader
 
 class Shaded(eqx.Module):
     """The shader's radiance at every sample, ``colour`` ``[*S, C]``, beside the samples it
-    was shaded at; ``fresnel`` ``[*S, c]`` is the shader's Fresnel term where it has one (an
-    environment shader's :meth:`~fresnelfit.shading.AbstractShader.buffers`), else None.
-    Made by :func:`shade`, resolved into an image by :func:`~fresnelfit.render.resolve`."""
+    was shaded at and the ``shader`` (a pytree field: an environment shader's leaves stay
+    leaves).  Made by :func:`shade`, resolved into an image by
+    :func:`~fresnelfit.render.resolve`."""
 
     samples: ViewSamples
     colour: Float[Array, "*S C"]
-    fresnel: Float[Array, "*S c"] | None
+    shader: Any
+
+    @property
+    def fresnel(self) -> Float[Array, "*S c"] | None:
+        """The shader's Fresnel term at every sample where it has one (an environment
+        shader's :meth:`~fresnelfit.shading.AbstractShader.buffers`), else None: computed
+        when asked (``resolve(..., buffers=True)``), so an image alone never pays for it."""
+        buffers = getattr(self.shader, "buffers", None)
+        if buffers is None or self.samples.normal is None:
+            return None
+        f = buffers(self.samples.view, self.samples.normal).fresnel
+        return jnp.broadcast_to(f, (*self.colour.shape[:-1], f.shape[-1]))
 
 
 def _shader_name(shader) -> str:
@@ -53,8 +66,8 @@ def _check_colour(shader, colour, shape: tuple[int, ...]) -> jax.Array:
 
 def shade(samples: ViewSamples, shader) -> Shaded:
     """Stage 2: ``shader(samples.inputs)`` at every sample (:mod:`fresnelfit.shading`'s
-    protocol), checked to be a floating ``[*S, C]`` array, and the shader's Fresnel term
-    where it has one (``shader.buffers``).  Differentiable in the shader's leaves.
+    protocol), checked to be a floating ``[*S, C]`` array.  Differentiable in the shader's
+    leaves.
 
     **Raises** ``TypeError`` for samples that are not :class:`ViewSamples` or an output that
     is not a floating array; ``ValueError`` (naming the shader and the expected shape) for an
@@ -66,9 +79,4 @@ def shade(samples: ViewSamples, shader) -> Shaded:
         )
     shape = samples.view.shape[:-1]
     colour = _check_colour(shader, shader(samples.inputs), shape)
-    fresnel = None
-    buffers = getattr(shader, "buffers", None)
-    if buffers is not None and samples.normal is not None:
-        fresnel = buffers(samples.view, samples.normal).fresnel
-        fresnel = jnp.broadcast_to(fresnel, (*shape, fresnel.shape[-1]))
-    return Shaded(samples, colour, fresnel)
+    return Shaded(samples, colour, shader)
