@@ -11,7 +11,9 @@ small :class:`equinox.Module` that holds only its options (as optimistix's solve
   projected once and convolved with the kernel (Ramamoorthi and Hanrahan for ``bands=2``), or
   :class:`BruteIrradiance` ``()``, the exact sum over every texel at each lookup;
 * specular: :class:`ExactPhong` ``()``, :func:`fresnelfit.prefilter.phong_at`'s sum over every
-  texel (differentiable in the exponent and the texels; its cost is lookups x texels), or
+  texel (differentiable in the exponent and the texels; its cost is lookups x texels; at fixed
+  directions, :meth:`Environment.with_lookups`, it is tabulated exactly, in frequency space
+  under large maps: :class:`~fresnelfit.prefilter.SpectralTable`), or
   :class:`ChainPhong` ``(levels=8)``, a :class:`~fresnelfit.prefilter.PrefilteredChain` built
   once and looked up with trilinear blending in ``log2(exponent)`` (cheap, for fitting).
 
@@ -51,6 +53,7 @@ from .envmap import AbstractEnvMap
 __all__ = [
     "IRRADIANCE",
     "SPECULAR",
+    "TABLE_BYTES",
     "AbstractIrradiance",
     "AbstractSpecular",
     "BruteIrradiance",
@@ -172,8 +175,9 @@ class BruteIrradiance(AbstractIrradiance):
 class AbstractSpecular(eqx.Module):
     """How an :class:`Environment` computes the Phong-prefiltered radiance: ``init(map)``
     makes the state once; ``specular(map, state, r, exponent)`` looks it up;
-    ``tabulate(map, state, r)`` may return a state specialised to fixed directions ``r`` (for
-    fitting: every iteration looks up the same directions), or None if that would not help."""
+    ``tabulate(map, state, r, exponents=None)`` may return a state specialised to fixed
+    directions ``r`` (for fitting: every iteration looks up the same directions), for the
+    exponents ``exponents = (lo, hi)`` (None: any), or None if that would not help."""
 
     def init(self, map: AbstractEnvMap) -> Any:
         return None
@@ -181,18 +185,29 @@ class AbstractSpecular(eqx.Module):
     def specular(self, map: AbstractEnvMap, state, r: Array, exponent) -> Array:
         raise NotImplementedError
 
-    def tabulate(self, map: AbstractEnvMap, state, r: Array) -> Any:
+    def tabulate(self, map: AbstractEnvMap, state, r: Array, exponents=None) -> Any:
         return None
+
+
+#: The most bytes :meth:`ExactPhong.tabulate` gives a :class:`~fresnelfit.prefilter.PhongTable`
+#: (4 per direction and texel, held twice while it is made).
+TABLE_BYTES = 1 << 30
 
 
 class ExactPhong(AbstractSpecular):
     """The exact normalized-Phong sum over every texel (:func:`fresnelfit.prefilter.phong_at`),
     differentiable in the exponent and the texels; its cost is lookups x texels, so use it on
-    small maps or for references.  Tabulated at fixed directions it is a
-    :class:`~fresnelfit.prefilter.PhongTable` (every exponent at the cost of one lookup)."""
+    small maps or for references.
+
+    Tabulated at fixed directions (:meth:`Environment.with_lookups`, as a fit does) it takes
+    the cheaper of two exact tables: a :class:`~fresnelfit.prefilter.SpectralTable`, whose
+    cost per lookup is its band count, whatever the map's size, when an exponent range
+    ``exponents`` in its reach is given (:func:`fresnelfit.prefilter.spectral_table`: exact to
+    its stated bound), else a :class:`~fresnelfit.prefilter.PhongTable` (one term per texel, up
+    to :data:`TABLE_BYTES`), else none (each lookup sums every texel)."""
 
     def specular(self, map, state, r, exponent):
-        if state is not None:  # a PhongTable made by tabulate
+        if state is not None:  # a table made by tabulate
             if tuple(jnp.shape(r)[:-1]) != state.shape:
                 raise ValueError(
                     f"r must be the {list(state.shape)} directions this environment was "
@@ -201,8 +216,30 @@ class ExactPhong(AbstractSpecular):
             return state(exponent)
         return prefilter.phong_at(map, r, exponent)
 
-    def tabulate(self, map, state, r):
-        return prefilter.phong_table(map, r)
+    def tabulate(self, map, state, r, exponents=None):
+        kind = _exact_table(map, math.prod(jnp.shape(r)[:-1]), exponents)[0]
+        if kind == "spectral":
+            return prefilter.spectral_table(map, r, *exponents)
+        return prefilter.phong_table(map, r) if kind == "table" else None
+
+
+def _exact_table(map, n: int, exponents) -> tuple[str | None, int | None]:
+    """The table :meth:`ExactPhong.tabulate` makes for ``n`` directions and the exponents
+    ``exponents``: ``("spectral", bands)``, ``("table", None)`` or ``(None, None)``.  Per
+    lookup a spectral table costs its bands plus its bright texels (at most ``BRIGHT``), each
+    a few operations, a PhongTable one per texel (4 bytes each, held twice while made: at most
+    :data:`TABLE_BYTES`): the spectral one is taken from 4 times as many texels on."""
+    texels = int(np.count_nonzero(np.asarray(map._solid_angles(*map.resolution)) > 0))
+    if exponents is not None:
+        lo, hi = (float(x) for x in exponents)
+        spectral = prefilter.spectral
+        if spectral.MIN_EXPONENT <= lo <= hi <= prefilter.MAX_EXPONENT:
+            bands = spectral.bands_for(lo, hi)
+            if bands <= spectral.MAX_BANDS and 4 * (bands + 1 + spectral.BRIGHT) <= texels:
+                return "spectral", bands
+    if 8.0 * n * texels > TABLE_BYTES:
+        return None, None
+    return "table", None
 
 
 class ChainPhong(AbstractSpecular):
@@ -281,13 +318,22 @@ class Environment(eqx.Module):
     def channels(self) -> int:
         return self.map.channels
 
-    def with_lookups(self, r: Float[ArrayLike, "*batch 3"]) -> Environment:
+    def with_lookups(
+        self, r: Float[ArrayLike, "*batch 3"], *, exponents: tuple[float, float] | None = None
+    ) -> Environment:
         """This environment with :meth:`specular` specialised to the reflection directions
-        ``r`` (the strategy's ``tabulate``: :class:`ExactPhong` makes a
-        :class:`~fresnelfit.prefilter.PhongTable`, every exponent at once); unchanged when the
-        strategy gains nothing from it.  Its :meth:`specular` must then be called with these
-        directions (same shape; their values are assumed, not checked)."""
-        state = self.specular_strategy.tabulate(self.map, self.specular_state, r)
+        ``r`` (the strategy's ``tabulate``: :class:`ExactPhong` makes an exact table, every
+        exponent of ``exponents = (lo, hi)`` at once, or every exponent when None); unchanged
+        when the strategy gains nothing from it.  Its :meth:`specular` must then be called
+        with these directions (same shape; their values are assumed, not checked)."""
+        if exponents is not None:
+            lo, hi = (float(x) for x in exponents)
+            if not (0 < lo <= hi and math.isfinite(hi)):
+                raise ValueError(f"exponents must be (lo, hi) with 0 < lo <= hi; got {exponents!r}")
+            exponents = (lo, hi)
+        state = self.specular_strategy.tabulate(
+            self.map, self.specular_state, r, exponents=exponents
+        )
         if state is None:
             return self
         return eqx.tree_at(lambda e: e.specular_state, self, state, is_leaf=lambda x: x is None)

@@ -80,3 +80,45 @@ def backward_error_tol(ref, cos_i, params, *, ulps, eps, floor):
         pert[0] = np.clip(pert[0], 0.0, 1.0)
         worst = np.maximum(worst, np.abs(ref(pert[0], *pert[1:]) - base))
     return worst + floor
+
+
+class PhongReference:
+    """The prefiltered Phong value's definition (:mod:`fresnelfit.prefilter`) in float64 for
+    one map: ``P(q) = sum_i Omega_i L_i max(0, q . d_i)^s / sum_i Omega_i max(0, q . d_i)^s``
+    over every texel, with the map's texel directions normalized in float64 and the exact
+    solid angles; ``mean`` is the map's mean ``|L|`` per channel.  ``derivative(q, s)`` is
+    ``dP/ds`` from the same sums (``sum w L log c / sum w - P sum w log c / sum w``)."""
+
+    def __init__(self, m):
+        d = np.asarray(m.texel_directions(), np.float64).reshape(-1, 3)
+        self.d = d / np.linalg.norm(d, axis=1, keepdims=True)
+        self.omega = np.asarray(m._solid_angles(*m.resolution), np.float64).reshape(-1)
+        self.radiance = np.asarray(m.levels[0], np.float64).reshape(-1, m.channels)
+        self.mean = self.omega @ np.abs(self.radiance) / self.omega.sum()
+
+    def __call__(self, q, s):
+        q = np.asarray(q, np.float64)
+        q = q / np.linalg.norm(q, axis=1, keepdims=True)
+        out = np.empty((len(q), self.radiance.shape[1]))
+        for a in range(0, len(q), 512):
+            c = q[a : a + 512] @ self.d.T
+            logw = np.where(c > 0, s * np.log(np.where(c > 0, c, 1.0)), -np.inf)
+            logw += np.log(self.omega)
+            w = np.exp(logw - logw.max(axis=1, keepdims=True))
+            out[a : a + 512] = (w @ self.radiance) / w.sum(axis=1, keepdims=True)
+        return out
+
+    def derivative(self, q, s):
+        q = np.asarray(q, np.float64)
+        q = q / np.linalg.norm(q, axis=1, keepdims=True)
+        out = np.empty((len(q), self.radiance.shape[1]))
+        for a in range(0, len(q), 512):
+            c = q[a : a + 512] @ self.d.T
+            logc = np.log(np.where(c > 0, c, 1.0))
+            logw = np.where(c > 0, s * logc, -np.inf) + np.log(self.omega)
+            w = np.exp(logw - logw.max(axis=1, keepdims=True))
+            den = w.sum(axis=1, keepdims=True)
+            p = (w @ self.radiance) / den
+            wl = w * np.where(c > 0, logc, 0.0)
+            out[a : a + 512] = (wl @ self.radiance) / den - p * wl.sum(axis=1, keepdims=True) / den
+        return out

@@ -143,7 +143,7 @@ def test_bad_input_is_refused_before_solving(setup):
 
 def test_what_fitting_shades_is_what_render_draws(setup):
     """The view rasterized once (view_samples), then shaded as fitting does it (only the
-    covered samples, the exact Phong sum from a PhongTable at their reflection directions),
+    covered samples, the exact Phong sum tabulated at their reflection directions),
     equals render: the same stages, composed."""
     env, sphere, cam, image = setup
     guess = _guess(1.3)
@@ -164,7 +164,12 @@ def test_what_fitting_shades_is_what_render_draws(setup):
     _, problem, _ = fit._problem._prepare(
         None, image, sphere, cam, env, guess, ("ior",), shading.Coated, None, None, None, k
     )
-    assert isinstance(problem.environment.specular_state, prefilter.PhongTable)  # tabulated
+    # Tabulated: under this 6 x 16^2 map the frequency-space table costs less per sample (41
+    # bands and 64 bright texels against 1536 texels) and is taken.
+    table = problem.environment.specular_state
+    assert isinstance(table, prefilter.SpectralTable)
     fitted = np.asarray(problem.images(shading.Coated(guess, problem.environment)))[0]
-    # The table sums the same weights in another order (float32: ~1e-6 of the value).
+    # Its proved bound (table.bound) is loose; its errors are below 5e-7 of the map's mean plus
+    # the value (test_prefilter_spectral.py: real probes with suns), times ks F <= 1 here; and
+    # render sums the same weights in another order (float32: ~1e-6 of the value).
     np.testing.assert_allclose(fitted, want, rtol=2e-5, atol=2e-5)

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from fresnel_reference import PhongReference as Reference
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -44,29 +45,6 @@ def hdr_cube(n: int, seed: int) -> E.CubeMap:
     sun = np.unravel_index(rng.integers(6 * n * n), (6, n, n))
     x[sun] = 100 * x.mean() * 4 * np.pi / omega[sun]  # 100x the rest of the map's energy
     return E.CubeMap(x.astype(np.float32))
-
-
-class Reference:
-    """The definition in float64 for one map (directions, solid angles, radiance, mean |L|)."""
-
-    def __init__(self, m):
-        d = np.asarray(m.texel_directions(), np.float64).reshape(-1, 3)
-        self.d = d / np.linalg.norm(d, axis=1, keepdims=True)
-        self.omega = np.asarray(m._solid_angles(*m.resolution), np.float64).reshape(-1)
-        self.radiance = np.asarray(m.levels[0], np.float64).reshape(-1, m.channels)
-        self.mean = self.omega @ np.abs(self.radiance) / self.omega.sum()
-
-    def __call__(self, q, s):
-        q = np.asarray(q, np.float64)
-        q = q / np.linalg.norm(q, axis=1, keepdims=True)
-        out = np.empty((len(q), self.radiance.shape[1]))
-        for a in range(0, len(q), 512):
-            c = q[a : a + 512] @ self.d.T
-            logw = np.where(c > 0, s * np.log(np.where(c > 0, c, 1.0)), -np.inf)
-            logw += np.log(self.omega)
-            w = np.exp(logw - logw.max(axis=1, keepdims=True))
-            out[a : a + 512] = (w @ self.radiance) / w.sum(axis=1, keepdims=True)
-        return out
 
 
 def errors(m, ref, s, targets=None):

@@ -11,9 +11,12 @@ material is fitted; then :func:`~fresnelfit.render.shade` and
 (:class:`~fresnelfit.shading.Coated` or :class:`~fresnelfit.shading.Plastic`) of the material;
 ``environment`` is a :class:`~fresnelfit.lighting.Environment`.  Only the covered samples are
 shaded (:func:`~fresnelfit.render.covered`), and an exact
-Phong sum is tabulated once at their reflection directions
-(:meth:`~fresnelfit.lighting.Environment.with_lookups`, up to :data:`TABLE_BYTES`), so an
-iteration costs one ``exp`` per sample and texel.  The residual is
+Phong sum is tabulated once at their reflection directions for the exponents within a factor
+of 2 of the start (:meth:`~fresnelfit.lighting.Environment.with_lookups`: a
+:class:`~fresnelfit.prefilter.SpectralTable` for exponents from 4 to a few thousand, whose
+cost per sample is its band count whatever the map's size, else a
+:class:`~fresnelfit.prefilter.PhongTable` up to :data:`fresnelfit.lighting.TABLE_BYTES`); a
+solve that ends outside that range is tabulated again there and continued.  The residual is
 ``sqrt(weight) * (image - observed)`` over every pixel, channel and view (pixels outside the
 mask have weight 0), or its Huber version ``sign(r) sqrt(2 huber(r))`` with
 ``loss=Huber(delta)`` (written as ``r`` itself within ``delta``, so that it is differentiable
@@ -56,7 +59,7 @@ checks of the inputs), ``_solve`` (:func:`fit` and its compiled steps), ``_stats
 """
 
 from ._batch import BatchFitResult, fit_batch
-from ._problem import FREE, L2, SAMPLE_BUCKET, TABLE_BYTES, Huber
+from ._problem import FREE, L2, SAMPLE_BUCKET, Huber
 from ._solve import FitResult, fit
 from ._stats import STATIONARY_COSINE
 
@@ -65,7 +68,6 @@ __all__ = [
     "L2",
     "SAMPLE_BUCKET",
     "STATIONARY_COSINE",
-    "TABLE_BYTES",
     "BatchFitResult",
     "FitResult",
     "Huber",

@@ -116,6 +116,7 @@ def fit_batch(
         weights,
         loss,
         supersample,
+        tabulate_for_start=False,
     )
     params, solver = spec.params, spec.solver
     per_device = -(-obs.shape[0] // len(devs))

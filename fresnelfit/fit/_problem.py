@@ -14,6 +14,7 @@ import optimistix as optx
 from jax.flatten_util import ravel_pytree
 
 from .. import lighting as _lighting
+from .. import prefilter as _prefilter
 from .. import render as _render
 from .. import shading as _shading
 from .._validate import check_memory
@@ -121,11 +122,6 @@ class _Problem(eqx.Module):
 SAMPLE_BUCKET = 2048
 
 
-#: The largest Phong table (``PhongTable``, bytes) a fit makes; above it, the exact Phong sum
-#: is evaluated afresh at each iteration (slower, bounded memory).
-TABLE_BYTES = 1 << 30
-
-
 def _huber(r, d):
     """``sign(r) sqrt(2 huber_d(r))``, written so that it is differentiable everywhere: ``r``
     itself where ``|r| <= d`` (the square root of ``r^2`` has an infinite derivative at 0,
@@ -194,14 +190,18 @@ def _exact_specular(env, material) -> bool:
     return isinstance(env.specular_strategy, _lighting.ExactPhong) and material.exponent is not None
 
 
-def _tabulated(environment, material, normal, view):
+def exponent_range(s: float) -> tuple[float, float]:
+    """The exponents a fit's table serves from the exponent ``s`` (its start, or where a
+    solve ended): a factor of 2 either way, within ``(0, MAX_EXPONENT]``."""
+    return (s / 2, min(2 * s, _prefilter.MAX_EXPONENT))
+
+
+def _tabulated(environment, material, normal, view, exponents=None):
     """``environment`` with its exact Phong sum tabulated at the samples' reflection
-    directions (:meth:`~fresnelfit.lighting.Environment.with_lookups`) when that is what the
-    shader evaluates and the table fits in :data:`TABLE_BYTES`; else as it is."""
+    directions (:meth:`~fresnelfit.lighting.Environment.with_lookups`, for the exponents
+    ``exponents``; the strategy picks the table) when that is what the shader evaluates; else
+    as it is."""
     if not _exact_specular(environment, material):
-        return environment
-    texels = int(np.count_nonzero(np.asarray(environment.map.solid_angles()) > 0))
-    if 8.0 * normal.shape[0] * texels > TABLE_BYTES:
         return environment
     # r = reflect(v, n) as the shaders compute it, in NumPy (eager JAX would compile each
     # operation; the table needs the directions, not the shader's rounding of them).
@@ -209,14 +209,23 @@ def _tabulated(environment, material, normal, view):
     n = n / np.linalg.norm(n, axis=-1, keepdims=True)
     v = v / np.linalg.norm(v, axis=-1, keepdims=True)
     r = 2 * np.sum(n * v, axis=-1, keepdims=True) * n - v
-    return environment.with_lookups(r.astype(np.float32))
+    return environment.with_lookups(r.astype(np.float32), exponents=exponents)
+
+
+def _fit_exponents(material, params) -> tuple[float, float] | None:
+    """The exponent range a fit of ``params`` from ``material`` tabulates for: around the
+    start when the exponent is free, the exponent itself when it is fixed."""
+    if material.exponent is None:
+        return None
+    s = float(material.exponent)
+    return exponent_range(s) if any(p.name == "exponent" for p in params) else (s, s)
 
 
 #: Bytes a fit holds per (covered sample, texel) pair when it sums the exact Phong lobe (or the
 #: exact irradiance) over every texel at each iteration: the solver's linearization keeps the
 #: sum's intermediates (measured, LM and 3 parameters: 11.7 x 4 bytes per pair at the peak of a
 #: step, 413k samples x 384 texels); and when a PhongTable holds it (8 per pair, as
-#: TABLE_BYTES counts, once while made and once kept).
+#: lighting.TABLE_BYTES counts, once while made and once kept).
 _BYTES_PER_PAIR = {"sum": 48, "table": 16}
 
 
@@ -232,7 +241,9 @@ _MEMORY_HINT = (
 )
 
 
-def _fit_bytes(samples: int, channels: int, covered=None, env=None, material=None, p=0) -> float:
+def _fit_bytes(
+    samples: int, channels: int, covered=None, env=None, material=None, p=0, exponents=None
+) -> float:
     """The estimated working set of one fit: the views' ``samples`` alone (before
     rasterizing), or with the ``covered`` samples, the environment's strategies and ``p`` flat
     parameters."""
@@ -241,8 +252,11 @@ def _fit_bytes(samples: int, channels: int, covered=None, env=None, material=Non
         texels = int(np.count_nonzero(np.asarray(env.map.solid_angles()) > 0))
         pairs = 0
         if _exact_specular(env, material):
-            tabled = 8.0 * covered * texels <= TABLE_BYTES
-            pairs += _BYTES_PER_PAIR["table" if tabled else "sum"]
+            kind, bands = _lighting._exact_table(env.map, covered, exponents)
+            if kind == "spectral":
+                nbytes += _prefilter.spectral.table_bytes(covered, bands, channels)
+            else:
+                pairs += _BYTES_PER_PAIR["table" if kind == "table" else "sum"]
         if isinstance(env.irradiance_strategy, _lighting.BruteIrradiance):
             pairs += _BYTES_PER_PAIR["sum"]
         residuals = samples * channels  # an upper bound of the pixels' residuals
@@ -270,7 +284,11 @@ def _prepare(
     weights,
     loss,
     supersample,
+    tabulate_for_start=True,
 ):
+    """The fit's ``(spec, problem, u0)``; ``tabulate_for_start``: tabulate the specular for
+    the exponents around the start (:func:`exponent_range`; a batch, whose entries may end
+    anywhere, passes False: a table for every exponent, as before)."""
     if not isinstance(mesh, Mesh):
         raise TypeError(f"mesh must be a fresnelfit.mesh.Mesh; got {type(mesh).__name__}")
     if not isinstance(environment, _lighting.Environment):
@@ -328,8 +346,11 @@ def _prepare(
     samples = _render.covered(views, bucket=SAMPLE_BUCKET)
     n_params = sum(int(np.size(p.where(material))) for p in params)
     grid = int(np.size(samples.mask))
-    _check_fit_memory(what, grid, c, samples.view.shape[0], environment, material, n_params)
-    environment = _tabulated(environment, material, samples.normal, samples.view)
+    exponents = _fit_exponents(material, params) if tabulate_for_start else None
+    _check_fit_memory(
+        what, grid, c, samples.view.shape[0], environment, material, n_params, exponents
+    )
+    environment = _tabulated(environment, material, samples.normal, samples.view, exponents)
     observed, weights = jnp.asarray(np.stack(images)), jnp.asarray(np.stack(sqrt_w), dtype)
     scale = jnp.asarray(_residual_scale(weights, observed), dtype)
     problem = _Problem(samples, observed, weights, environment, material, delta, scale)

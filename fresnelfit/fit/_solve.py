@@ -17,11 +17,23 @@ import optimistix as optx
 from .. import _programs
 from .. import fresnel as _fresnel
 from .. import lighting as _lighting
+from .. import prefilter as _prefilter
 from .. import shading as _shading
 from ..mesh import Mesh
 from . import _stats
 from ._params import _natural, _with
-from ._problem import L2, Huber, _labels, _prepare, _Spec, _split, _terms_fn, _to_py
+from ._problem import (
+    L2,
+    Huber,
+    _labels,
+    _prepare,
+    _Spec,
+    _split,
+    _tabulated,
+    _terms_fn,
+    _to_py,
+    exponent_range,
+)
 
 
 @dataclasses.dataclass
@@ -144,6 +156,33 @@ def _run(spec: _Spec, u, problem, max_steps: int, progress=None):
     return u, history, steps, converged, _message(result)
 
 
+#: How many times a fit may tabulate its specular again for the exponent where a solve ended.
+_RETABULATIONS = 3
+
+
+def _retabulated(problem, natural: dict):
+    """The problem's environment tabulated again for the exponents around ``natural``'s
+    exponent when its table (a :class:`~fresnelfit.prefilter.SpectralTable`, whose bands were
+    chosen for a range of exponents) has too few bands there (its truncation bound above
+    ``TRUNCATION_TOL``); else None."""
+    table = problem.environment.specular_state
+    s = natural.get("exponent")
+    if not isinstance(table, _prefilter.SpectralTable) or s is None:
+        return None
+    s = float(np.asarray(s))
+    spectral = _prefilter.spectral
+    if not np.isfinite(s) or not spectral.MIN_EXPONENT <= s <= _prefilter.MAX_EXPONENT:
+        return None
+    if spectral.tail(s, table.num_bands) <= spectral.TRUNCATION_TOL:
+        return None
+    fresh = eqx.tree_at(
+        lambda e: e.specular_state, problem.environment, None, is_leaf=lambda x: x is None
+    )
+    return _tabulated(
+        fresh, problem.material, problem.samples.normal, problem.samples.view, exponent_range(s)
+    )
+
+
 def _message(result) -> str:
     for name in ("successful", "nonlinear_max_steps_reached", "nonlinear_divergence", "singular"):
         r = getattr(optx.RESULTS, name, None)
@@ -254,6 +293,13 @@ def fit(
         range(starts), key=lambda i: runs[i][1][-1] if np.isfinite(runs[i][1][-1]) else np.inf
     )
     u, history, steps, converged, message = runs[best]
+    for _ in range(_RETABULATIONS):
+        env = _retabulated(problem, _natural(u, params, material))
+        if env is None:
+            break
+        problem = eqx.tree_at(lambda q: q.environment, problem, env)
+        u, more, extra, converged, message = _run(spec, u, problem, max_steps, progress)
+        history, steps = history + more[1:], steps + extra
     natural = _natural(u, params, material)
     fitted = _with(material, params, natural)
     r, jac, d = _terms(spec, u, problem, material)

@@ -41,7 +41,9 @@ Irradiance comes by brute force or from spherical harmonics (:mod:`fresnelfit.sh
 
 The package: :mod:`~fresnelfit.prefilter.brute` (the exact sums: :func:`phong_at`,
 :func:`blinn_phong_at`, :func:`irradiance_at`), :mod:`~fresnelfit.prefilter.table`
-(:func:`phong_table`: the exact sum at fixed directions for every exponent),
+(:func:`phong_table`: the exact sum at fixed directions for every exponent, one term per
+texel), :mod:`~fresnelfit.prefilter.spectral` (:func:`spectral_table`: the same in frequency
+space, for an exponent range, at a cost per lookup that does not grow with the map),
 :mod:`~fresnelfit.prefilter.maps` (:func:`phong`, :func:`blinn_phong`, :func:`irradiance`: whole
 prefiltered maps, by the fast method or brute force), :mod:`~fresnelfit.prefilter.chain`
 (:func:`chain`, :class:`PrefilteredChain`, :func:`gloss_exponents`), and the fast method's
@@ -49,6 +51,7 @@ private halves, ``_fast`` (the texels within reach of each lobe) and ``_lobes`` 
 their bounds).
 """
 
+from . import spectral as spectral
 from ._common import MAX_EXPONENT as MAX_EXPONENT
 from ._common import level_size as level_size
 from ._fast import _phong_plan as _phong_plan  # the plan cache (tests, benchmarks)
@@ -61,6 +64,8 @@ from .chain import gloss_exponents as gloss_exponents
 from .maps import blinn_phong as blinn_phong
 from .maps import irradiance as irradiance
 from .maps import phong as phong
+from .spectral import SpectralTable as SpectralTable
+from .spectral import spectral_table as spectral_table
 from .table import PhongTable as PhongTable
 from .table import phong_table as phong_table
 
@@ -68,6 +73,7 @@ __all__ = [
     "MAX_EXPONENT",
     "PhongTable",
     "PrefilteredChain",
+    "SpectralTable",
     "blinn_phong",
     "blinn_phong_at",
     "chain",
@@ -78,4 +84,6 @@ __all__ = [
     "phong",
     "phong_at",
     "phong_table",
+    "spectral",
+    "spectral_table",
 ]
