@@ -228,14 +228,15 @@ def _exact_table(map, n: int, exponents) -> tuple[str | None, int | None]:
     ``exponents``: ``("spectral", bands)``, ``("table", None)`` or ``(None, None)``.  Per
     lookup a spectral table costs its bands plus its bright texels (at most ``BRIGHT``), each
     a few operations, a PhongTable one per texel (4 bytes each, held twice while made: at most
-    :data:`TABLE_BYTES`): the spectral one is taken from 4 times as many texels on."""
+    :data:`TABLE_BYTES`); but the spectral table costs more to make (float64 sums over
+    ``(L + 1)^2`` coefficients per lookup), so it is taken from 16 times as many texels on."""
     texels = int(np.count_nonzero(np.asarray(map._solid_angles(*map.resolution)) > 0))
     if exponents is not None:
         lo, hi = (float(x) for x in exponents)
         spectral = prefilter.spectral
         if spectral.MIN_EXPONENT <= lo <= hi <= prefilter.MAX_EXPONENT:
             bands = spectral.bands_for(lo, hi)
-            if bands <= spectral.MAX_BANDS and 4 * (bands + 1 + spectral.BRIGHT) <= texels:
+            if bands <= spectral.MAX_BANDS and 16 * (bands + 1 + spectral.BRIGHT) <= texels:
                 return "spectral", bands
     if 8.0 * n * texels > TABLE_BYTES:
         return None, None

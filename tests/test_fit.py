@@ -164,12 +164,9 @@ def test_what_fitting_shades_is_what_render_draws(setup):
     _, problem, _ = fit._problem._prepare(
         None, image, sphere, cam, env, guess, ("ior",), shading.Coated, None, None, None, k
     )
-    # Tabulated: under this 6 x 16^2 map the frequency-space table costs less per sample (41
-    # bands and 64 bright texels against 1536 texels) and is taken.
-    table = problem.environment.specular_state
-    assert isinstance(table, prefilter.SpectralTable)
+    # Tabulated: under this 6 x 16^2 map one term per texel (the frequency-space table is
+    # taken from 16 (bands + 65) texels on).
+    assert isinstance(problem.environment.specular_state, prefilter.PhongTable)
     fitted = np.asarray(problem.images(shading.Coated(guess, problem.environment)))[0]
-    # Its proved bound (table.bound) is loose; its errors are below 5e-7 of the map's mean plus
-    # the value (test_prefilter_spectral.py: real probes with suns), times ks F <= 1 here; and
-    # render sums the same weights in another order (float32: ~1e-6 of the value).
+    # The table sums the same weights in another order (float32: ~1e-6 of the value).
     np.testing.assert_allclose(fitted, want, rtol=2e-5, atol=2e-5)

@@ -99,7 +99,9 @@ BRIGHT = 64
 #: The most bands a table holds (``(L + 1)^2`` coefficients).
 MAX_BANDS = 400
 _U = 2.0**-24  # float32's unit roundoff
-_TAIL_BANDS = 1 << 15  # tail() sums |Lambda_l| this far, then bounds the rest (see _tail_np)
+#: tail() sums |Lambda_l| this far (the larger beyond s = 8190, where the smaller would
+#: not be past the bound's s + 2), then bounds the rest (see _tail_np).
+_TAIL_BANDS = (1 << 13, 1 << 15)
 _CHUNK_PAIRS = 1 << 23  # (direction or texel) x coefficient pairs per chunk of the float64 sums
 
 
@@ -137,19 +139,22 @@ def _factors_np(s: float, bands: int) -> np.ndarray:
 
 @functools.lru_cache(maxsize=256)
 def _tail_np(s: float) -> np.ndarray:
-    """``tau(s, L)`` for ``L = 0.._TAIL_BANDS - 1`` in float64: the sum of ``(2 l + 1)
-    |Lambda_l|`` beyond ``L`` up to ``_TAIL_BANDS``, plus a bound on the rest.  Past
-    ``l > s + 2`` each parity's ratio is ``(l - s - 2) / (l + s + 1) <= exp(-(2 s + 3) /
-    (l + s + 1))``, so ``|Lambda_l| <= |Lambda_K| ((K + s + 1) / (l + s + 1))^(s + 3/2)`` for
-    ``l >= K`` of the same parity, and the terms beyond ``K`` sum to at most
-    ``2 |Lambda_K| (K + s + 1)^2 / (s - 1/2)`` per parity (an integral bound, ``s > 1/2``)."""
-    lam = np.abs(_factors_np(s, _TAIL_BANDS + 1))
-    terms = (2 * np.arange(_TAIL_BANDS + 2) + 1) * lam
-    k = _TAIL_BANDS
+    """``tau(s, L)`` for ``L = 0..K - 1`` in float64 (``K``, from :data:`_TAIL_BANDS`, beyond
+    ``s + 2``): the sum of ``(2 l + 1) |Lambda_l|`` beyond ``L`` up to ``K``, plus a bound on
+    the rest.  Past
+    ``l > s + 2`` the ratio ``|Lambda_l / Lambda_(l-2)| = (l - s - 2) / (l + s + 1)`` is at
+    most ``exp(-(2 s + 3) / (l + s + 1))``, so ``|Lambda_l| <= |Lambda_K| ((K + s + 3) /
+    (l + s + 3))^(s + 3/2)`` for ``l > K`` of ``K``'s parity (the sum of the exponents against
+    an integral), and with ``2 l + 1 <= 2 (l + s + 3)`` the terms beyond ``K`` of that parity
+    sum to at most ``|Lambda_K| (K + s + 3)^2 / (s - 1/2)`` (an integral bound again,
+    ``s > 1/2``); the code takes twice that with ``K + s + 1``, more whenever ``K + s > 4``."""
+    k = _TAIL_BANDS[0] if s + 2 < _TAIL_BANDS[0] else _TAIL_BANDS[1]
+    lam = np.abs(_factors_np(s, k + 1))
+    terms = (2 * np.arange(k + 2) + 1) * lam
     rest = sum(2 * lam[j] * (j + s + 1) ** 2 / (s - 0.5) for j in (k, k + 1)) * 1.01
     suffix = np.cumsum(terms[::-1])[::-1]  # suffix[l] = sum_(j >= l) terms[j]
-    # (1 + 1e-9): the float64 sums' own rounding, 32768 terms of 1.1e-16 each at most.
-    return (suffix[1 : _TAIL_BANDS + 1] - suffix[_TAIL_BANDS] + rest) * (1 + 1e-9)
+    # (1 + 1e-9): the float64 sums' own rounding, at most 32768 terms of 1.1e-16 each.
+    return (suffix[1 : k + 1] - suffix[k] + rest) * (1 + 1e-9)
 
 
 def tail(exponent: float, bands: int) -> float:
@@ -159,15 +164,16 @@ def tail(exponent: float, bands: int) -> float:
     s = float(exponent)
     if not s > 0.5:
         raise ValueError(f"exponent must be > 0.5 for the band tail; got {exponent!r}")
-    if bands >= _TAIL_BANDS:
-        raise ValueError(f"bands must be < {_TAIL_BANDS}; got {bands}")
-    return float(_tail_np(s)[bands])
+    table = _tail_np(s)
+    if bands >= len(table):
+        raise ValueError(f"bands must be < {len(table)}; got {bands}")
+    return float(table[bands])
 
 
 def _grid(lo: float, hi: float) -> np.ndarray:
-    """Exponents to check a range ``[lo, hi]`` at: 64 per factor of 2 (log-spaced), the
+    """Exponents to check a range ``[lo, hi]`` at: 16 per factor of 2 (log-spaced), the
     integers in it (where the factors' parity structure changes) up to 256, and the ends."""
-    n = max(2, int(64 * math.log2(hi / lo)) + 2)
+    n = max(2, int(16 * math.log2(hi / lo)) + 2)
     pts = np.geomspace(lo, hi, n)
     ints = np.arange(math.ceil(lo), math.floor(min(hi, 256.0)) + 1, dtype=np.float64)
     return np.unique(np.concatenate([pts, ints, [lo, hi]]))
@@ -176,7 +182,7 @@ def _grid(lo: float, hi: float) -> np.ndarray:
 @functools.lru_cache(maxsize=64)
 def bands_for(lo: float, hi: float | None = None, tol: float = TRUNCATION_TOL) -> int:
     """The smallest band ``L`` with ``tau(s, L) <= tol`` at the exponents ``s`` of ``[lo, hi]``
-    (checked on a fine grid of them: 64 per octave and every integer; :meth:`SpectralTable.bound`
+    (checked on a grid of them: 16 per octave and every integer; :meth:`SpectralTable.bound`
     evaluates the bound at the exponent actually used)."""
     hi = lo if hi is None else hi
     if not (MIN_EXPONENT <= lo <= hi):
@@ -186,7 +192,7 @@ def bands_for(lo: float, hi: float | None = None, tol: float = TRUNCATION_TOL) -
     need = 0
     for s in _grid(float(lo), float(hi)):
         t = _tail_np(float(s))
-        need = max(need, int(np.argmax(t <= tol)) if (t <= tol).any() else _TAIL_BANDS)
+        need = max(need, int(np.argmax(t <= tol)) if (t <= tol).any() else len(t))
     return need
 
 
