@@ -96,29 +96,30 @@ class PhongReference:
         self.radiance = np.asarray(m.levels[0], np.float64).reshape(-1, m.channels)
         self.mean = self.omega @ np.abs(self.radiance) / self.omega.sum()
 
-    def __call__(self, q, s):
+    def _weights(self, q, s):
+        """Per chunk of 512 lookups: ``(rows, w, log c)``, the weights scaled by each row's
+        largest (their ratio is what matters) and the log cosines (0 below the horizon)."""
         q = np.asarray(q, np.float64)
         q = q / np.linalg.norm(q, axis=1, keepdims=True)
-        out = np.empty((len(q), self.radiance.shape[1]))
-        for a in range(0, len(q), 512):
-            c = q[a : a + 512] @ self.d.T
-            logw = np.where(c > 0, s * np.log(np.where(c > 0, c, 1.0)), -np.inf)
-            logw += np.log(self.omega)
-            w = np.exp(logw - logw.max(axis=1, keepdims=True))
-            out[a : a + 512] = (w @ self.radiance) / w.sum(axis=1, keepdims=True)
-        return out
-
-    def derivative(self, q, s):
-        q = np.asarray(q, np.float64)
-        q = q / np.linalg.norm(q, axis=1, keepdims=True)
-        out = np.empty((len(q), self.radiance.shape[1]))
+        with np.errstate(divide="ignore"):
+            log_omega = np.log(self.omega)  # -inf outside a disk's domain: weight 0
         for a in range(0, len(q), 512):
             c = q[a : a + 512] @ self.d.T
             logc = np.log(np.where(c > 0, c, 1.0))
-            logw = np.where(c > 0, s * logc, -np.inf) + np.log(self.omega)
-            w = np.exp(logw - logw.max(axis=1, keepdims=True))
+            logw = np.where(c > 0, s * logc, -np.inf) + log_omega
+            yield slice(a, a + 512), np.exp(logw - logw.max(axis=1, keepdims=True)), logc
+
+    def __call__(self, q, s):
+        out = np.empty((len(q), self.radiance.shape[1]))
+        for rows, w, _ in self._weights(q, s):
+            out[rows] = (w @ self.radiance) / w.sum(axis=1, keepdims=True)
+        return out
+
+    def derivative(self, q, s):
+        out = np.empty((len(q), self.radiance.shape[1]))
+        for rows, w, logc in self._weights(q, s):
             den = w.sum(axis=1, keepdims=True)
+            wl = w * logc
             p = (w @ self.radiance) / den
-            wl = w * np.where(c > 0, logc, 0.0)
-            out[a : a + 512] = (wl @ self.radiance) / den - p * wl.sum(axis=1, keepdims=True) / den
+            out[rows] = (wl @ self.radiance) / den - p * wl.sum(axis=1, keepdims=True) / den
         return out
