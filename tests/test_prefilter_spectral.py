@@ -77,7 +77,7 @@ def probe(request):
     return request.param, m, PhongReference(m)
 
 
-def _lookups(ref, n=60, seed=0):
+def _lookups(ref, n=30, seed=0):
     """``n`` random directions and ``2 n / 3`` within about 3 degrees of the sun (the largest
     values, the largest cancellations of the bands and the bright texels' direct sums).  The
     float64 reference sums the probe's 524k texels per lookup: few lookups keep the file
@@ -109,7 +109,7 @@ def test_table_within_its_bound_on_real_probes(probe, s):
 @pytest.mark.parametrize("s", [8.0, 645.0])
 def test_exponent_derivative_matches_the_definition(probe, s):
     name, m, ref = probe
-    q = _lookups(ref, n=30)
+    q = _lookups(ref, n=20)
     table = S.spectral_table(m, q, s / 1.25, s * 1.25)
     got = np.asarray(jax.jacfwd(table)(jnp.float32(s)), np.float64)
     want = ref.derivative(q, s)

@@ -190,7 +190,7 @@ def _exact_specular(env, material) -> bool:
     return isinstance(env.specular_strategy, _lighting.ExactPhong) and material.exponent is not None
 
 
-def exponent_range(s: float) -> tuple[float, float]:
+def _exponent_range(s: float) -> tuple[float, float]:
     """The exponents a fit's table serves from the exponent ``s`` (its start, or where a
     solve ended): a factor of 2 either way, within ``(0, MAX_EXPONENT]``."""
     return (s / 2, min(2 * s, _prefilter.MAX_EXPONENT))
@@ -218,7 +218,7 @@ def _fit_exponents(material, params) -> tuple[float, float] | None:
     if material.exponent is None:
         return None
     s = float(material.exponent)
-    return exponent_range(s) if any(p.name == "exponent" for p in params) else (s, s)
+    return _exponent_range(s) if any(p.name == "exponent" for p in params) else (s, s)
 
 
 #: Bytes a fit holds per (covered sample, texel) pair when it sums the exact Phong lobe (or the
@@ -287,7 +287,7 @@ def _prepare(
     tabulate_for_start=True,
 ):
     """The fit's ``(spec, problem, u0)``; ``tabulate_for_start``: tabulate the specular for
-    the exponents around the start (:func:`exponent_range`; a batch, whose entries may end
+    the exponents around the start (:func:`_exponent_range`; a batch, whose entries may end
     anywhere, passes False: a table for every exponent, as before)."""
     if not isinstance(mesh, Mesh):
         raise TypeError(f"mesh must be a fresnelfit.mesh.Mesh; got {type(mesh).__name__}")

@@ -25,6 +25,8 @@ from ._params import _natural, _with
 from ._problem import (
     L2,
     Huber,
+    _check_fit_memory,
+    _exponent_range,
     _labels,
     _prepare,
     _Spec,
@@ -32,7 +34,6 @@ from ._problem import (
     _tabulated,
     _terms_fn,
     _to_py,
-    exponent_range,
 )
 
 
@@ -161,26 +162,40 @@ _RETABULATIONS = 3
 
 
 def _retabulated(problem, natural: dict):
-    """The problem's environment tabulated again for the exponents around ``natural``'s
-    exponent when its table (a :class:`~fresnelfit.prefilter.SpectralTable`, whose bands were
-    chosen for a range of exponents) has too few bands there (its truncation bound above
-    ``TRUNCATION_TOL``); else None."""
+    """The problem's environment tabulated again where a solve ended, when its table (a
+    :class:`~fresnelfit.prefilter.SpectralTable`, whose bands were chosen for a range of
+    exponents) has too few bands at the exponent of ``natural`` (its truncation bound above
+    ``TRUNCATION_TOL``), or None when it has enough.  Around that exponent when the spectral
+    table serves it, else for every exponent (a PhongTable, or the sum over every texel:
+    refused with ``RequestTooLargeError`` when that would not fit in memory)."""
     table = problem.environment.specular_state
     s = natural.get("exponent")
     if not isinstance(table, _prefilter.SpectralTable) or s is None:
         return None
     s = float(np.asarray(s))
     spectral = _prefilter.spectral
-    if not np.isfinite(s) or not spectral.MIN_EXPONENT <= s <= _prefilter.MAX_EXPONENT:
+    if not np.isfinite(s):
         return None
-    if spectral.tail(s, table.num_bands) <= spectral.TRUNCATION_TOL:
+    served = spectral.MIN_EXPONENT <= s <= _prefilter.MAX_EXPONENT
+    if served and spectral.tail(s, table.num_bands) <= spectral.TRUNCATION_TOL:
         return None
+    exponents = _exponent_range(s) if served else None
+    samples = problem.samples
+    channels = problem.observed.shape[-1]
+    flat = sum(int(np.size(v)) for v in natural.values())
+    args = (int(np.size(samples.mask)), channels, samples.view.shape[0])
+    _check_fit_memory(
+        f"the fit's specular tabulated again at exponent {s:.4g}",
+        *args,
+        problem.environment,
+        problem.material,
+        flat,
+        exponents,
+    )
     fresh = eqx.tree_at(
         lambda e: e.specular_state, problem.environment, None, is_leaf=lambda x: x is None
     )
-    return _tabulated(
-        fresh, problem.material, problem.samples.normal, problem.samples.view, exponent_range(s)
-    )
+    return _tabulated(fresh, problem.material, samples.normal, samples.view, exponents)
 
 
 def _message(result) -> str:

@@ -40,14 +40,20 @@ few thousand.  :meth:`SpectralTable.bound` evaluates the bound at any exponent, 
 included.
 
 **Rounding.**  The band sums are computed in float64 and stored in float32; an evaluation sums
-``L + 1`` float32 products, whose rounding is at most ``u sum_l (2 l + L + 4) |Lambda_l a_l|``
-(``u = 2^-24``: ``2 l u`` for ``Lambda_l``'s recurrence, ``(L + 1) u`` for the sum, ``u`` for
-storing ``a_l``).  A bright texel (a sun) makes ``|a_l|`` as large as ``(2 l + 1) / (4 pi)`` of
-its mass at every band while the sum cancels to a small value away from it, so the brightest
-texels (:data:`BRIGHT` at most: each holding more than ``1 / (4 L (s + 1))`` of the map's
-energy) are summed directly instead, ``sum_j Omega_j L_j k_s(r . d_j)`` from their log
-cosines (as :class:`~fresnelfit.prefilter.PhongTable` sums), and only the rest goes through
-the bands.
+``L + 1`` float32 products in groups of about ``sqrt(L)`` (each term meets at most
+``g + (L + 1) / g`` roundings ``d``, whatever order the library adds in), so its rounding is
+at most ``u sum_l (2 l + d + 8) |Lambda_l a_l|`` to first order (``u = 2^-24``: ``(2 l + 4) u``
+for ``Lambda_l``'s float32 recurrence, ``u`` for storing ``a_l``, ``u`` for the product, ``2 u``
+for the last addition and the division).  A bright texel (a sun) makes ``|a_l|`` as large as
+``(2 l + 1) / (4 pi)`` of its mass at every band while the sum cancels to a small value away
+from it, so the brightest texels (:data:`BRIGHT` at most: each holding more than
+``1 / (4 L (s + 1))`` of the map's energy) are summed directly instead,
+``sum_j Omega_j L_j k_s(r . d_j)`` from their float32 log cosines (as
+:class:`~fresnelfit.prefilter.PhongTable` sums; a term's rounding is ``s |log c| u`` in the
+exponent, 3 ``u`` for the exponential and products, and its group sum's depth), and only the
+rest goes through the bands.  The ``2 l u`` of the recurrence dominates the bound at high
+bands: on real probes it comes to 5e-6 to 3e-5 of the mean plus the value (:data:`QUOTED`),
+while the errors measured against the definition stay below 5e-7.
 
 **Directions.**  A lat-long map's rows share their polar angle, so its ``mu_lm`` come from one
 Legendre table per row and one sum over each row's azimuths (``rows x L^2`` work, not
