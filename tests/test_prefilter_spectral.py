@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import mpmath
@@ -133,3 +134,19 @@ def test_ranges_the_route_does_not_serve_are_refused(probe):
         S.spectral_table(m, q, 1.0, 2.0)
     with pytest.raises(ValueError, match="bands"):
         S.spectral_table(m, q, 5000.0, 1e4)
+
+
+def test_tables_are_kept_by_content(probe, monkeypatch):
+    _, m, ref = probe
+    q = _lookups(ref, n=6)
+    a = S.spectral_table(m, q, 50.0, 100.0)
+    assert S.spectral_table(m, q, 50.0, 100.0) is a  # the same inputs: the kept table
+    # Another map (one texel changed), other lookups or another range: made anew.
+    other = eqx.tree_at(lambda e: e.levels, m, (m.levels[0].at[0, 0, 0, 0].add(1.0),))
+    for args in ((other, q, 50.0, 100.0), (m, q[::-1], 50.0, 100.0), (m, q, 50.0, 120.0)):
+        assert S.spectral_table(*args) is not a
+    # A kept table is what a fresh one is.
+    monkeypatch.setattr(S, "KEEP", 0)
+    fresh = S.spectral_table(m, q, 50.0, 100.0)
+    assert fresh is not a
+    np.testing.assert_array_equal(np.asarray(fresh(70.0)), np.asarray(a(70.0)))

@@ -64,7 +64,9 @@ by texel.
 
 from __future__ import annotations
 
+import collections
 import functools
+import hashlib
 import math
 
 import equinox as eqx
@@ -81,6 +83,7 @@ from ._fast import _convention, _local_grid
 
 __all__ = [
     "BRIGHT",
+    "KEEP",
     "MIN_EXPONENT",
     "QUOTED",
     "TRUNCATION_TOL",
@@ -511,12 +514,18 @@ def spectral_table(
             "frequency-space table does not serve them"
         )
     shape = tuple(np.shape(directions)[:-1])
-    r = np.asarray(_lookup_rows(directions), np.float64)
+    r32 = np.asarray(_lookup_rows(directions))
+    texels = np.asarray(envmap.levels[0])
+    key = _key(envmap, texels, r32, shape, lo, hi)
+    if key in _KEPT:
+        _KEPT.move_to_end(key)
+        return _KEPT[key]
+    r = r32.astype(np.float64)
     r = r / np.linalg.norm(r, axis=-1, keepdims=True)
     n = r.shape[0]
 
     layers, local, omega = _local_grid(type(envmap), tuple(envmap.resolution), _convention(envmap))
-    radiance = np.asarray(envmap.levels[0], np.float64).reshape(-1, envmap.channels)
+    radiance = texels.astype(np.float64).reshape(-1, envmap.channels)
     c = envmap.channels
     check_memory(table_bytes(n, bands, c), f"a spectral table of {n} directions to band {bands}")
     mass = omega[:, None] * np.abs(radiance)  # [T, C]
@@ -547,7 +556,7 @@ def spectral_table(
     extra = _padded(len(bright)) - len(bright) if len(bright) else 0
     logc = np.pad(logc, ((0, 0), (0, extra)), constant_values=-1e30)
     mass_bright = np.pad(omega[bright, None] * radiance[bright], ((0, extra), (0, 0)))
-    return SpectralTable(
+    table = SpectralTable(
         jnp.asarray(a),
         jnp.asarray(logc),
         jnp.asarray(mass_bright, jnp.float32),
@@ -558,3 +567,27 @@ def spectral_table(
         hi,
         shape,
     )
+    _KEPT[key] = table
+    while len(_KEPT) > KEEP:
+        _KEPT.popitem(last=False)
+    return table
+
+
+#: How many tables :func:`spectral_table` keeps in the process, the most recent first: a fit
+#: run again on the same views and map from the same start (another solver, other free
+#: parameters, a notebook cell re-run) reuses its table instead of making it again.  Each is
+#: ``table_bytes`` large (78 MB for 47k lookups at 98 bands); 0 keeps none.
+KEEP = 2
+_KEPT: collections.OrderedDict = collections.OrderedDict()
+
+
+def _key(envmap, texels: np.ndarray, r: np.ndarray, shape, lo: float, hi: float) -> tuple:
+    """What a table depends on: the map's kind, grid, rotation and texels, the lookups (as
+    float32, bit for bit) and the exponent range; texels and lookups by a BLAKE2 digest."""
+    digest = hashlib.blake2b(digest_size=16)
+    for x in (texels, np.asarray(envmap.rotation), r):
+        x = np.ascontiguousarray(x)
+        digest.update(str((x.dtype, x.shape)).encode())
+        digest.update(x.tobytes())
+    grid = (type(envmap).__qualname__, tuple(envmap.resolution), _convention(envmap))
+    return grid, shape, lo, hi, digest.hexdigest()
