@@ -228,7 +228,6 @@ class SpectralTable(eqx.Module):
     logc: Float[Array, "N S"]  # log cosines to the bright texels (-1e30: below the horizon)
     bright: Float[Array, "S C"]  # Omega L of the bright texels (zero-padded)
     mean_rest: Float[Array, " C"]  # sum_(rest) Omega |L| / (4 pi) per channel
-    mean_all: Float[Array, " C"]  # the map's sum_i Omega |L| / (4 pi) per channel
     num_bands: int = eqx.field(static=True)
     lo: float = eqx.field(static=True)
     hi: float = eqx.field(static=True)
@@ -244,7 +243,7 @@ class SpectralTable(eqx.Module):
         sums (module docstring); ``inf`` where the denominator is not bounded away from 0."""
         _check_exponent(exponent)
         tau = tail(float(exponent), self.num_bands)
-        num, den, (rn, rd) = _evaluate(self, jnp.float32(exponent), True)
+        num, den, (rn, rd) = _rounding(self, jnp.float32(exponent))
         p = num / den[:, None]
         e_n = tau * self.mean_rest + rn
         e_d = tau + rd
@@ -306,6 +305,20 @@ def _ratio_jvp(bands, primals, tangents):
     return p, (dnum - p * dden[:, None]) / den[:, None] * tangents[3]
 
 
+def _weights(logc, s):
+    """The bright texels' lobe weights ``(s + 1) / (2 pi) c^s`` ``[N, S]`` (0 below the
+    horizon, where ``logc`` is -1e30)."""
+    return (s + 1) / (2 * jnp.pi) * jnp.exp(s * logc)
+
+
+def _direct(w, bright):
+    """``sum_j w_j bright_j`` per channel, in groups (:func:`_grouped_dot`): ``[N, C]``."""
+    count = w.shape[1]
+    if not count:
+        return jnp.zeros((w.shape[0], bright.shape[1]), w.dtype)
+    return jnp.stack([_grouped_dot(w, b, count) for b in bright.T], axis=-1)
+
+
 def _sums(bands: int, a, logc, bright, s, lam, derivative: bool = False):
     """The numerator ``[N, C]`` and denominator ``[N]`` at exponent ``s`` from the band
     factors ``lam`` (or their derivatives in ``s``, with ``derivative``: then the bright
@@ -313,46 +326,33 @@ def _sums(bands: int, a, logc, bright, s, lam, derivative: bool = False):
     n, j, padded = a.shape
     lam = jnp.pad(lam, (0, padded - bands - 1))
     sums = _grouped_dot(a.reshape(n * j, padded), lam, bands + 1).reshape(n, j)
-    count = logc.shape[1]
-    if count:
-        w = (s + 1) / (2 * jnp.pi) * jnp.exp(s * logc)
-        if derivative:
-            w = w * (1 / (s + 1) + jnp.maximum(logc, -1e30))
-        direct = jnp.stack([_grouped_dot(w, b, count) for b in bright.T], axis=-1)
-        return sums[:, :-1] + direct, sums[:, -1]
-    return sums[:, :-1], sums[:, -1]
+    w = _weights(logc, s)
+    if derivative:
+        w = w * (1 / (s + 1) + logc)  # 0 below the horizon: w is exactly 0 there
+    return sums[:, :-1] + _direct(w, bright), sums[:, -1]
 
 
 @_programs.jit
-def _evaluate(table: SpectralTable, s, rounding: bool):
+def _rounding(table: SpectralTable, s):
+    """``(num, den, (e_num, e_den))``: the sums :func:`_values` divides and bounds on their
+    float32 rounding (module docstring, "Rounding")."""
     bands = table.num_bands
     a, logc, bright = jax.lax.stop_gradient((table.bands, table.logc, table.bright))
-    n, j, padded = a.shape
-    lam = jnp.pad(band_factors(s, bands), (0, padded - bands - 1))  # [G]
-    sums = _grouped_dot(a.reshape(n * j, padded), lam, bands + 1).reshape(n, j)
-    w = (s + 1) / (2 * jnp.pi) * jnp.exp(s * logc)  # [N, S]; 0 below the horizon
-    count = logc.shape[1]
-
-    def direct_sum(w):  # sum_j w_j bright_j per channel, in groups: [N, C]
-        return jnp.stack([_grouped_dot(w, b, count) for b in bright.T], axis=-1)
-
-    direct = direct_sum(w) if count else jnp.zeros((n, j - 1), a.dtype)
-    num = sums[:, :-1] + direct
-    den = sums[:, -1]
-    if not rounding:
-        return num, den, None
+    lam = band_factors(s, bands)
+    num, den = _sums(bands, a, logc, bright, s, lam)
     # Per band term: (2 l + 4) u for Lambda_l (l / 2 ratios of 3 roundings each and l / 2
     # products; Lambda_1's ratio for the odd ones), u for storing a_l, u for the product,
     # the grouped sum's depth, and 2 u for adding the direct part and dividing (first order
     # in u throughout).
-    l = jnp.arange(padded, dtype=jnp.float32)  # noqa: E741
+    l = jnp.arange(bands + 1, dtype=jnp.float32)  # noqa: E741
     weight = _U * (2 * l + _depth(bands + 1) + 8)
-    mag = jnp.einsum("njl,l->nj", jnp.abs(a), weight * jnp.abs(lam))
-    if not count:
-        return num, den, (mag[:, :-1], mag[:, -1])
+    mag = jnp.einsum("njl,l->nj", jnp.abs(a[:, :, : bands + 1]), weight * jnp.abs(lam))
     # A bright texel's term: logc is float32 (u relative: s |logc| u in the exponent), exp
     # and the products 3 u, the grouped sum its depth.
-    mag_direct = _U * (direct_sum(w * (s * jnp.abs(logc))) + (_depth(count) + 3) * direct)
+    w = _weights(logc, s)
+    direct = _direct(w, bright)
+    depth = _depth(logc.shape[1]) + 3 if logc.shape[1] else 0
+    mag_direct = _U * (_direct(w * (s * jnp.abs(logc)), bright) + depth * direct)
     return num, den, (mag[:, :-1] + mag_direct, mag[:, -1])
 
 
@@ -402,12 +402,11 @@ def _ring_sums(phi, weights, bands: int):
     return jnp.moveaxis(cs, 0, 1), jnp.moveaxis(sn, 0, 1)
 
 
-def _coefficients(envmap, weights: np.ndarray, bands: int, perm) -> np.ndarray:
-    """``mu [K, J]`` of the point measures ``weights [T, J]`` at the map's texels (float64)."""
-    layers, local, _ = _local_grid(type(envmap), tuple(envmap.resolution), _convention(envmap))
+def _coefficients(envmap, local, weights: np.ndarray, bands: int, rows) -> np.ndarray:
+    """``mu [K, J]`` of the point measures ``weights [T, J]`` at the map's texels ``local``
+    (float64); ``rows`` is :func:`_latlong_rows` of the grid."""
     h, w = envmap.resolution
     k = (bands + 1) ** 2
-    rows = _latlong_rows(local, layers, h, w)
     if rows is not None:
         _, z, phi = rows
         st = np.sqrt(np.maximum(0.0, 1 - z * z))
@@ -530,7 +529,6 @@ def spectral_table(
     check_memory(table_bytes(n, bands, c), f"a spectral table of {n} directions to band {bands}")
     mass = omega[:, None] * np.abs(radiance)  # [T, C]
     total = mass.sum(axis=0)
-    mean_all = total / (4 * np.pi)
     # The bright texels: the largest shares of the map's energy above 1 / (4 L (hi + 1)).
     share = (mass / np.where(total > 0, total, 1)).max(axis=1)
     order = np.argsort(-share, kind="stable")[:BRIGHT]
@@ -544,7 +542,7 @@ def spectral_table(
     r_local = r @ rot  # rotation.T @ r, row-wise
     if rows is not None:
         r_local = r_local[:, rows[0]]
-    mu = _coefficients(envmap, weights, bands, None if rows is None else rows[0])
+    mu = _coefficients(envmap, local, weights, bands, rows)
     a = _band_sums(r_local, mu, bands)
     a = np.pad(a, ((0, 0), (0, 0), (0, _padded(bands + 1) - bands - 1)))
 
@@ -561,7 +559,6 @@ def spectral_table(
         jnp.asarray(logc),
         jnp.asarray(mass_bright, jnp.float32),
         jnp.asarray(mean_rest, jnp.float32),
-        jnp.asarray(mean_all, jnp.float32),
         bands,
         lo,
         hi,
