@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 from fresnel_reference import PhongReference
 
+from fresnelfit import envmap as E
 from fresnelfit import io as fio
 from fresnelfit.prefilter import spectral as S
 
@@ -150,3 +151,17 @@ def test_tables_are_kept_by_content(probe, monkeypatch):
     fresh = S.spectral_table(m, q, 50.0, 100.0)
     assert fresh is not a
     np.testing.assert_array_equal(np.asarray(fresh(70.0)), np.asarray(a(70.0)))
+
+
+def test_table_on_a_cube_map_within_its_bound(probe):
+    """Maps other than lat-long are summed texel by texel (no shared rows): the same bound."""
+    _, m, _ = probe
+    cube = E.resample(m, "cube", 32, supersample=2)
+    ref = PhongReference(cube)
+    q = _lookups(ref)
+    table = S.spectral_table(cube, q, 50.0, 100.0)
+    want = ref(q, 70.0)
+    err = np.abs(np.asarray(table(70.0), np.float64) - want)
+    bound = np.asarray(table.bound(70.0), np.float64)
+    assert np.all(err <= bound), float((err / bound).max())
+    assert np.all(bound <= S.QUOTED * (ref.mean + np.abs(want)))
