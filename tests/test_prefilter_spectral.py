@@ -135,6 +135,11 @@ def test_ranges_the_route_does_not_serve_are_refused(probe):
         S.spectral_table(m, q, 1.0, 2.0)
     with pytest.raises(ValueError, match="bands"):
         S.spectral_table(m, q, 5000.0, 1e4)
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ValueError, match="bands must be a non-negative integer"):
+            S.tail(10.0, bad)
+        with pytest.raises(ValueError, match="bands must be a non-negative integer"):
+            S.band_factors(10.0, bad)
 
 
 def test_tables_are_kept_by_content(probe, monkeypatch):

@@ -120,6 +120,7 @@ _CHUNK_PAIRS = 1 << 23  # (direction or texel) x coefficient pairs per chunk of 
 def band_factors(exponent: Float[ArrayLike, ""], bands: int) -> Float[Array, " L"]:
     """``Lambda_l(s)`` for ``l = 0..bands`` (module docstring): the normalized Phong lobe's
     Funk-Hecke factors, by their two-term recurrence (differentiable in the exponent)."""
+    bands = sh._check_bands(bands)
     s = jnp.asarray(exponent)
     dtype = jnp.result_type(s, jnp.float32)
     s = s.astype(dtype)
@@ -173,6 +174,7 @@ def tail(exponent: float, bands: int) -> float:
     s = float(exponent)
     if not s > 0.5:
         raise ValueError(f"exponent must be > 0.5 for the band tail; got {exponent!r}")
+    bands = sh._check_bands(bands)
     table = _tail_np(s)
     if bands >= len(table):
         raise ValueError(f"bands must be < {len(table)}; got {bands}")
