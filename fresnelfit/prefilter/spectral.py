@@ -65,9 +65,11 @@ by texel.
 from __future__ import annotations
 
 import collections
+import concurrent.futures
 import functools
 import hashlib
 import math
+import os
 
 import equinox as eqx
 import jax
@@ -438,7 +440,8 @@ def _coefficients(envmap, local, weights: np.ndarray, bands: int, rows) -> np.nd
 
 
 def _band_sums(r: np.ndarray, mu: np.ndarray, bands: int) -> np.ndarray:
-    """``a_l(r_n) = sum_m mu_lm Y_lm(r_n)``: ``[N, J, L + 1]`` float32 (float64 sums)."""
+    """``a_l(r_n) = sum_m mu_lm Y_lm(r_n)``: ``[N, J, L + 1]`` float32 (float64 sums), in
+    chunks of :func:`_chunk` directions shared between :func:`_workers` threads."""
     n = r.shape[0]
     flat_l = np.repeat(np.arange(bands + 1), 2 * np.arange(bands + 1) + 1)
     flat_m = np.concatenate([np.arange(-b, b + 1) for b in range(bands + 1)])
@@ -450,25 +453,51 @@ def _band_sums(r: np.ndarray, mu: np.ndarray, bands: int) -> np.ndarray:
     mu_c[flat_l[pos], flat_m[pos]] = mu[pos] * factor
     neg = flat_m < 0
     mu_s[flat_l[neg], -flat_m[neg]] = mu[neg] * math.sqrt(2)
-    step = min(n, max(64, _CHUNK_PAIRS // (8 * (bands + 1))))
+    step = min(n, _chunk(bands))
     pad = np.concatenate([r, np.tile(r[:1], (-n % step, 1))])  # one shape: one compilation
     out = np.empty((pad.shape[0], mu.shape[1], bands + 1), np.float32)
     with jax.enable_x64(True):
         mc, ms = jnp.asarray(mu_c), jnp.asarray(mu_s)
-        for i in range(0, pad.shape[0], step):
-            out[i : i + step] = np.asarray(_band_sums64(jnp.asarray(pad[i : i + step]), mc, ms))
+
+        def one(i):
+            with jax.enable_x64(True):  # (the flag is per thread)
+                out[i : i + step] = np.asarray(_band_sums64(jnp.asarray(pad[i : i + step]), mc, ms))
+
+        starts = range(0, pad.shape[0], step)
+        one(starts[0])  # compiled once, before the threads share it
+        with concurrent.futures.ThreadPoolExecutor(_workers()) as pool:
+            list(pool.map(one, starts[1:]))
     return out[:n]
+
+
+def _chunk(bands: int) -> int:
+    """Directions per call of :func:`_band_sums64`: its ``[n, L + 1]`` float64 working arrays
+    about 1 MiB each (cache-sized: larger chunks run 2 to 3 times slower on CPUs)."""
+    return int(np.clip((1 << 17) // (bands + 1) // 64 * 64, 64, 4096))
+
+
+def _workers() -> int:
+    """Threads for the chunks (each chunk's program runs on one core)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+#: Bands per block of :func:`_band_sums64`'s recurrence.
+_BLOCK = 32
 
 
 @_programs.jit
 def _band_sums64(d, mu_c, mu_s):
     """:func:`_band_sums` of one chunk in float64: :mod:`fresnelfit.sh`'s recurrence in
     ``l`` for every order at once, each band's sum over ``m`` taken as it is made (two
-    ``[n, L + 1] x [L + 1, J]`` products), so the ``[n, (L + 1)^2]`` basis is never held."""
+    ``[n, M] x [M, J]`` products), so the ``[n, (L + 1)^2]`` basis is never held.  The bands
+    go in blocks of :data:`_BLOCK`, each over the orders ``m`` its bands have (``M`` = the
+    block's last band + 1): half the work of carrying all ``L + 1`` orders throughout."""
     bands = mu_c.shape[0] - 1
     a, b, n_mm, *_ = (np.asarray(t) for t in sh._recurrence(bands))
     x, y, z = d[:, 0], d[:, 1], d[:, 2]
-    orders = jnp.arange(bands + 1)
 
     def power(carry, _):  # Re, Im of (x + i y)^m
         c, s = carry
@@ -476,18 +505,32 @@ def _band_sums64(d, mu_c, mu_s):
 
     _, (cs, sn) = jax.lax.scan(power, (jnp.ones_like(x), jnp.zeros_like(x)), None, bands + 1)
     cs, sn = cs.T, sn.T  # [n, L + 1]
+    prev2 = prev = jnp.zeros((d.shape[0], 0), d.dtype)
+    sums = []
+    for first in range(0, bands + 1, _BLOCK):
+        end = min(bands + 1, first + _BLOCK)  # bands first..end-1 have orders 0..end-1
+        # (orders the previous block did not carry start at 0: N_l^m = 0 for l < m)
+        prev2, prev = (jnp.pad(p, ((0, 0), (0, end - p.shape[1]))) for p in (prev2, prev))
+        orders, start = jnp.arange(end), jnp.asarray(n_mm[:end])
+        c_m, s_m = cs[:, :end], sn[:, :end]
 
-    def band(carry, xs):
-        prev2, prev = carry
-        a_l, b_l, l, mc, ms = xs  # noqa: E741
-        cur = a_l * (z[:, None] * prev - b_l * prev2)
-        cur = jnp.where(orders < l, cur, jnp.where(orders == l, n_mm, 0.0))
-        return (prev, cur), (cur * cs) @ mc + (cur * sn) @ ms
+        def band(carry, xs, orders=orders, start=start, c_m=c_m, s_m=s_m):
+            p2, p1 = carry
+            a_l, b_l, l, mc, ms = xs  # noqa: E741
+            cur = a_l * (z[:, None] * p1 - b_l * p2)
+            cur = jnp.where(orders < l, cur, jnp.where(orders == l, start, 0.0))
+            return (p1, cur), (cur * c_m) @ mc + (cur * s_m) @ ms
 
-    zero = jnp.zeros((d.shape[0], bands + 1), d.dtype)
-    xs = (jnp.asarray(a), jnp.asarray(b), jnp.arange(bands + 1), mu_c, mu_s)
-    _, sums = jax.lax.scan(band, (zero, zero), xs)  # [L + 1, n, J]
-    return jnp.transpose(sums, (1, 2, 0))
+        xs = (
+            jnp.asarray(a[first:end, :end]),
+            jnp.asarray(b[first:end, :end]),
+            jnp.arange(first, end),
+            mu_c[first:end, :end],
+            mu_s[first:end, :end],
+        )
+        (prev2, prev), block = jax.lax.scan(band, (prev2, prev), xs)  # [bands, n, J]
+        sums.append(block)
+    return jnp.transpose(jnp.concatenate(sums), (1, 2, 0))
 
 
 def spectral_table(
