@@ -290,6 +290,23 @@ class Program:
         out = compiled(*arrays)
         return out_tree.unflatten([out[x.i] if type(x) is _Slot else x for x in out_parts])
 
+    def warm(self, *args, **kwargs) -> None:
+        """Have the program for these arguments ready (from this process's memory, the disk,
+        or compiled now) without running it: a caller can compile on another thread what it
+        will call later.  Does nothing where a call would take the plain ``filter_jit``."""
+        folder = _cache.program_dir() if _AVAILABLE else None
+        if folder is None or not _jax_core.trace_state_clean():
+            return
+        leaves, treedef = jax.tree.flatten((args, kwargs))
+        mask = tuple(isinstance(x, _ARRAYS) for x in leaves)
+        arrays = [x for x, m in zip(leaves, mask, strict=True) if m]
+        values = tuple(x for x, m in zip(leaves, mask, strict=True) if not m)
+        try:
+            shape = (treedef, mask, tuple(_aval(x) for x in arrays), _tracing_config(), folder)
+        except _Unsupported:
+            return
+        self._entry(shape, values, leaves)
+
     def _entry(self, shape, values, leaves):
         """The program for these arguments: from this process's memory, the disk, or compiled
         now; :data:`_JITTED` when the hash cannot vouch for them, ``None`` for static values

@@ -227,4 +227,16 @@ def test_fit_steps_are_kept(folder):
     guess = shading.Material(0.45, 1.0, 30.0, fresnel.Dielectric(1.6))
     fit.fit(image, sphere, _cam(), env, guess, free=("kd",), max_steps=3)
     names = {p.name.partition("-")[0] for p in folder.glob("*.jaxprog")}
-    assert {"_init", "_step", "_loss", "_terms", "_images"} <= names
+    assert {"_init", "_step", "_terms", "_images"} <= names
+
+
+def test_warm_has_the_program_ready_without_running_it(folder):
+    """``warm`` (which a fit calls on another thread for the programs it needs after the
+    solve) compiles and keeps the program; the later call then compiles nothing."""
+    cam, points = _cam(), jnp.ones((7, 3), jnp.float32)
+    camera._project.warm(cam, points)
+    assert len(list(folder.glob("_project-*.jaxprog"))) == 1
+    held = camera._project._cache_size()
+    out = camera._project(cam, points)
+    assert camera._project._cache_size() == held
+    np.testing.assert_array_equal(out, camera._project.jitted(cam, points))

@@ -3,6 +3,7 @@ found."""
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import math
 import time
@@ -98,11 +99,13 @@ def _init_state(spec: _Spec, u, problem):
 
 @_programs.jit
 def _init(spec: _Spec, u, problem):
-    """The arrays of the solver's initial state, as a flat list.  The rest of a state
-    (closures over the objective, which no later process could be handed) is made again
-    inside each step, so that the steps' arguments and results are arrays and plain values
+    """The arrays of the solver's initial state, as a flat list, and the loss at ``u`` (in
+    the same program: one compilation fewer on a first fit).  The rest of a state (closures
+    over the objective, which no later process could be handed) is made again inside each
+    step, so that the steps' arguments and results are arrays and plain values
     (:mod:`fresnelfit._programs` keeps them across processes)."""
-    return jax.tree.leaves(eqx.filter(_init_state(spec, u, problem), eqx.is_array))
+    state = jax.tree.leaves(eqx.filter(_init_state(spec, u, problem), eqx.is_array))
+    return state, spec.objective()(u, problem)[1]
 
 
 @_programs.jit
@@ -139,8 +142,8 @@ def _run(spec: _Spec, u, problem, max_steps: int, progress=None):
     """Iterate ``spec.solver`` from ``u`` one compiled step at a time, keeping the loss (in
     the images' units: the solver's residual is divided by ``problem.scale``)."""
     units = float(problem.scale) ** 2
-    state = _init(spec, u, problem)
-    history = [units * float(_loss(spec, u, problem))]
+    state, loss = _init(spec, u, problem)
+    history = [units * float(loss)]
     result = optx.RESULTS.nonlinear_max_steps_reached
     steps = 0
     for steps in range(1, max_steps + 1):
@@ -223,6 +226,48 @@ def _random_start(params, material, rng) -> dict:
     return out
 
 
+def _warm_report(spec: _Spec, u, problem, material) -> None:
+    """Have :func:`_terms` and :func:`_images` compiled for ``problem`` (nothing is run):
+    :func:`fit` calls this in a thread while the solve runs, so that on a first fit their
+    compilation overlaps the solve's instead of following it.  (After a re-tabulation the
+    problem is another program's: compiled when called.)"""
+    fitted = _with(material, spec.params, _natural(u, spec.params, material))
+    _terms.warm(spec, u, problem, material)
+    _images.warm(spec, fitted, problem)
+
+
+def _solve_all(spec: _Spec, problem, u0, material, starts, key, max_steps, progress):
+    """Every start's solve, then the best one's re-tabulations (:func:`_retabulated`):
+    ``(u, history, steps, converged, message, problem, runs)``."""
+    params = spec.params
+    rng = np.random.default_rng(
+        None if key is None else np.asarray(jax.random.key_data(key)).ravel().tolist()
+    )
+    runs = []
+    for i in range(starts):
+        u = (
+            u0
+            if i == 0
+            else {
+                k: jnp.asarray(v, problem.observed.dtype)
+                for k, v in _random_start(params, material, rng).items()
+            }
+        )
+        runs.append(_run(spec, u, problem, max_steps, progress if i == 0 else None))
+    best = min(
+        range(starts), key=lambda i: runs[i][1][-1] if np.isfinite(runs[i][1][-1]) else np.inf
+    )
+    u, history, steps, converged, message = runs[best]
+    for _ in range(_RETABULATIONS):
+        env = _retabulated(problem, _natural(u, params, material))
+        if env is None:
+            break
+        problem = eqx.tree_at(lambda q: q.environment, problem, env)
+        u, more, extra, converged, message = _run(spec, u, problem, max_steps, progress)
+        history, steps = history + more[1:], steps + extra
+    return u, history, steps, converged, message, problem, runs
+
+
 def fit(
     observed,
     mesh: Mesh,
@@ -290,31 +335,14 @@ def fit(
         supersample,
     )
     params = spec.params
-    rng = np.random.default_rng(
-        None if key is None else np.asarray(jax.random.key_data(key)).ravel().tolist()
-    )
-    runs = []
-    for i in range(starts):
-        u = (
-            u0
-            if i == 0
-            else {
-                k: jnp.asarray(v, problem.observed.dtype)
-                for k, v in _random_start(params, material, rng).items()
-            }
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        # The report's programs compile on another core while the solve runs (a first fit);
+        # should that fail, the calls below fail again where it belongs.
+        warm = pool.submit(_warm_report, spec, u0, problem, material)
+        u, history, steps, converged, message, problem, runs = _solve_all(
+            spec, problem, u0, material, starts, key, max_steps, progress
         )
-        runs.append(_run(spec, u, problem, max_steps, progress if i == 0 else None))
-    best = min(
-        range(starts), key=lambda i: runs[i][1][-1] if np.isfinite(runs[i][1][-1]) else np.inf
-    )
-    u, history, steps, converged, message = runs[best]
-    for _ in range(_RETABULATIONS):
-        env = _retabulated(problem, _natural(u, params, material))
-        if env is None:
-            break
-        problem = eqx.tree_at(lambda q: q.environment, problem, env)
-        u, more, extra, converged, message = _run(spec, u, problem, max_steps, progress)
-        history, steps = history + more[1:], steps + extra
+        warm.exception()  # (waits for it)
     natural = _natural(u, params, material)
     fitted = _with(material, params, natural)
     r, jac, d = _terms(spec, u, problem, material)
