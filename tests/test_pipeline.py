@@ -25,10 +25,20 @@ def setup():
     return scene, cam, cube
 
 
-def test_the_stages_composed_are_render_and_render_buffers(setup):
+K = 2  # the supersampling of the shared samples
+
+
+@pytest.fixture(scope="module")
+def samples(setup):
+    """The scene's view samples, supersampled: both tests below use these (one rasterizer
+    program for the module instead of one per sample grid)."""
+    scene, cam, _ = setup
+    return render.view_samples(scene, cam, SHAPE, supersample=K)
+
+
+def test_the_stages_composed_are_render_and_render_buffers(setup, samples):
     scene, cam, cube = setup
-    k = 2
-    samples = render.view_samples(scene, cam, SHAPE, supersample=k)
+    k = K
     assert samples.shape == SHAPE and samples.mask.shape == (k * SHAPE[0], k * SHAPE[1])
     shaded = render.shade(samples, scene.shader)
     # The same operations in another compiled program (render's one, fused): a few ulps.
@@ -56,11 +66,10 @@ def test_the_stages_composed_are_render_and_render_buffers(setup):
     )
 
 
-def test_one_shader_protocol(setup):
+def test_one_shader_protocol(setup, samples):
     """A plain function of ShadingInputs and an environment shader are called the same way;
     the environment shader's per-pixel math is radiance(view, normal)."""
-    scene, cam, _ = setup
-    samples = render.view_samples(scene, cam, SHAPE)
+    scene, _, _ = setup
     own = render.shade(samples, lambda inputs: 0.5 * (inputs.normal + 1)).colour
     np.testing.assert_allclose(np.asarray(own), 0.5 * (np.asarray(samples.normal) + 1), atol=1e-7)
     shader = scene.shader
