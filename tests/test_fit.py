@@ -151,13 +151,13 @@ def test_what_fitting_shades_is_what_render_draws(setup):
     k = 2
     want = np.asarray(render.render(render.Scene(sphere, shader), cam, RES, supersample=k))
     # The stages by hand (the public rasterize-once path), full grid and covered samples only,
-    # are the same, at a small size.
-    small, scene = (16, 16), render.Scene(sphere, shader)
-    samples = render.view_samples(scene, cam, small)
+    # are the same, at the size the fixture rendered (its rasterizer program, compiled there).
+    scene = render.Scene(sphere, shader)
+    samples = render.view_samples(scene, cam, RES)
     for s in (samples, render.covered(samples, bucket=64)):
         np.testing.assert_allclose(
             np.asarray(render.resolve(render.shade(s, shader), 0.0)),
-            np.asarray(render.render(scene, cam, small)),
+            np.asarray(render.render(scene, cam, RES)),
             rtol=1e-6,  # the same operations on the same samples; other fusions: a few ulps
             atol=1e-6,
         )
