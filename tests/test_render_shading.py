@@ -360,7 +360,7 @@ def test_vmap_over_materials_equals_one_by_one(sphere, cam, env):
 
     def one(kd, ior):
         mat = shading.Material(kd, 1.0, None, fresnel.Dielectric(ior))
-        return render.render(render.Scene(sphere, shading.Coated(mat, env)), cam, (16, 16))
+        return render.render(render.Scene(sphere, shading.Coated(mat, env)), cam, RES)
 
     batch = eqx.filter_vmap(one)(kds, iors)
     for i in range(3):
@@ -394,7 +394,7 @@ def test_baked_cube_through_exr_is_the_same_environment(tmp_path, sphere, env):
 def test_png_of_a_render(tmp_path, sphere, cam, env):
     from PIL import Image
 
-    img = np.asarray(render.render(_scene(sphere, env, kd=0.5), cam, (8, 8), background=0.25))
+    img = np.asarray(render.render(_scene(sphere, env, kd=0.5), cam, RES, background=0.25))
     path = fio.write_png(tmp_path / "r.png", img, exposure=-1.0)
     got = np.asarray(Image.open(path), np.float64) / 255
     x = np.clip(img * 0.5, 0, 1)
