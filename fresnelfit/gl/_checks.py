@@ -299,13 +299,18 @@ def _shaded_scenes(probe):
     return shaded, cube
 
 
-def _check_shading(ctx, col: _Collector, tol: dict, probe) -> None:
-    scenes, cube = _shaded_scenes(probe)
+#: The sphere's view in the shading checks and the dynamic reflection: (camera, shape,
+#: supersample).  One view for both, so that the JAX rasterizer compiles it once.
+def _sphere_view():
     cam = camera.Camera(
         camera.look_at((0.3, 0.5, 2.6), (0, 0, 0), (0, 1, 0)), camera.perspective(0.8, 1.0, 0.1, 10)
     )
-    res = (64, 64)
-    k = 2
+    return cam, (64, 64), 2
+
+
+def _check_shading(ctx, col: _Collector, tol: dict, probe) -> None:
+    scenes, cube = _shaded_scenes(probe)
+    cam, res, k = _sphere_view()
     for name in ("Coated exact mirror", "Coated exact glossy", "Plastic exact mirror"):
         scene = scenes[name]
         got = glrender.render(ctx, scene, cam, res, supersample=k, background=cube)
@@ -422,15 +427,13 @@ def _check_reflection_maps(ctx, col: _Collector, tol: dict) -> None:
             env = lighting.Environment(envmap.CubeMap(jnp.asarray(faces["fbo"])))
             mirror = shading.Material(0.0, 1.0, None, fresnel.Schlick(1.0))
             scene = render.Scene(mesh.uv_sphere(32, 64), shading.Coated(mirror, env))
-            cam = camera.Camera(
-                camera.look_at((0, 0.3, 3), (0, 0, 0), (0, 1, 0)),
-                camera.perspective(0.7, 1.0, 0.1, 10),
-            )
+            # (the shading checks' sphere and view: their compiled rasterizer)
+            cam, res, k = _sphere_view()
             with glrender.GLRenderer(ctx, scene, environment=tex) as mr:
-                got = mr.render(cam, (64, 64))
+                got = mr.render(cam, res, supersample=k)
         finally:
             tex.release()
-        ref = np.asarray(render.render(scene, cam, (64, 64)))
+        ref = np.asarray(render.render(scene, cam, res, supersample=k))
         col.add(
             "dynamic reflection (GL cube in GL shading)",
             "FBO cube -> samplerCube",
