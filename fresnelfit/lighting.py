@@ -188,6 +188,10 @@ class AbstractSpecular(eqx.Module):
     def tabulate(self, map: AbstractEnvMap, state, r: Array, exponents=None) -> Any:
         return None
 
+    def prepare(self, map: AbstractEnvMap, state, exponents) -> None:
+        """Start, on another thread, the part of a later :meth:`tabulate` for ``exponents``
+        that does not depend on the directions (none by default)."""
+
 
 #: The most bytes :meth:`ExactPhong.tabulate` gives a :class:`~fresnelfit.prefilter.PhongTable`
 #: (4 per direction and texel, held twice while it is made).
@@ -222,6 +226,26 @@ class ExactPhong(AbstractSpecular):
             return prefilter.spectral_table(map, r, *exponents)
         return prefilter.phong_table(map, r) if kind == "table" else None
 
+    def prepare(self, map, state, exponents):
+        if _spectral_bands(map, exponents) is not None:
+            prefilter.spectral.prepare(map, *exponents)
+
+
+def _spectral_bands(map, exponents) -> int | None:
+    """The bands of the spectral table :meth:`ExactPhong.tabulate` makes for ``exponents``
+    (whatever the directions), or None when it makes another."""
+    if exponents is None:
+        return None
+    lo, hi = (float(x) for x in exponents)
+    spectral = prefilter.spectral
+    if not (spectral.MIN_EXPONENT <= lo <= hi <= prefilter.MAX_EXPONENT):
+        return None
+    bands = spectral.bands_for(lo, hi)
+    texels = int(np.count_nonzero(np.asarray(map._solid_angles(*map.resolution)) > 0))
+    if bands <= spectral.MAX_BANDS and 16 * (bands + 1 + spectral.BRIGHT) <= texels:
+        return bands
+    return None
+
 
 def _exact_table(map, n: int, exponents) -> tuple[str | None, int | None]:
     """The table :meth:`ExactPhong.tabulate` makes for ``n`` directions and the exponents
@@ -230,14 +254,10 @@ def _exact_table(map, n: int, exponents) -> tuple[str | None, int | None]:
     a few operations, a PhongTable one per texel (4 bytes each, held twice while made: at most
     :data:`TABLE_BYTES`); but the spectral table costs more to make (float64 sums over
     ``(L + 1)^2`` coefficients per lookup), so it is taken from 16 times as many texels on."""
+    bands = _spectral_bands(map, exponents)
+    if bands is not None:
+        return "spectral", bands
     texels = int(np.count_nonzero(np.asarray(map._solid_angles(*map.resolution)) > 0))
-    if exponents is not None:
-        lo, hi = (float(x) for x in exponents)
-        spectral = prefilter.spectral
-        if spectral.MIN_EXPONENT <= lo <= hi <= prefilter.MAX_EXPONENT:
-            bands = spectral.bands_for(lo, hi)
-            if bands <= spectral.MAX_BANDS and 16 * (bands + 1 + spectral.BRIGHT) <= texels:
-                return "spectral", bands
     if 8.0 * n * texels > TABLE_BYTES:
         return None, None
     return "table", None
@@ -261,6 +281,17 @@ class ChainPhong(AbstractSpecular):
 #: The strategies by the names files and the command line use.
 IRRADIANCE: dict[str, type[AbstractIrradiance]] = {"sh": SHIrradiance, "brute": BruteIrradiance}
 SPECULAR: dict[str, type[AbstractSpecular]] = {"exact": ExactPhong, "chain": ChainPhong}
+
+
+def _check_exponents(exponents) -> tuple[float, float]:
+    message = f"exponents must be (lo, hi) with 0 < lo <= hi; got {exponents!r}"
+    try:
+        lo, hi = (float(x) for x in exponents)
+    except (TypeError, ValueError):
+        raise ValueError(message) from None
+    if not (0 < lo <= hi and math.isfinite(hi)):
+        raise ValueError(message)
+    return lo, hi
 
 
 def _strategy(x, base: type, names: dict, what: str):
@@ -328,16 +359,21 @@ class Environment(eqx.Module):
         when the strategy gains nothing from it.  Its :meth:`specular` must then be called
         with these directions (same shape; their values are assumed, not checked)."""
         if exponents is not None:
-            lo, hi = (float(x) for x in exponents)
-            if not (0 < lo <= hi and math.isfinite(hi)):
-                raise ValueError(f"exponents must be (lo, hi) with 0 < lo <= hi; got {exponents!r}")
-            exponents = (lo, hi)
+            exponents = _check_exponents(exponents)
         state = self.specular_strategy.tabulate(
             self.map, self.specular_state, r, exponents=exponents
         )
         if state is None:
             return self
         return eqx.tree_at(lambda e: e.specular_state, self, state, is_leaf=lambda x: x is None)
+
+    def prepare_lookups(self, *, exponents: tuple[float, float]) -> None:
+        """Start, on another thread, what a later :meth:`with_lookups` for ``exponents``
+        needs from the map alone (:meth:`ExactPhong.prepare`: the spectral table's
+        coefficients), and return at once: a fit calls it before rasterizing its views,
+        which give the directions.  Nothing for the other strategies."""
+        lo, hi = _check_exponents(exponents)
+        self.specular_strategy.prepare(self.map, self.specular_state, (lo, hi))
 
     def radiance(self, d: Float[ArrayLike, "*batch 3"]) -> Float[Array, "*batch C"]:
         """The map's radiance in directions ``d`` (bilinear: :meth:`AbstractEnvMap.sample`)."""

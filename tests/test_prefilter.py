@@ -151,6 +151,12 @@ def test_environment_with_lookups_keeps_its_directions():
     # a chain is cheap to look up already: its strategy tabulates nothing
     chain = lighting.Environment(m, specular=lighting.ChainPhong(4))
     assert chain.with_lookups(d) is chain
+    # prepare_lookups (what a fit calls before it has the directions) checks the range
+    for e in (env, chain):
+        e.prepare_lookups(exponents=(8.0, 16.0))
+        for bad in ((5.0,), (16.0, 8.0), (0.0, 1.0), "ab"):
+            with pytest.raises(ValueError, match=r"exponents must be \(lo, hi\)"):
+                e.prepare_lookups(exponents=bad)
 
 
 @pytest.mark.parametrize("kind", ["latlong", "cube", "dual_paraboloid", "sphere"])

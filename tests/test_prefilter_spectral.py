@@ -16,6 +16,7 @@ references.
 
 from __future__ import annotations
 
+import collections
 from pathlib import Path
 
 import equinox as eqx
@@ -156,6 +157,42 @@ def test_tables_are_kept_by_content(probe, monkeypatch):
     fresh = S.spectral_table(m, q, 50.0, 100.0)
     assert fresh is not a
     np.testing.assert_array_equal(np.asarray(fresh(70.0)), np.asarray(a(70.0)))
+
+
+def test_prepare_makes_the_maps_part_ahead_and_errors_surface_in_the_table(probe, monkeypatch):
+    """``prepare`` (a fit calls it before rasterizing) makes the map's part on another
+    thread; the table that follows uses it and is the table made without it; a range the
+    route refuses is refused at once; an error of the work is raised by the table's call,
+    and a failed part is not kept."""
+    _, m, ref = probe
+    q = _lookups(ref, n=6)
+    monkeypatch.setattr(S, "_KEPT", collections.OrderedDict())
+    monkeypatch.setattr(S, "_PARTS", collections.OrderedDict())
+    made = []
+    real = S._map_part
+    monkeypatch.setattr(S, "_map_part", lambda *a: made.append(a[2:]) or real(*a))
+    S.prepare(m, 40.0, 90.0)
+    S.prepare(m, 40.0, 90.0)  # already under way: nothing more
+    table = S.spectral_table(m, q, 40.0, 90.0)
+    assert made == [(40.0, 90.0, S.bands_for(40.0, 90.0))]
+    monkeypatch.setattr(S, "_PARTS", collections.OrderedDict())
+    monkeypatch.setattr(S, "_KEPT", collections.OrderedDict())
+    alone = S.spectral_table(m, q, 40.0, 90.0)  # made here, on this thread
+    assert len(made) == 2
+    for a, b in zip(jax.tree.leaves(table), jax.tree.leaves(alone), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(ValueError, match="exponent"):
+        S.prepare(m, 1.0, 2.0)
+
+    def broken(*a):
+        raise MemoryError("no room for the coefficients")
+
+    monkeypatch.setattr(S, "_map_part", broken)
+    S.prepare(m, 45.0, 90.0)  # returns at once
+    with pytest.raises(MemoryError, match="no room"):
+        S.spectral_table(m, q, 45.0, 90.0)
+    monkeypatch.setattr(S, "_map_part", real)
+    assert S.spectral_table(m, q, 45.0, 90.0).num_bands == S.bands_for(45.0, 90.0)
 
 
 def test_table_on_a_cube_map_within_its_bound(probe):

@@ -311,6 +311,10 @@ def _prepare(
     k = _render.scene.check_supersample(supersample)
     what = f"a fit of {len(cams)} view(s) of {h}x{w} pixels, supersample {k}"
     _check_fit_memory(what, len(cams) * k * k * h * w, c)
+    exponents = _fit_exponents(material, params) if tabulate_for_start else None
+    if exponents is not None and _exact_specular(environment, material):
+        # What the table takes from the map alone is made while the views are rasterized.
+        environment.prepare_lookups(exponents=exponents)
     kw = {}
     if len(cams) > 1:  # the views share one compiled rasterizer
         clips = [cam.project(mesh.vertices) for cam in cams]
@@ -346,7 +350,6 @@ def _prepare(
     samples = _render.covered(views, bucket=SAMPLE_BUCKET)
     n_params = sum(int(np.size(p.where(material))) for p in params)
     grid = int(np.size(samples.mask))
-    exponents = _fit_exponents(material, params) if tabulate_for_start else None
     _check_fit_memory(
         what, grid, c, samples.view.shape[0], environment, material, n_params, exponents
     )

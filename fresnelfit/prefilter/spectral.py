@@ -60,6 +60,12 @@ Legendre table per row and one sum over each row's azimuths (``rows x L^2`` work
 ``texels x L^2``); the azimuths and polar angles are those of the map's float32 texel
 directions (as the other methods sum), to within their last bit.  Other kinds are summed texel
 by texel.
+
+**Making it** (:mod:`fresnelfit.prefilter._spectral_sums`) costs the map's coefficients
+(``rows x L^2`` for a lat-long map) once per map and range, and about ``N L^2 / 2`` float64
+terms for the band sums: the recurrence runs in blocks of bands over only the orders they
+have, in cache-sized chunks, one thread per core.  :func:`prepare` starts the map's part on
+another thread before the directions are known (a fit rasterizes its views meanwhile).
 """
 
 from __future__ import annotations
@@ -69,7 +75,8 @@ import concurrent.futures
 import functools
 import hashlib
 import math
-import os
+import threading
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -82,6 +89,7 @@ from .._validate import check_memory
 from ..envmap import AbstractEnvMap
 from ._common import _check_exponent, _check_map, _lookup_rows, _traced_exponent
 from ._fast import _convention, _local_grid
+from ._spectral_sums import _CHUNK_PAIRS, _band_sums, _coefficients, _latlong_rows, _warm_band_sums
 
 __all__ = [
     "BRIGHT",
@@ -92,6 +100,7 @@ __all__ = [
     "SpectralTable",
     "band_factors",
     "bands_for",
+    "prepare",
     "spectral_table",
     "table_bytes",
     "tail",
@@ -113,7 +122,6 @@ _U = 2.0**-24  # float32's unit roundoff
 #: tail() sums |Lambda_l| this far (the larger beyond s = 8190, where the smaller would
 #: not be past the bound's s + 2), then bounds the rest (see _tail_np).
 _TAIL_BANDS = (1 << 13, 1 << 15)
-_CHUNK_PAIRS = 1 << 23  # (direction or texel) x coefficient pairs per chunk of the float64 sums
 
 
 # ---- band factors ---------------------------------------------------------------------------
@@ -360,177 +368,116 @@ def _rounding(table: SpectralTable, s):
     return num, den, (mag[:, :-1] + mag_direct, mag[:, -1])
 
 
-def _latlong_rows(local: np.ndarray, layers: int, h: int, w: int):
-    """``(perm, z, phi)`` when a single-layer grid's rows share a coordinate (the polar one):
-    ``perm`` the axis order that makes it the third, ``z [h]`` its value per row (the mean
-    of the row's float32 directions), ``phi [h, w]`` the azimuths; else None."""
-    if layers != 1:
-        return None
-    d = local.reshape(h, w, 3).astype(np.float64)
-    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
-    for axis in range(3):
-        spread = np.ptp(d[..., axis], axis=1).max()
-        if spread <= 1e-6:
-            perm = [a for a in range(3) if a != axis] + [axis]
-            # (an odd permutation is a reflection: harmless, the kernel is zonal)
-            dp = d[..., perm]
-            return perm, dp[..., 2].mean(axis=1), np.arctan2(dp[..., 1], dp[..., 0])
-    return None
-
-
-def _real_basis64(dirs: np.ndarray, bands: int) -> np.ndarray:
-    """The real SH basis of :mod:`fresnelfit.sh` in float64 at unit ``dirs [n, 3]``."""
-    with jax.enable_x64(True):
-        return np.asarray(_basis64(jnp.asarray(dirs, jnp.float64), bands))
-
-
-@_programs.jit
-def _basis64(d, bands: int):
-    return sh._basis(d, bands)
-
-
-@_programs.jit
-def _ring_sums(phi, weights, bands: int):
-    """``sum_j w_rj cos(m phi_rj)`` and ``sin`` for every row ``r`` and ``m = 0..bands``:
-    ``[h, L + 1, J]`` each (float64; ``cos, sin (m phi)`` by turning ``e^(i phi)`` m times,
-    whose rounding, ``m`` float64 roundings, is far below float32's)."""
-    c1, s1 = jnp.cos(phi), jnp.sin(phi)
-
-    def turn(carry, _):
-        c, s = carry
-        sums = (jnp.einsum("hw,hwj->hj", c, weights), jnp.einsum("hw,hwj->hj", s, weights))
-        return (c * c1 - s * s1, s * c1 + c * s1), sums
-
-    start = (jnp.ones_like(phi), jnp.zeros_like(phi))
-    _, (cs, sn) = jax.lax.scan(turn, start, None, bands + 1)
-    return jnp.moveaxis(cs, 0, 1), jnp.moveaxis(sn, 0, 1)
-
-
-def _coefficients(envmap, local, weights: np.ndarray, bands: int, rows) -> np.ndarray:
-    """``mu [K, J]`` of the point measures ``weights [T, J]`` at the map's texels ``local``
-    (float64); ``rows`` is :func:`_latlong_rows` of the grid."""
-    h, w = envmap.resolution
-    k = (bands + 1) ** 2
-    if rows is not None:
-        _, z, phi = rows
-        st = np.sqrt(np.maximum(0.0, 1 - z * z))
-        # The basis at azimuth 0 holds sqrt(2) N_l^|m| sin^|m| for m >= 0 (0 for m < 0); each
-        # row's azimuth sums give cos(m phi) for m >= 0 and sin(|m| phi) for m < 0.
-        legendre = _real_basis64(np.stack([st, np.zeros_like(z), z], axis=-1), bands)  # [h, K]
-        with jax.enable_x64(True):
-            cs, sn = (np.asarray(x) for x in _ring_sums(phi, weights.reshape(h, w, -1), bands))
-        out = np.zeros((k, weights.shape[1]))
-        l_of = np.arange(bands + 1)
-        for order in range(bands + 1):  # mu_(l, +-order) for l = order..L: two small products
-            ls = l_of[order:]
-            col = legendre[:, ls * (ls + 1) + order]  # [h, L - order + 1]
-            out[ls * (ls + 1) + order] = col.T @ cs[:, order]
-            if order:
-                out[ls * (ls + 1) - order] = col.T @ sn[:, order]
-        return out
-    d = local.astype(np.float64)
-    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
-    keep = np.asarray(envmap._solid_angles(h, w)).reshape(-1) > 0  # a disk's inside
-    d, weights = d[keep], weights[keep]
-    out = np.zeros((k, weights.shape[1]))
-    step = max(64, _CHUNK_PAIRS // k)
-    for i in range(0, d.shape[0], step):
-        out += _real_basis64(d[i : i + step], bands).T @ weights[i : i + step]
-    return out
-
-
-def _band_sums(r: np.ndarray, mu: np.ndarray, bands: int) -> np.ndarray:
-    """``a_l(r_n) = sum_m mu_lm Y_lm(r_n)``: ``[N, J, L + 1]`` float32 (float64 sums), in
-    chunks of :func:`_chunk` directions shared between :func:`_workers` threads."""
-    n = r.shape[0]
-    flat_l = np.repeat(np.arange(bands + 1), 2 * np.arange(bands + 1) + 1)
-    flat_m = np.concatenate([np.arange(-b, b + 1) for b in range(bands + 1)])
-    # mu by (l, |m|) for the cos and sin parts, with the basis's sqrt(2) for m != 0.
-    mu_c = np.zeros((bands + 1, bands + 1, mu.shape[1]))
-    mu_s = np.zeros_like(mu_c)
-    pos = flat_m >= 0
-    factor = np.where(flat_m[pos] == 0, 1.0, math.sqrt(2))[:, None]
-    mu_c[flat_l[pos], flat_m[pos]] = mu[pos] * factor
-    neg = flat_m < 0
-    mu_s[flat_l[neg], -flat_m[neg]] = mu[neg] * math.sqrt(2)
-    step = min(n, _chunk(bands))
-    pad = np.concatenate([r, np.tile(r[:1], (-n % step, 1))])  # one shape: one compilation
-    out = np.empty((pad.shape[0], mu.shape[1], bands + 1), np.float32)
-    with jax.enable_x64(True):
-        mc, ms = jnp.asarray(mu_c), jnp.asarray(mu_s)
-
-        def one(i):
-            with jax.enable_x64(True):  # (the flag is per thread)
-                out[i : i + step] = np.asarray(_band_sums64(jnp.asarray(pad[i : i + step]), mc, ms))
-
-        starts = range(0, pad.shape[0], step)
-        one(starts[0])  # compiled once, before the threads share it
-        with concurrent.futures.ThreadPoolExecutor(_workers()) as pool:
-            list(pool.map(one, starts[1:]))
-    return out[:n]
-
-
-def _chunk(bands: int) -> int:
-    """Directions per call of :func:`_band_sums64`: its ``[n, L + 1]`` float64 working arrays
-    about 1 MiB each (cache-sized: larger chunks run 2 to 3 times slower on CPUs)."""
-    return int(np.clip((1 << 17) // (bands + 1) // 64 * 64, 64, 4096))
-
-
-def _workers() -> int:
-    """Threads for the chunks (each chunk's program runs on one core)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
-
-
-#: Bands per block of :func:`_band_sums64`'s recurrence.
-_BLOCK = 32
-
-
-@_programs.jit
-def _band_sums64(d, mu_c, mu_s):
-    """:func:`_band_sums` of one chunk in float64: :mod:`fresnelfit.sh`'s recurrence in
-    ``l`` for every order at once, each band's sum over ``m`` taken as it is made (two
-    ``[n, M] x [M, J]`` products), so the ``[n, (L + 1)^2]`` basis is never held.  The bands
-    go in blocks of :data:`_BLOCK`, each over the orders ``m`` its bands have (``M`` = the
-    block's last band + 1): half the work of carrying all ``L + 1`` orders throughout."""
-    bands = mu_c.shape[0] - 1
-    a, b, n_mm, *_ = (np.asarray(t) for t in sh._recurrence(bands))
-    x, y, z = d[:, 0], d[:, 1], d[:, 2]
-
-    def power(carry, _):  # Re, Im of (x + i y)^m
-        c, s = carry
-        return (x * c - y * s, x * s + y * c), (c, s)
-
-    _, (cs, sn) = jax.lax.scan(power, (jnp.ones_like(x), jnp.zeros_like(x)), None, bands + 1)
-    cs, sn = cs.T, sn.T  # [n, L + 1]
-    prev2 = prev = jnp.zeros((d.shape[0], 0), d.dtype)
-    sums = []
-    for first in range(0, bands + 1, _BLOCK):
-        end = min(bands + 1, first + _BLOCK)  # bands first..end-1 have orders 0..end-1
-        # (orders the previous block did not carry start at 0: N_l^m = 0 for l < m)
-        prev2, prev = (jnp.pad(p, ((0, 0), (0, end - p.shape[1]))) for p in (prev2, prev))
-        orders, start = jnp.arange(end), jnp.asarray(n_mm[:end])
-        c_m, s_m = cs[:, :end], sn[:, :end]
-
-        def band(carry, xs, orders=orders, start=start, c_m=c_m, s_m=s_m):
-            p2, p1 = carry
-            a_l, b_l, l, mc, ms = xs  # noqa: E741
-            cur = a_l * (z[:, None] * p1 - b_l * p2)
-            cur = jnp.where(orders < l, cur, jnp.where(orders == l, start, 0.0))
-            return (p1, cur), (cur * c_m) @ mc + (cur * s_m) @ ms
-
-        xs = (
-            jnp.asarray(a[first:end, :end]),
-            jnp.asarray(b[first:end, :end]),
-            jnp.arange(first, end),
-            mu_c[first:end, :end],
-            mu_s[first:end, :end],
+def _check_range(lo, hi) -> tuple[float, float, int]:
+    """``(lo, hi, bands)`` of a table's exponent range, or ``ValueError``."""
+    hi = float(lo if hi is None else hi)
+    lo = float(lo)
+    _check_exponent(lo, "lo")
+    _check_exponent(hi, "hi")
+    bands = bands_for(lo, hi)
+    if bands > MAX_BANDS:
+        raise ValueError(
+            f"exponents [{lo:g}, {hi:g}] need {bands} bands, more than {MAX_BANDS}: the "
+            "frequency-space table does not serve them"
         )
-        (prev2, prev), block = jax.lax.scan(band, (prev2, prev), xs)  # [bands, n, J]
-        sums.append(block)
-    return jnp.transpose(jnp.concatenate(sums), (1, 2, 0))
+    return lo, hi, bands
+
+
+class _MapPart(NamedTuple):
+    """What a table takes from the map alone (its range fixes the bands and the bright
+    texels): the rest's coefficients, the bright texels, and the frame the lookups go to."""
+
+    bands: int
+    mu: np.ndarray  # [K, C + 1] float64: the rest's Omega L and every texel's Omega
+    bright_dirs: np.ndarray  # [S, 3] float64 unit, map frame
+    bright_mass: np.ndarray  # [S padded, C] float64 Omega L
+    mean_rest: np.ndarray  # [C]
+    rot: np.ndarray  # [3, 3]
+    perm: list | None  # the axis order of a lat-long grid's rows (None: texel by texel)
+
+
+def _map_part(envmap: AbstractEnvMap, texels: np.ndarray, lo: float, hi: float, bands: int):
+    layers, local, omega = _local_grid(type(envmap), tuple(envmap.resolution), _convention(envmap))
+    radiance = texels.astype(np.float64).reshape(-1, envmap.channels)
+    mass = omega[:, None] * np.abs(radiance)  # [T, C]
+    total = mass.sum(axis=0)
+    # The bright texels: the largest shares of the map's energy above 1 / (4 L (hi + 1)).
+    share = (mass / np.where(total > 0, total, 1)).max(axis=1)
+    order = np.argsort(-share, kind="stable")[:BRIGHT]
+    bright = order[share[order] > 1.0 / (4 * max(bands, 1) * (hi + 1))]
+    rest = np.ones(len(omega), bool)
+    rest[bright] = False
+    weights = np.concatenate([omega[:, None] * radiance * rest[:, None], omega[:, None]], axis=1)
+    rows = _latlong_rows(local, layers, *envmap.resolution)
+    mu = _coefficients(envmap, local, weights, bands, rows)
+    d = local[bright].astype(np.float64)
+    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    extra = _padded(len(bright)) - len(bright) if len(bright) else 0
+    mass_bright = np.pad(omega[bright, None] * radiance[bright], ((0, extra), (0, 0)))
+    mean_rest = (mass * rest[:, None]).sum(axis=0) / (4 * np.pi)
+    rot = np.asarray(envmap.rotation, np.float64)
+    return _MapPart(bands, mu, d, mass_bright, mean_rest, rot, None if rows is None else rows[0])
+
+
+def _map_key(envmap: AbstractEnvMap, texels: np.ndarray, lo: float, hi: float) -> tuple:
+    return _key(envmap, texels, np.zeros((0, 3), np.float32), (), lo, hi)
+
+
+def _part_of(envmap, texels, lo, hi, bands) -> _MapPart:
+    """The map's part for ``[lo, hi]``: the one :func:`prepare` is making or made, else made
+    now (and kept: :data:`KEEP`)."""
+    key = _map_key(envmap, texels, lo, hi)
+    with _PARTS_LOCK:
+        future = _PARTS.get(key)
+        if future is None:
+            future = concurrent.futures.Future()
+            _PARTS[key] = future
+            mine = True
+        else:
+            _PARTS.move_to_end(key)
+            mine = False
+        while len(_PARTS) > KEEP:
+            _PARTS.popitem(last=False)
+    if mine:
+        _fill(future, key, envmap, texels, lo, hi, bands)
+    return future.result()
+
+
+def _fill(future, key, envmap, texels, lo, hi, bands) -> None:
+    try:
+        part = _map_part(envmap, texels, lo, hi, bands)
+    except BaseException as e:  # a failed part is not kept: the next call tries again
+        with _PARTS_LOCK:
+            if _PARTS.get(key) is future:
+                del _PARTS[key]
+        future.set_exception(e)
+        return
+    future.set_result(part)
+    try:
+        _warm_band_sums(bands, envmap.channels)
+    except Exception:  # only a head start: the call compiles (and fails) itself
+        pass
+
+
+def prepare(envmap: AbstractEnvMap, lo: float, hi: float | None = None) -> None:
+    """Start making, on another thread, what a :func:`spectral_table` of ``envmap`` for the
+    exponents ``[lo, hi]`` takes from the map alone (its coefficients, its bright texels, the
+    compiled band sums), and return at once: the call of :func:`spectral_table` that follows
+    (once the directions are known: a fit rasterizes its views meanwhile) waits for it or
+    finds it made.  Raises what :func:`spectral_table` raises for the range; an error of
+    the work itself is raised by that call."""
+    _check_map(envmap)
+    lo, hi, bands = _check_range(lo, hi)
+    texels = np.asarray(envmap.levels[0])
+    key = _map_key(envmap, texels, lo, hi)
+    with _PARTS_LOCK:
+        if key in _PARTS:
+            return
+        future = concurrent.futures.Future()
+        _PARTS[key] = future
+        while len(_PARTS) > KEEP:
+            _PARTS.popitem(last=False)
+    _WORKER.submit(_fill, future, key, envmap, texels, lo, hi, bands)
 
 
 def spectral_table(
@@ -547,16 +494,7 @@ def spectral_table(
     there), :class:`~fresnelfit._validate.RequestTooLargeError` when the table would not fit in
     memory."""
     _check_map(envmap)
-    hi = float(lo if hi is None else hi)
-    lo = float(lo)
-    _check_exponent(lo, "lo")
-    _check_exponent(hi, "hi")
-    bands = bands_for(lo, hi)
-    if bands > MAX_BANDS:
-        raise ValueError(
-            f"exponents [{lo:g}, {hi:g}] need {bands} bands, more than {MAX_BANDS}: the "
-            "frequency-space table does not serve them"
-        )
+    lo, hi, bands = _check_range(lo, hi)
     shape = tuple(np.shape(directions)[:-1])
     r32 = np.asarray(_lookup_rows(directions))
     texels = np.asarray(envmap.levels[0])
@@ -564,46 +502,26 @@ def spectral_table(
     if key in _KEPT:
         _KEPT.move_to_end(key)
         return _KEPT[key]
-    r = r32.astype(np.float64)
-    r = r / np.linalg.norm(r, axis=-1, keepdims=True)
-    n = r.shape[0]
-
-    layers, local, omega = _local_grid(type(envmap), tuple(envmap.resolution), _convention(envmap))
-    radiance = texels.astype(np.float64).reshape(-1, envmap.channels)
+    n = r32.shape[0]
     c = envmap.channels
     check_memory(table_bytes(n, bands, c), f"a spectral table of {n} directions to band {bands}")
-    mass = omega[:, None] * np.abs(radiance)  # [T, C]
-    total = mass.sum(axis=0)
-    # The bright texels: the largest shares of the map's energy above 1 / (4 L (hi + 1)).
-    share = (mass / np.where(total > 0, total, 1)).max(axis=1)
-    order = np.argsort(-share, kind="stable")[:BRIGHT]
-    bright = order[share[order] > 1.0 / (4 * max(bands, 1) * (hi + 1))]
-    rest = np.ones(len(omega), bool)
-    rest[bright] = False
-    weights = np.concatenate([omega[:, None] * radiance * rest[:, None], omega[:, None]], axis=1)
-
-    rows = _latlong_rows(local, layers, *envmap.resolution)
-    rot = np.asarray(envmap.rotation, np.float64)
-    r_local = r @ rot  # rotation.T @ r, row-wise
-    if rows is not None:
-        r_local = r_local[:, rows[0]]
-    mu = _coefficients(envmap, local, weights, bands, rows)
-    a = _band_sums(r_local, mu, bands)
-    a = np.pad(a, ((0, 0), (0, 0), (0, _padded(bands + 1) - bands - 1)))
-
-    d = local[bright].astype(np.float64)
-    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
-    cos = (r @ rot) @ d.T  # both in the map frame
+    part = _part_of(envmap, texels, lo, hi, bands)
+    r = r32.astype(np.float64)
+    r = r / np.linalg.norm(r, axis=-1, keepdims=True)
+    r_local = r @ part.rot  # rotation.T @ r, row-wise: the map's frame
+    cos = r_local @ part.bright_dirs.T
     logc = np.where(cos > 0, np.log(np.where(cos > 0, cos, 1.0)), -1e30).astype(np.float32)
-    mean_rest = (mass * rest[:, None]).sum(axis=0) / (4 * np.pi)
-    extra = _padded(len(bright)) - len(bright) if len(bright) else 0
+    extra = part.bright_mass.shape[0] - part.bright_dirs.shape[0]
     logc = np.pad(logc, ((0, 0), (0, extra)), constant_values=-1e30)
-    mass_bright = np.pad(omega[bright, None] * radiance[bright], ((0, extra), (0, 0)))
+    if part.perm is not None:
+        r_local = r_local[:, part.perm]
+    a = _band_sums(r_local, part.mu, bands)
+    a = np.pad(a, ((0, 0), (0, 0), (0, _padded(bands + 1) - bands - 1)))
     table = SpectralTable(
         jnp.asarray(a),
         jnp.asarray(logc),
-        jnp.asarray(mass_bright, jnp.float32),
-        jnp.asarray(mean_rest, jnp.float32),
+        jnp.asarray(part.bright_mass, jnp.float32),
+        jnp.asarray(part.mean_rest, jnp.float32),
         bands,
         lo,
         hi,
@@ -621,6 +539,10 @@ def spectral_table(
 #: ``table_bytes`` large (78 MB for 47k lookups at 98 bands); 0 keeps none.
 KEEP = 2
 _KEPT: collections.OrderedDict = collections.OrderedDict()
+#: The maps' parts (:func:`prepare`), as many as :data:`KEEP`: futures, done or not.
+_PARTS: collections.OrderedDict = collections.OrderedDict()
+_PARTS_LOCK = threading.Lock()
+_WORKER = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="fresnelfit-spectral")
 
 
 def _key(envmap, texels: np.ndarray, r: np.ndarray, shape, lo: float, hi: float) -> tuple:
