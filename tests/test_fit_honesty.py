@@ -450,3 +450,26 @@ def test_small_model_errors_warn_and_the_right_model_does_not():
     for noisy in draws:
         right = fit.fit(noisy, sphere, _cam(), env, GUESS)
         assert right.warnings == [], right.misfit
+
+
+def test_a_solve_stops_once_no_step_helps(scene):
+    """Tolerances no step can meet (0): once the noise-free fit is down to float32 rounding
+    every step is rejected, so the solve stops after STALLED unchanged losses instead of
+    running to max_steps (measured: 26 steps instead of 100), and converged says so because
+    the residual is rounding (``resolved``)."""
+    import optimistix as optx
+
+    from fresnelfit.fit import _solve, _stats
+
+    env, sphere, image = scene
+    strict = optx.LevenbergMarquardt(rtol=0.0, atol=0.0)
+    result = fit.fit(image, sphere, _cam(), env, GUESS, solver=strict, max_steps=100)
+    assert result.iterations < 50, result.iterations
+    assert result.loss_history[-_solve.STALLED - 1 :] == [result.loss] * (_solve.STALLED + 1)
+    assert result.converged and "stalled" in result.result, result.result
+    assert result.params["ior"] == pytest.approx(1.6, rel=1e-5)
+    assert result.params["exponent"] == pytest.approx(40.0, rel=1e-5)
+    # Rounding-sized residuals resolve, larger ones do not.
+    r = np.random.default_rng(0).normal(size=1000)
+    scale = float(np.linalg.norm(r)) / 1e-6
+    assert _stats.resolved(r, scale) and not _stats.resolved(r, scale * 1e-2)

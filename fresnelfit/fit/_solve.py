@@ -145,7 +145,7 @@ def _run(spec: _Spec, u, problem, max_steps: int, progress=None):
     state, loss = _init(spec, u, problem)
     history = [units * float(loss)]
     result = optx.RESULTS.nonlinear_max_steps_reached
-    steps = 0
+    steps = stalled = 0
     for steps in range(1, max_steps + 1):
         # A Gauss-Newton-family state holds the loss at the point its step returns (the last
         # accepted one), so the history costs no extra evaluation; others recompute it.
@@ -156,7 +156,14 @@ def _run(spec: _Spec, u, problem, max_steps: int, progress=None):
         if bool(done):
             result = res
             break
-    converged = bool(result == optx.RESULTS.successful)
+        # The same loss STALLED times running: every step rejected (a noise-free fit at
+        # float32's resolution, where no step can meet the tolerances).  The caller's
+        # stationarity test then says whether that is a solution.
+        stalled = stalled + 1 if history[-1] == history[-2] else 0
+        if stalled >= STALLED:
+            result = _STALLED_RESULT
+            break
+    converged = result is not _STALLED_RESULT and bool(result == optx.RESULTS.successful)
     return u, history, steps, converged, _message(result)
 
 
@@ -201,7 +208,14 @@ def _retabulated(problem, natural: dict):
     return _tabulated(fresh, problem.material, samples.normal, samples.view, exponents)
 
 
+#: Steps in a row with the same loss after which a solve stops (:func:`_run`).
+STALLED = 10
+_STALLED_RESULT = "stalled"
+
+
 def _message(result) -> str:
+    if isinstance(result, str):
+        return f"{result}: the loss unchanged over {STALLED} steps"
     for name in ("successful", "nonlinear_max_steps_reached", "nonlinear_divergence", "singular"):
         r = getattr(optx.RESULTS, name, None)
         if r is not None and result == r:
@@ -348,12 +362,14 @@ def fit(
     r, jac, d = _terms(spec, u, problem, material)
     units = float(problem.scale)  # the residual and Jacobian in the images' units
     r, jac = np.asarray(r, np.float64) * units, np.asarray(jac, np.float64) * units
-    if not converged and _stats.stationary(r, jac):
-        converged, message = True, f"stationary ({message}: no accepted step to stop on)"
     fitted_w = np.asarray(problem.sqrt_w) > 0
     # In float64: a float32 norm overflows at radiance of 1e20 (every column then "unidentified").
     sqrt_w = np.asarray(problem.sqrt_w, np.float64)
     scale = float(np.linalg.norm(sqrt_w * np.asarray(problem.observed, np.float64)))
+    if not converged and _stats.stationary(r, jac):
+        converged, message = True, f"stationary ({message}: no accepted step to stop on)"
+    elif not converged and _stats.resolved(r, scale):
+        converged, message = True, f"resolved ({message}: the residual is float32 rounding)"
     n_fitted = int(fitted_w.sum())
     cov, corr, sd, unknown = _stats.covariance(r, jac, d, n_fitted, scale)
     stderr = _split(sd, params, u)

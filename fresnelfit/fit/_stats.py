@@ -71,12 +71,14 @@ __all__ = [
     "NOISE_SPREAD",
     "NULL_WEIGHT",
     "RCOND",
+    "RESOLVED",
     "SENSITIVITY",
     "STATIONARY_COSINE",
     "covariance",
     "goodness",
     "misfit_threshold",
     "noise_rms",
+    "resolved",
     "stationary",
 ]
 
@@ -109,6 +111,18 @@ NEGLIGIBLE = 1e-4
 #: first-order optimality condition J^T r = 0 up to float32 rounding.  At a cosine c the
 #: parameter is about c sqrt(n) standard errors from the stationary point (n residuals).
 STATIONARY_COSINE = 1e-4
+#: A stalled solve also counts as converged when its residual is this small against the
+#: weighted images (64 float32 units of roundoff: what rendering in float32 leaves of an
+#: exact model; measured 4e-7 on noise-free fits under real probes).
+RESOLVED = 2.0**-18
+
+
+def resolved(r, scale: float) -> bool:
+    """Whether the residual's norm is at most :data:`RESOLVED` of the weighted images' norm
+    ``scale``: the model reproduces the images to float32 rounding, so no step can improve
+    it (a noise-free fit ends there, its steps rejected; its rounding residual is not
+    orthogonal to the Jacobian, so :func:`stationary` cannot tell)."""
+    return bool(np.linalg.norm(np.asarray(r, np.float64)) <= RESOLVED * scale)
 
 
 def stationary(r, jac) -> bool:
