@@ -208,7 +208,14 @@ class ExactPhong(AbstractSpecular):
     cost per lookup is its band count, whatever the map's size, when an exponent range
     ``exponents`` in its reach is given (:func:`fresnelfit.prefilter.spectral_table`: exact to
     its stated bound), else a :class:`~fresnelfit.prefilter.PhongTable` (one term per texel, up
-    to :data:`TABLE_BYTES`), else none (each lookup sums every texel)."""
+    to :data:`TABLE_BYTES`), else none (each lookup sums every texel).
+    :func:`fresnelfit.render.render` tabulates a view's reflection directions the same way
+    (for its one exponent) when the map is large enough for the frequency-space table.
+
+    ``tables=False`` never tabulates: every lookup sums every texel (the definition itself, for
+    references independent of the tables)."""
+
+    tables: bool = eqx.field(static=True, default=True)
 
     def specular(self, map, state, r, exponent):
         if state is not None:  # a table made by tabulate
@@ -221,13 +228,15 @@ class ExactPhong(AbstractSpecular):
         return prefilter.phong_at(map, r, exponent)
 
     def tabulate(self, map, state, r, exponents=None):
+        if not self.tables:
+            return None
         kind = _exact_table(map, math.prod(jnp.shape(r)[:-1]), exponents)[0]
         if kind == "spectral":
             return prefilter.spectral_table(map, r, *exponents)
         return prefilter.phong_table(map, r) if kind == "table" else None
 
     def prepare(self, map, state, exponents):
-        if _spectral_bands(map, exponents) is not None:
+        if self.tables and _spectral_bands(map, exponents) is not None:
             prefilter.spectral.prepare(map, *exponents)
 
 

@@ -39,10 +39,33 @@ def scene():
         camera.look_at((0.4, 0.6, 2.8), (0, 0, 0), (0, 1, 0)), camera.perspective(0.75, 1, 0.1, 10)
     )
     truth = shading.Material(TRUTH["kd"], 1.0, TRUTH["exponent"], fresnel.Dielectric(TRUTH["ior"]))
+    # The definition itself: every texel summed at every sample (no table).
+    brute = lighting.Environment(probe, specular=lighting.ExactPhong(tables=False))
     image = np.asarray(
-        render.render(render.Scene(sphere, shading.Coated(truth, env)), cam, (40, 40))
+        render.render(render.Scene(sphere, shading.Coated(truth, brute)), cam, (40, 40))
     )
     return env, sphere, cam, image
+
+
+def test_render_under_the_full_probe_goes_through_the_table_within_its_bound(scene, monkeypatch):
+    """render's default (ExactPhong under a map this large) shades the covered samples
+    through a spectral table made at their reflection directions: the image is the sum over
+    every texel's within the table's bound."""
+    env, sphere, cam, image = scene
+    made = []
+    real = prefilter.spectral_table
+    monkeypatch.setattr(prefilter, "spectral_table", lambda *a: made.append(a[2:]) or real(*a))
+    truth = shading.Material(TRUTH["kd"], 1.0, TRUTH["exponent"], fresnel.Dielectric(TRUTH["ior"]))
+    got = np.asarray(render.render(render.Scene(sphere, shading.Coated(truth, env)), cam, (40, 40)))
+    assert made == [(TRUTH["exponent"], TRUTH["exponent"])]
+    # The specular part is F (<= 1) times the prefiltered value, whose error is below QUOTED
+    # of the map's mean plus the value (the bound, checked in test_prefilter_spectral.py);
+    # the brute image's own float32 sums over 512k texels add about 1e-6 relative.
+    omega = np.asarray(env.map.solid_angles())[..., None]
+    mean = np.sum(omega * np.abs(np.asarray(env.map.levels[0])), axis=(0, 1, 2)) / (4 * np.pi)
+    tol = prefilter.spectral.QUOTED * (mean + np.abs(image)) + 1e-5 * np.abs(image)
+    assert np.all(np.abs(got - image) <= tol), float(np.max(np.abs(got - image) / tol))
+    assert np.max(np.abs(got - image)) > 0  # two different computations
 
 
 def test_fit_under_a_full_resolution_probe_is_exact(scene, monkeypatch):

@@ -203,13 +203,8 @@ def _tabulated(environment, material, normal, view, exponents=None):
     as it is."""
     if not _exact_specular(environment, material):
         return environment
-    # r = reflect(v, n) as the shaders compute it, in NumPy (eager JAX would compile each
-    # operation; the table needs the directions, not the shader's rounding of them).
-    n, v = (np.asarray(x, np.float64) for x in (normal, view))
-    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
-    v = v / np.linalg.norm(v, axis=-1, keepdims=True)
-    r = 2 * np.sum(n * v, axis=-1, keepdims=True) * n - v
-    return environment.with_lookups(r.astype(np.float32), exponents=exponents)
+    r = _render.shaded.reflections(normal, view)
+    return environment.with_lookups(r, exponents=exponents)
 
 
 def _fit_exponents(material, params) -> tuple[float, float] | None:

@@ -7,14 +7,20 @@ value neither retraces nor recompiles.
 
 from __future__ import annotations
 
+import jax
 from jaxtyping import Array, Float
 
 from .. import _programs, raster
 from .. import camera as _camera
+from .._validate import is_traced
 from .resolved import RenderOutput, resolve
-from .samples import from_fragments
+from .samples import _from_fragments, covered, from_fragments
 from .scene import Scene, as_background, check_camera, check_scene, check_shape, check_supersample
-from .shaded import shade
+from .shaded import shade, spectral_pays, spectral_shader
+
+#: Covered samples of a tabulated view are padded to a multiple of this (one compilation for
+#: views that cover about as many samples).
+BUCKET = 4096
 
 
 @_programs.jit
@@ -34,7 +40,23 @@ def _camera_image(scene, camera, shape, supersample, background, buffers, kw):
     bg = as_background(background)
     fragments = raster.rasterize(camera.project(scene.mesh.vertices), scene.mesh.faces, fine, **kw)
     rays = camera.ray_directions(fine)
+    if (
+        not buffers
+        and spectral_pays(scene.shader)
+        and not any(is_traced(x) for x in jax.tree.leaves((scene, fragments, rays)))
+    ):
+        # A large map's exact lobes: shade the covered samples through a table made at
+        # their reflection directions (lighting.ExactPhong; cost per sample its bands).
+        samples = covered(_from_fragments(scene, fragments, -rays, rays, k), bucket=BUCKET)
+        return covered_program(spectral_shader(scene.shader, samples), samples, bg)
     return image_program(scene, fragments, -rays, rays, bg, k, buffers)
+
+
+@_programs.jit
+def covered_program(shader, samples, background):
+    """Stages 2 and 3 on covered samples (:func:`~fresnelfit.render.covered`) as one kept
+    program: shaded by ``shader`` (tabulated at their directions) and resolved."""
+    return resolve(shade(samples, shader), background)
 
 
 def render(

@@ -7,8 +7,12 @@ from typing import Any
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
+from .. import lighting
+from .._validate import is_traced
+from ..shading import AbstractShader
 from .samples import ViewSamples
 from .scene import default_shader
 
@@ -80,3 +84,43 @@ def shade(samples: ViewSamples, shader) -> Shaded:
     shape = samples.view.shape[:-1]
     colour = _check_colour(shader, shader(samples.inputs), shape)
     return Shaded(samples, colour, shader)
+
+
+def reflections(normal, view) -> np.ndarray:
+    """``reflect(v, n) = 2 (n . v) n - v`` of unit ``normal`` and ``view`` ``[*S, 3]``, in
+    float64 NumPy, stored float32: the directions a table is made at (eager JAX would compile
+    each operation; a table needs the directions, not the shader's rounding of them)."""
+    n, v = (np.asarray(x, np.float64) for x in (normal, view))
+    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    return (2 * np.sum(n * v, axis=-1, keepdims=True) * n - v).astype(np.float32)
+
+
+def spectral_pays(shader) -> bool:
+    """Whether :func:`spectral_shader` applies to ``shader``: an environment shader with
+    :class:`~fresnelfit.lighting.ExactPhong` (``tables`` on) and a concrete exponent whose
+    frequency-space table the map is large enough for (the rule a fit follows), none of its
+    leaves traced (under ``jit`` or ``grad`` the sum over every texel stays: a table's
+    directions and texels are constants)."""
+    env = getattr(shader, "environment", None)
+    if not isinstance(shader, AbstractShader) or not isinstance(env, lighting.Environment):
+        return False
+    s, strategy = shader.material.exponent, env.specular_strategy
+    if s is None or not isinstance(strategy, lighting.ExactPhong) or not strategy.tables:
+        return False
+    if env.specular_state is not None or np.ndim(s) != 0:  # tabulated already; per channel
+        return False
+    if any(is_traced(x) for x in jax.tree.leaves(shader)):
+        return False
+    s = float(s)
+    return lighting._spectral_bands(env.map, (s, s)) is not None
+
+
+def spectral_shader(shader, samples: ViewSamples):
+    """``shader`` (one :func:`spectral_pays` accepts) with its environment tabulated in
+    frequency space at the reflection directions of the concrete ``samples``, for its own
+    exponent (:meth:`~fresnelfit.lighting.Environment.with_lookups`)."""
+    s = float(shader.material.exponent)
+    r = reflections(samples.normal, samples.view)
+    tabulated = shader.environment.with_lookups(r, exponents=(s, s))
+    return eqx.tree_at(lambda x: x.environment, shader, tabulated)
