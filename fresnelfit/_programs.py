@@ -174,6 +174,16 @@ def _tracing_config() -> tuple:
     return tuple(out)
 
 
+def tracing_context() -> tuple | None:
+    """This thread's tracing configuration as :class:`Program` keys it (None where programs
+    are not kept under it): what a caller compares before warming programs on another thread,
+    whose configuration is its own."""
+    try:
+        return _tracing_config()
+    except _Unsupported:
+        return None
+
+
 def _aval(leaf):
     """What the program depends on of an array argument: its abstract value (shape, dtype,
     weak type); :class:`_Unsupported` for one that is not on the default device alone."""

@@ -240,14 +240,19 @@ def _random_start(params, material, rng) -> dict:
     return out
 
 
-def _warm_report(spec: _Spec, u, problem, material) -> None:
+def _warm_report(spec: _Spec, u, problem, material, x64: bool, context) -> None:
     """Have :func:`_terms` and :func:`_images` compiled for ``problem`` (nothing is run):
     :func:`fit` calls this in a thread while the solve runs, so that on a first fit their
-    compilation overlaps the solve's instead of following it.  (After a re-tabulation the
-    problem is another program's: compiled when called.)"""
-    fitted = _with(material, spec.params, _natural(u, spec.params, material))
-    _terms.warm(spec, u, problem, material)
-    _images.warm(spec, fitted, problem)
+    compilation overlaps the solve's instead of following it.  JAX's configuration is per
+    thread: this one takes the caller's 64-bit mode, and warms nothing unless its tracing
+    configuration is then the caller's ``context``.  (After a re-tabulation the problem is
+    another program's: compiled when called.)"""
+    with jax.enable_x64(x64):
+        if context is None or _programs.tracing_context() != context:
+            return
+        fitted = _with(material, spec.params, _natural(u, spec.params, material))
+        _terms.warm(spec, u, problem, material)
+        _images.warm(spec, fitted, problem)
 
 
 def _solve_all(spec: _Spec, problem, u0, material, starts, key, max_steps, progress):
@@ -352,7 +357,8 @@ def fit(
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
         # The report's programs compile on another core while the solve runs (a first fit);
         # should that fail, the calls below fail again where it belongs.
-        warm = pool.submit(_warm_report, spec, u0, problem, material)
+        x64, context = bool(jax.config.read("jax_enable_x64")), _programs.tracing_context()
+        warm = pool.submit(_warm_report, spec, u0, problem, material, x64, context)
         u, history, steps, converged, message, problem, runs = _solve_all(
             spec, problem, u0, material, starts, key, max_steps, progress
         )
