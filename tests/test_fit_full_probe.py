@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fresnelfit import camera, fit, fresnel, lighting, mesh, prefilter, render, shading
+from fresnelfit import camera, fit, fresnel, lighting, mesh, prefilter, raster, render, shading
 from fresnelfit import io as fio
 
 PROBE = Path(__file__).parent / "data" / "envmaps" / "city.exr"
@@ -48,10 +48,15 @@ def scene():
 
 
 def test_render_under_the_full_probe_goes_through_the_table_within_its_bound(scene, monkeypatch):
-    """render's default (ExactPhong under a map this large) shades the covered samples
-    through a spectral table made at their reflection directions: the image is the sum over
-    every texel's within the table's bound."""
+    """render's default (ExactPhong under a map this large, for a view with enough samples)
+    shades the covered samples through a spectral table made at their reflection directions:
+    the image is the sum over every texel's within the table's bound."""
     env, sphere, cam, image = scene
+    # A view this small costs less summed over every texel than tabulated (render's rule:
+    # TABLE_TERMS); the test lowers the threshold to see the table's route at this size.
+    fragments = raster.rasterize(cam.project(sphere.vertices), sphere.faces, (40, 40))
+    assert render.image._terms(fragments, env.map) < render.image.TABLE_TERMS
+    monkeypatch.setattr(render.image, "TABLE_TERMS", 0)
     made = []
     real = prefilter.spectral_table
     monkeypatch.setattr(prefilter, "spectral_table", lambda *a: made.append(a[2:]) or real(*a))

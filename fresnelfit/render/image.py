@@ -8,11 +8,13 @@ value neither retraces nor recompiles.
 from __future__ import annotations
 
 import jax
+import numpy as np
 from jaxtyping import Array, Float
 
 from .. import _programs, raster
 from .. import camera as _camera
 from .._validate import is_traced
+from ..envmap.convert import _LAYERS
 from .resolved import RenderOutput, resolve
 from .samples import _from_fragments, covered, from_fragments
 from .scene import Scene, as_background, check_camera, check_scene, check_shape, check_supersample
@@ -21,6 +23,10 @@ from .shaded import shade, spectral_pays, spectral_shader
 #: Covered samples of a tabulated view are padded to a multiple of this (one compilation for
 #: views that cover about as many samples).
 BUCKET = 4096
+#: A view is shaded through a table (:func:`~fresnelfit.render.shaded.spectral_shader`) only
+#: from this many (covered sample, texel) terms of the plain sum on: below, summing every
+#: texel (about a second on two cores) costs less than making a table.
+TABLE_TERMS = 1 << 30
 
 
 @_programs.jit
@@ -44,12 +50,19 @@ def _camera_image(scene, camera, shape, supersample, background, buffers, kw):
         not buffers
         and spectral_pays(scene.shader)
         and not any(is_traced(x) for x in jax.tree.leaves((scene, fragments, rays)))
+        and _terms(fragments, scene.shader.environment.map) >= TABLE_TERMS
     ):
         # A large map's exact lobes: shade the covered samples through a table made at
         # their reflection directions (lighting.ExactPhong; cost per sample its bands).
         samples = covered(_from_fragments(scene, fragments, -rays, rays, k), bucket=BUCKET)
         return covered_program(spectral_shader(scene.shader, samples), samples, bg)
     return image_program(scene, fragments, -rays, rays, bg, k, buffers)
+
+
+def _terms(fragments, envmap) -> int:
+    """The (covered sample, texel) terms of the plain sum for a view."""
+    covered = int(np.count_nonzero(np.asarray(fragments.triangle_id) >= 0))
+    return covered * int(np.prod(envmap.resolution)) * _LAYERS.get(type(envmap), 1)
 
 
 @_programs.jit
