@@ -8,10 +8,12 @@ imports JAX at module level: the GL benchmark uses these helpers without it.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import platform
 import statistics
 import subprocess
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -30,6 +32,7 @@ __all__ = [
     "machine_info",
     "machine_line",
     "other_cpu_share",
+    "run_child",
     "timed",
     "write_section",
 ]
@@ -75,6 +78,23 @@ def timed(fn: Callable[[], object]) -> float:
     start = time.perf_counter()
     fn()
     return time.perf_counter() - start
+
+
+def run_child(code: str, argv: Sequence[object], env: dict, what: str) -> dict:
+    """Run ``code`` (``python -c``) with ``argv`` in a fresh process under ``os.environ``
+    updated by ``env``, and return the JSON it printed after ``RESULT ``; ``SystemExit``
+    naming ``what`` with the end of its standard error when it printed none."""
+    out = subprocess.run(
+        [sys.executable, "-c", code, *map(str, argv)],
+        env=dict(os.environ, **env),
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    lines = [x for x in out.stdout.splitlines() if x.startswith("RESULT ")]
+    if not lines:
+        raise SystemExit(f"{what}: the child failed\n{out.stderr[-3000:]}")
+    return json.loads(lines[0][len("RESULT ") :])
 
 
 def first_and_runs(fn: Callable[[], object], runs: int) -> tuple[float, Timing]:

@@ -39,19 +39,15 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import json
 import math
-import os
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
 try:
-    from ._common import Contention, git_info, git_lines, machine_info, machine_line
+    from ._common import Contention, git_info, git_lines, machine_info, machine_line, run_child
     from ._common import write_section as _write_section
 except ImportError:
-    from _common import Contention, git_info, git_lines, machine_info, machine_line
+    from _common import Contention, git_info, git_lines, machine_info, machine_line, run_child
     from _common import write_section as _write_section
 
 SECTION = "## Fitting under a full-resolution probe (issue 24)"
@@ -199,28 +195,17 @@ print("RESULT", json.dumps({
 def run(probe: Path, size: int, s: float, runs: int, cache: Path, res: str = "full") -> dict:
     """One exponent's fits in a fresh process with an empty cache folder; ``res``: the probe
     as it is (``"full"``) or resampled to ``"HxW"``."""
-    env = dict(os.environ, FRESNELFIT_CACHE_DIR=tempfile.mkdtemp(prefix="ff-bench-"))
-    argv = [probe, size, s, runs, cache, res]
-    args = [sys.executable, "-c", CHILD, *map(str, argv)]
-    out = subprocess.run(args, env=env, capture_output=True, text=True, check=False)
-    lines = [x for x in out.stdout.splitlines() if x.startswith("RESULT ")]
-    if not lines:
-        raise SystemExit(f"exponent {s}: the child failed\n{out.stderr[-3000:]}")
-    return json.loads(lines[0][7:])
+    env = {"FRESNELFIT_CACHE_DIR": tempfile.mkdtemp(prefix="ff-bench-")}
+    return run_child(CHILD, [probe, size, s, runs, cache, res], env, f"exponent {s}")
 
 
 def run_peer(probe: Path, size: int, s: float, spp: int, args) -> dict:
     """Mitsuba's loop in a fresh process whose Dr.Jit kernel cache (under ``$HOME``) is empty."""
     home = tempfile.mkdtemp(prefix="ff-bench-mitsuba-")
-    env = dict(os.environ, HOME=home, FRESNELFIT_CACHE_DIR=home)
     ply = ROOT / "tests" / "data" / "mitsuba" / "sphere.ply"
     argv = [probe, ply, size, s, spp, args.ref_spp, args.peer_seconds, args.cache]
-    cmd = [sys.executable, "-c", PEER, *map(str, argv)]
-    out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
-    lines = [x for x in out.stdout.splitlines() if x.startswith("RESULT ")]
-    if not lines:
-        raise SystemExit(f"Mitsuba at {spp} spp: the child failed\n{out.stderr[-3000:]}")
-    return json.loads(lines[0][7:])
+    env = {"HOME": home, "FRESNELFIT_CACHE_DIR": home}
+    return run_child(PEER, argv, env, f"Mitsuba at {spp} spp")
 
 
 def section(rows, mach, git, date, runs, size, contention) -> str:

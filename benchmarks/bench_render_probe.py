@@ -28,18 +28,14 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import json
-import os
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
 try:
-    from ._common import Contention, git_info, git_lines, machine_info, machine_line
+    from ._common import Contention, git_info, git_lines, machine_info, machine_line, run_child
     from ._common import write_section as _write_section
 except ImportError:
-    from _common import Contention, git_info, git_lines, machine_info, machine_line
+    from _common import Contention, git_info, git_lines, machine_info, machine_line, run_child
     from _common import write_section as _write_section
 
 SECTION = "## Rendering under a full-resolution probe (issue 24)"
@@ -96,19 +92,9 @@ print("RESULT", json.dumps({
 
 
 def run(probe: Path, size: int, s: float, runs: int) -> dict:
-    env = dict(os.environ, FRESNELFIT_CACHE_DIR=tempfile.mkdtemp(prefix="ff-bench-"))
-    argv = [probe, size, s, runs]
-    out = subprocess.run(
-        [sys.executable, "-c", CHILD, *map(str, argv)],
-        env=env,
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    lines = [x for x in out.stdout.splitlines() if x.startswith("RESULT ")]
-    if not lines:
-        raise SystemExit(f"exponent {s}: the child failed\n{out.stderr[-3000:]}")
-    return json.loads(lines[0][7:])
+    """One exponent's renders in a fresh process with an empty cache folder."""
+    env = {"FRESNELFIT_CACHE_DIR": tempfile.mkdtemp(prefix="ff-bench-")}
+    return run_child(CHILD, [probe, size, s, runs], env, f"exponent {s}")
 
 
 def section(rows, mach, git, date, runs, size, contention) -> str:
