@@ -420,13 +420,15 @@ def _map_part(envmap: AbstractEnvMap, texels: np.ndarray, lo: float, hi: float, 
 
 
 def _map_key(envmap: AbstractEnvMap, texels: np.ndarray, lo: float, hi: float) -> tuple:
-    return _key(envmap, texels, np.zeros((0, 3), np.float32), (), lo, hi)
+    """What a table's map part depends on: the map's kind, grid, rotation and texels (by a
+    digest) and the exponent range; a table's key adds its lookups (float32, bit for bit)."""
+    grid = (type(envmap).__qualname__, tuple(envmap.resolution), _convention(envmap))
+    return grid, lo, hi, _digest(texels, np.asarray(envmap.rotation))
 
 
-def _part_of(envmap, texels, lo, hi, bands) -> _MapPart:
-    """The map's part for ``[lo, hi]``: the one :func:`prepare` is making or made, else made
-    now (and kept: :data:`KEEP`)."""
-    key = _map_key(envmap, texels, lo, hi)
+def _part_of(envmap, texels, lo, hi, bands, key) -> _MapPart:
+    """The map's part for ``[lo, hi]`` (its :func:`_map_key` ``key``): the one
+    :func:`prepare` is making or made, else made now (and kept: :data:`KEEP`)."""
     with _PARTS_LOCK:
         future = _PARTS.get(key)
         if future is None:
@@ -498,14 +500,15 @@ def spectral_table(
     shape = tuple(np.shape(directions)[:-1])
     r32 = np.asarray(_lookup_rows(directions))
     texels = np.asarray(envmap.levels[0])
-    key = _key(envmap, texels, r32, shape, lo, hi)
+    map_key = _map_key(envmap, texels, lo, hi)
+    key = (map_key, shape, _digest(r32))
     if key in _KEPT:
         _KEPT.move_to_end(key)
         return _KEPT[key]
     n = r32.shape[0]
     c = envmap.channels
     check_memory(table_bytes(n, bands, c), f"a spectral table of {n} directions to band {bands}")
-    part = _part_of(envmap, texels, lo, hi, bands)
+    part = _part_of(envmap, texels, lo, hi, bands, map_key)
     r = r32.astype(np.float64)
     r = r / np.linalg.norm(r, axis=-1, keepdims=True)
     r_local = r @ part.rot  # rotation.T @ r, row-wise: the map's frame
@@ -545,13 +548,11 @@ _PARTS_LOCK = threading.Lock()
 _WORKER = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="fresnelfit-spectral")
 
 
-def _key(envmap, texels: np.ndarray, r: np.ndarray, shape, lo: float, hi: float) -> tuple:
-    """What a table depends on: the map's kind, grid, rotation and texels, the lookups (as
-    float32, bit for bit) and the exponent range; texels and lookups by a BLAKE2 digest."""
+def _digest(*arrays) -> str:
+    """A BLAKE2 digest of arrays' dtypes, shapes and bytes."""
     digest = hashlib.blake2b(digest_size=16)
-    for x in (texels, np.asarray(envmap.rotation), r):
+    for x in arrays:
         x = np.ascontiguousarray(x)
         digest.update(str((x.dtype, x.shape)).encode())
         digest.update(x.tobytes())
-    grid = (type(envmap).__qualname__, tuple(envmap.resolution), _convention(envmap))
-    return grid, shape, lo, hi, digest.hexdigest()
+    return digest.hexdigest()
