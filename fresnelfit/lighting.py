@@ -217,6 +217,10 @@ class ExactPhong(AbstractSpecular):
 
     tables: bool = eqx.field(static=True, default=True)
 
+    def __check_init__(self):
+        if not isinstance(self.tables, bool):
+            raise TypeError(f"tables must be True or False; got {self.tables!r}")
+
     def specular(self, map, state, r, exponent):
         if state is not None:  # a table made by tabulate
             if tuple(jnp.shape(r)[:-1]) != state.shape:
@@ -240,6 +244,11 @@ class ExactPhong(AbstractSpecular):
             prefilter.spectral.prepare(map, *exponents)
 
 
+def _texels(map) -> int:
+    """The texels of ``map`` with solid angle (a disk's inside, every texel of the others)."""
+    return int(np.count_nonzero(np.asarray(map._solid_angles(*map.resolution)) > 0))
+
+
 def _spectral_bands(map, exponents) -> int | None:
     """The bands of the spectral table :meth:`ExactPhong.tabulate` makes for ``exponents``
     (whatever the directions), or None when it makes another."""
@@ -250,7 +259,7 @@ def _spectral_bands(map, exponents) -> int | None:
     if not (spectral.MIN_EXPONENT <= lo <= hi <= prefilter.MAX_EXPONENT):
         return None
     bands = spectral.bands_for(lo, hi)
-    texels = int(np.count_nonzero(np.asarray(map._solid_angles(*map.resolution)) > 0))
+    texels = _texels(map)
     if bands <= spectral.MAX_BANDS and 16 * (bands + 1 + spectral.BRIGHT) <= texels:
         return bands
     return None
@@ -266,7 +275,7 @@ def _exact_table(map, n: int, exponents) -> tuple[str | None, int | None]:
     bands = _spectral_bands(map, exponents)
     if bands is not None:
         return "spectral", bands
-    texels = int(np.count_nonzero(np.asarray(map._solid_angles(*map.resolution)) > 0))
+    texels = _texels(map)
     if 8.0 * n * texels > TABLE_BYTES:
         return None, None
     return "table", None

@@ -151,6 +151,8 @@ def test_environment_with_lookups_keeps_its_directions():
     # a chain is cheap to look up already: its strategy tabulates nothing
     chain = lighting.Environment(m, specular=lighting.ChainPhong(4))
     assert chain.with_lookups(d) is chain
+    with pytest.raises(TypeError, match="tables must be True or False"):
+        lighting.ExactPhong(tables="no")
     # prepare_lookups (what a fit calls before it has the directions) checks the range
     for e in (env, chain):
         e.prepare_lookups(exponents=(8.0, 16.0))
