@@ -35,6 +35,7 @@ units times steradians.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from typing import Any
@@ -246,7 +247,13 @@ class ExactPhong(AbstractSpecular):
 
 def _texels(map) -> int:
     """The texels of ``map`` with solid angle (a disk's inside, every texel of the others)."""
-    return int(np.count_nonzero(np.asarray(map._solid_angles(*map.resolution)) > 0))
+    return _texels_of(type(map), tuple(map.resolution))
+
+
+@functools.lru_cache(maxsize=64)
+def _texels_of(cls, resolution: tuple[int, int]) -> int:
+    # (render asks at every call: the grid alone decides it)
+    return int(np.count_nonzero(np.asarray(cls._solid_angles(*resolution)) > 0))
 
 
 def _spectral_bands(map, exponents) -> int | None:
